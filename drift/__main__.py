@@ -1,0 +1,44 @@
+"""Command-line entry point: ``python -m drift COMMAND ...``.
+
+Each command lives in its own module, imported only when it is used, so a
+command's dependencies never slow down another.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+# command name -> (module, one-line help). Each module defines
+# ``add_arguments(parser)`` and ``main(args) -> int``.
+COMMANDS = {
+    "logs": ("drift.logs.cli", "convert raw vehicle logs into tidy datasets"),
+    "data": ("drift.data.cli", "fetch and verify the registered real-car datasets"),
+    "notebooks": ("drift.notebooks", "execute the paper notebooks with papermill"),
+    "sweep": ("drift.sweep", "run a notebook over a parameter grid"),
+    "bench": ("drift.bench", "time the standard benchmark problems"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    argv = sys.argv[1:] if argv is None else argv
+    parser = argparse.ArgumentParser(prog="python -m drift", description=__doc__)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (_, help_text) in COMMANDS.items():
+        sub.add_parser(name, help=help_text, add_help=False)
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
+        parser.print_help()
+        return 0 if not argv or argv[0] in ("-h", "--help") else 2
+    name = argv[0]
+    module = importlib.import_module(COMMANDS[name][0])
+    cmd_parser = argparse.ArgumentParser(prog=f"python -m drift {name}",
+                                         description=COMMANDS[name][1])
+    module.add_arguments(cmd_parser)
+    args = cmd_parser.parse_args(argv[1:])
+    return int(module.main(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

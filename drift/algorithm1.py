@@ -1,0 +1,142 @@
+"""Algorithm 1 of the paper: multi-direction transfer between a simulator Σc and the real world Σrw.
+
+    4: PILCO in Σc from the initial policy (several instances in parallel, keep the best, §IV)
+    5: loop
+    6:   PILCO in Σrw from π_c, forward transfer: the Σrw GP's prior mean is the Σc GP   [7]
+    7:   PILCO in Σc with predictions mixed with Σrw's (eqs 1-5) -> π_c_new
+         (several instances in parallel: one from π_c, the others from random policies; the best
+         under the mixed model wins, since the mixed model is what knows about Σrw)
+    8:   stop when ||π_c_new - π_c|| < eps, else π_c = π_c_new
+
+Lines 2-3 (optimal control and the RBF fit) are the car's; for the 1-D domain the initial
+policies are random, as in the paper. Every stage is kept (data, models, policies) so that the
+figures can show them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Callable
+
+import numpy as np
+
+from drift.parallel import map_runs
+from drift.pilco import PilcoConfig, PilcoRun, moment_dynamics, optimize_policy, pilco
+from drift.mm.propagate import value_and_grad
+
+
+@dataclass(frozen=True)
+class Alg1Config:
+    """Sizes and knobs of Algorithm 1. ``mixing`` goes to :class:`drift.mm.transfer.MixedDynamics`
+    (``Q, B, x0, knownness``)."""
+
+    sim: PilcoConfig = PilcoConfig()
+    real: PilcoConfig = PilcoConfig(n_iter=3)
+    replan: PilcoConfig = PilcoConfig(n_iter=2)
+    n_sim_instances: int = 4
+    n_replan_instances: int = 4
+    eps: float = 0.05
+    max_outer: int = 3
+    mixing: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One line of Algorithm 1 as run: which world, the PILCO run kept, and the candidates."""
+
+    line: int
+    world: str
+    run: PilcoRun
+    candidates: tuple = ()
+    scores: tuple = ()
+    rw_model: object = None
+
+
+@dataclass(frozen=True)
+class Alg1Result:
+    stages: tuple
+    converged: bool
+    policy_steps: tuple       # ||π_new - π|| after each re-planning
+
+    def stage(self, line: int, k: int = 0) -> Stage:
+        return [s for s in self.stages if s.line == line][k]
+
+
+# ----- instance functions (module level so that they can run in worker processes) ------------
+
+def _sim_instance(job):
+    world, cfg, seed, start_policy, episodes, rw_model, mixing, init_policy_fn = job
+    rng = np.random.default_rng(seed)
+    policy = init_policy_fn(rng) if start_policy is None else start_policy
+    episodes = list(episodes)
+    if not episodes:
+        # initial exploration: one episode of random actions
+        episodes.append(world.rollout(lambda x: world.random_action(rng), cfg.H, rng))
+    make = None
+    if rw_model is not None:
+        make = lambda model: moment_dynamics(model, rw_model=rw_model, **mixing)
+    return pilco(world, policy, rng, cfg, episodes=episodes, make_dynamics=make)
+
+
+def _score_sim(world, run: PilcoRun, rng, n_eval: int = 5) -> float:
+    """Mean total cost of a policy over ``n_eval`` fresh Σc episodes (Σc is cheap)."""
+    H = len(run.episodes[-1].u)
+    return float(np.mean([world.rollout(run.policy, H, rng).total_cost for _ in range(n_eval)]))
+
+
+def _score_mixed(world, run: PilcoRun, rw_model, mixing, H: int) -> float:
+    """Predicted expected cost of the run's policy under its final mixed model."""
+    dyn = moment_dynamics(run.model, rw_model=rw_model, **mixing)
+    J, _, _ = value_and_grad(run.policy, world.m0, world.S0, world.plant, dyn, world.cost, H,
+                             grad=False)
+    return float(J)
+
+
+def algorithm1(sim_world, real_world, init_policy_fn: Callable, cfg: Alg1Config, seed: int,
+               *, jobs: int | None = None, sim_start_policy=None) -> Alg1Result:
+    """Run Algorithm 1 (lines 4-11). ``init_policy_fn(rng)`` draws a random initial policy;
+    ``sim_start_policy`` (the RBF fit of the optimal-control solution, lines 2-3) seeds the first
+    Σc instance when given."""
+    ss = np.random.SeedSequence(seed)
+    seeds = iter(int(s.generate_state(1)[0]) for s in ss.spawn(1000))
+    stages = []
+    # line 4: several Σc instances, keep the best by Σc cost
+    jobs4 = [(sim_world, cfg.sim, next(seeds), sim_start_policy if k == 0 else None, (), None,
+              cfg.mixing, init_policy_fn) for k in range(cfg.n_sim_instances)]
+    runs = map_runs(_sim_instance, jobs4, jobs=jobs)
+    rng = np.random.default_rng(next(seeds))
+    scores = [_score_sim(sim_world, r, rng) for r in runs]
+    best = int(np.argmin(scores))
+    stages.append(Stage(line=4, world="sim", run=runs[best], candidates=tuple(runs),
+                        scores=tuple(scores)))
+    pi_c, sim_run = runs[best].policy, runs[best]
+    real_episodes: list = []
+    steps = []
+    converged = False
+    for _ in range(cfg.max_outer):
+        # line 6: PILCO in Σrw from π_c with the Σc GP as the prior mean (forward transfer)
+        rng = np.random.default_rng(next(seeds))
+        rw_run = pilco(real_world, pi_c, rng, cfg.real, episodes=real_episodes,
+                       prior_mean=sim_run.model)
+        real_episodes = list(rw_run.episodes)
+        stages.append(Stage(line=6, world="real", run=rw_run))
+        rw_model = rw_run.model
+        # line 7: re-plan in Σc with mixed predictions; one instance from π_c, others random
+        jobs7 = [(sim_world, cfg.replan, next(seeds), pi_c if k == 0 else None,
+                  sim_run.episodes, rw_model, cfg.mixing, init_policy_fn)
+                 for k in range(cfg.n_replan_instances)]
+        runs = map_runs(_sim_instance, jobs7, jobs=jobs)
+        scores = [_score_mixed(sim_world, r, rw_model, cfg.mixing, cfg.replan.H) for r in runs]
+        best = int(np.argmin(scores))
+        stages.append(Stage(line=7, world="sim", run=runs[best], candidates=tuple(runs),
+                            scores=tuple(scores), rw_model=rw_model))
+        new = runs[best].policy
+        step = float(np.linalg.norm(new.params - pi_c.params))
+        steps.append(step)
+        sim_run = runs[best]
+        # line 8
+        if step < cfg.eps:
+            converged = True
+            break
+        pi_c = new
+    return Alg1Result(stages=tuple(stages), converged=converged, policy_steps=tuple(steps))

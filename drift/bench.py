@@ -1,0 +1,232 @@
+"""Benchmark harness: ``python -m drift bench [--only NAME] [--repeats N] [--out FILE]``.
+
+A benchmark case is a :class:`Case`: ``setup()`` builds the inputs once,
+``run(state)`` is the timed work, ``teardown(state)`` (optional) cleans up.
+:func:`time_case` runs it once to warm up, then ``repeats`` timed runs, then
+one more run under ``tracemalloc`` for the peak of memory allocated by Python
+and numpy during a run.
+
+The standard cases are registered in :data:`CASES` by name and by a
+``"module:function"`` target that returns a :class:`Case`; they are imported
+only when measured. The CLI measures each case in a fresh process, so that
+its maximum resident set size (``getrusage``) belongs to that case alone (plus
+the interpreter and imports), and prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import importlib
+import platform
+import resource
+import statistics
+import sys
+import time
+import tracemalloc
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from drift.paths import NOTEBOOKS_DIR, atomic_write_text
+
+# (name shown in the table, "module:function" returning a Case)
+CASES: list[tuple[str, str]] = [
+    ("bench-car J+dJ/dp", "drift.mm.bench_problem:case_bench_car"),
+    ("bench-car-small J+dJ/dp", "drift.mm.bench_problem:case_bench_car_small"),
+    ("GP training n=200 D=5 E=4", "drift.gp.regression:bench_case_training"),
+    ("1-D notebook (full parameters)", "drift.bench:case_oned_notebook"),
+]
+
+MIN_REPEATS = 5
+
+
+@dataclass(frozen=True)
+class Case:
+    """One benchmark: ``run(setup())`` is timed; ``teardown(state)`` runs once at the end."""
+
+    name: str
+    setup: Callable[[], Any]
+    run: Callable[[Any], Any]
+    teardown: Callable[[Any], None] | None = None
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Wall times of ``repeats`` runs of one case [s] and its memory [bytes].
+
+    ``traced_peak_bytes``: tracemalloc peak during one run (Python and numpy
+    allocations of this process). ``max_rss_bytes``: the largest maximum
+    resident set size of this process and of its waited-for child processes
+    (a notebook's kernel is one) since the process started.
+    """
+
+    name: str
+    repeats: int
+    median_s: float
+    min_s: float
+    max_s: float
+    iqr_s: float
+    traced_peak_bytes: int
+    max_rss_bytes: int
+
+
+class CaseUnavailable(Exception):
+    """A registered case cannot be built yet (its module, function or input is missing)."""
+
+
+def max_rss_bytes() -> int:
+    """Max resident set size of this process and of its largest finished child, in bytes."""
+    scale = 1 if sys.platform == "darwin" else 1024  # ru_maxrss is bytes on macOS, KiB on Linux
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return max(own, children) * scale
+
+
+def time_case(case: Case, repeats: int = MIN_REPEATS) -> Timing:
+    """Time ``case``: one warm-up run, ``repeats`` timed runs (``perf_counter``), one traced run.
+
+    Returns median, min, max and interquartile range of the timed runs, the
+    tracemalloc peak of the traced run and :func:`max_rss_bytes` after it.
+    """
+    if repeats < MIN_REPEATS:
+        raise ValueError(f"repeats must be >= {MIN_REPEATS} for a median and quartiles, got {repeats}")
+    state = case.setup()
+    try:
+        case.run(state)
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            case.run(state)
+            times.append(time.perf_counter() - start)
+        tracemalloc.start()
+        try:
+            case.run(state)
+            peak = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+    finally:
+        if case.teardown is not None:
+            case.teardown(state)
+    q1, _, q3 = statistics.quantiles(times, n=4, method="inclusive")
+    return Timing(case.name, repeats, statistics.median(times), min(times), max(times), q3 - q1,
+                  peak, max_rss_bytes())
+
+
+def load_case(target: str) -> Case:
+    """Build the case that ``target`` (``"module:function"``) names.
+
+    Raises :class:`CaseUnavailable` with the import error's message when the
+    module or the function does not exist, or when the function itself says
+    that the case cannot be built.
+    """
+    module_name, sep, function_name = target.partition(":")
+    if not sep:
+        raise ValueError(f"case target must be 'module:function', got {target!r}")
+    # The one tolerant import of drift: the registry names cases of modules
+    # that are written separately and may not exist yet; the benchmark table
+    # must still show every other case, and say which is missing and why.
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise CaseUnavailable(f"{type(exc).__name__}: {exc}") from exc
+    function = getattr(module, function_name, None)
+    if function is None:
+        raise CaseUnavailable(f"{module_name} has no function {function_name}")
+    case = function()
+    if not isinstance(case, Case):
+        raise TypeError(f"{target} returned {type(case).__name__}, not a drift.bench.Case")
+    return case
+
+
+def _measure(name: str, target: str, repeats: int) -> Timing | str:
+    """Measure one registered case; a string is the reason it is not available."""
+    try:
+        case = load_case(target)
+    except CaseUnavailable as exc:
+        return str(exc)
+    timing = time_case(case, repeats)
+    # The table shows the registered name, whatever the case calls itself.
+    return Timing(name, *[getattr(timing, f) for f in Timing.__dataclass_fields__ if f != "name"])
+
+
+def case_oned_notebook() -> Case:
+    """The 1-D notebook ``notebooks/fig04_oned.py`` executed with its full (default) parameters.
+
+    Each run includes starting the kernel; figures go to a temporary directory.
+    """
+    import shutil
+    import tempfile
+
+    from drift.notebooks import FIGURES_PARAMETER, run_notebook
+
+    path = NOTEBOOKS_DIR / "fig04_oned.py"
+    if not path.is_file():
+        raise CaseUnavailable(f"notebook {path.relative_to(NOTEBOOKS_DIR.parent)} does not exist")
+
+    def setup() -> Path:
+        return Path(tempfile.mkdtemp(prefix="drift-bench-"))
+
+    def run(tmp: Path) -> Path:
+        return run_notebook(path, {FIGURES_PARAMETER: str(tmp / "figures")}, tmp / path.with_suffix(".ipynb").name)
+
+    return Case("1-D notebook (full parameters)", setup, run, teardown=shutil.rmtree)
+
+
+def machine_line() -> str:
+    """One line naming the machine and the versions that matter for the timings."""
+    import os
+
+    import numpy
+
+    return (f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPUs, "
+            f"Python {platform.python_version()}, numpy {numpy.__version__}")
+
+
+def markdown_table(results: list[tuple[str, Timing | str]]) -> str:
+    """The benchmark table in Markdown: one row per case, times in s, memory in MiB."""
+    from tabulate import tabulate
+
+    mib = 2.0 ** 20
+    rows = []
+    for name, result in results:
+        if isinstance(result, Timing):
+            rows.append([name, f"{result.median_s:.4g}", f"{result.min_s:.4g}", f"{result.max_s:.4g}",
+                         f"{result.iqr_s:.2g}", result.repeats, f"{result.traced_peak_bytes / mib:.1f}",
+                         f"{result.max_rss_bytes / mib:.0f}", "ok"])
+        else:
+            rows.append([name, "", "", "", "", "", "", "", f"not available: {result}"])
+    headers = ["case", "median [s]", "min [s]", "max [s]", "IQR [s]", "runs",
+               "traced peak [MiB]", "max RSS [MiB]", "status"]
+    return tabulate(rows, headers=headers, tablefmt="github", disable_numparse=True)
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--only", action="append", metavar="NAME",
+                        help="measure only this case (its full name); may be repeated")
+    parser.add_argument("--repeats", type=int, default=MIN_REPEATS, metavar="N",
+                        help=f"timed runs per case (at least {MIN_REPEATS})")
+    parser.add_argument("--out", help="also write the table to this Markdown file")
+    parser.add_argument("--strict", action="store_true", help="exit 1 if a case is not available")
+
+
+def main(args) -> int:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    names = [name for name, _ in CASES]
+    unknown = [n for n in args.only or [] if n not in names]
+    if unknown:
+        raise SystemExit(f"unknown case(s) {unknown}; cases: {names}")
+    selected = [(n, t) for n, t in CASES if not args.only or n in args.only]
+    results = []
+    for name, target in selected:
+        # a fresh process per case: its max RSS is this case's alone
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+            results.append((name, pool.submit(_measure, name, target, args.repeats).result()))
+    text = (f"Machine: {machine_line()}. Times: wall clock of one run after a warm-up run; "
+            f"max RSS: of the measuring process or its child (kernel).\n\n{markdown_table(results)}\n")
+    print(text, end="")
+    if args.out:
+        atomic_write_text(args.out, text)
+    missing = [n for n, r in results if not isinstance(r, Timing)]
+    return 1 if args.strict and missing else 0

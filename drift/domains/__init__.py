@@ -1,0 +1,1 @@
+"""Learning domains: worlds (systems that run episodes), their costs and plants."""

@@ -1,0 +1,600 @@
+"""Raw log -> tidy dataset at the control rate: the hardware logging adapter.
+
+``convert(raw)`` turns a :class:`~drift.logs.raw.RawLog` (pose at the
+motion-capture rate, on-board packets at their own rate and clock, held in the
+pose rows) into a :class:`TidyLog`: one row per control step (``rate_hz``,
+default 20 Hz) with
+
+==================  ======  ====================================================
+column              unit    meaning
+==================  ======  ====================================================
+``t``               s       time since the episode's first row (pose clock)
+``episode``         -       episode number
+``x``, ``y``        m       centre-of-mass position, lab frame
+``psi``             rad     heading of the car's axis, unwrapped (continuous)
+``vx``, ``vy``      m/s     centre-of-mass velocity in the body frame (x forward, y left)
+``r``               rad/s   yaw rate from the pose, + counter-clockwise
+``omega``           rad/s   wheel angular speed = ``wheel_speed / wheel_radius_m``
+``wheel_speed``     m/s     wheel surface speed omega R, as the encoder measures it
+``r_imu``           rad/s   on-board gyro yaw rate (only when the format records it)
+``delta_cmd``       1       normalized steering command, + = left (not an angle)
+``throttle_cmd``    1       throttle as applied: command x dead-man (0 while released)
+``flag_mask``       -       bit mask of the flagged segments covering the row (:data:`FLAGS`)
+==================  ======  ====================================================
+
+Processing steps (the code's comments carry the same numbers):
+
+1. **Validate** the raw values (:func:`validate`): every used column finite;
+   pose time stamps strictly increasing, no pose gap over ``max_pose_gap_s``;
+   for a format with ``pose_frames_uniform``, frame numbers are counted from
+   the rounded stamp intervals and the frame times rebuilt as the
+   least-squares line through stamp against frame number (a stamp further
+   than ``max_stamp_jitter_s`` from it is an error);
+   no pose step faster than ``max_pose_speed_mps`` nor a yaw step (after
+   unwrapping) over ``max_yaw_step_rad``; commands in [-1, 1]; dead-man 0/1;
+   wheel speed >= 0 for an unsigned encoder; packet clock as below. A
+   violation is a :class:`LogFormatError` naming file, row and column.
+2. **Unwrap the yaw** (``numpy.unwrap``, steps over pi are wraps).
+3. **Shift the pose to the centre of mass**: with the motion-capture point at
+   (f, l) = (``pose_point_forward_m``, ``pose_point_left_m``) in the
+   motion-capture body frame of yaw psi_m,
+   ``x_com = x - (f cos psi_m - l sin psi_m)``, ``y_com = y - (f sin psi_m + l cos psi_m)``
+   (the DART source's ``process_vicon_data_kinematics``); the car's heading is
+   ``psi = psi_m + yaw_offset_rad``.
+4. **Detect the on-board packets**: a packet starts at a row where the packet
+   clock changes (or, without a packet clock, where any on-board column
+   changes); the rows that repeat it are zero-order-hold copies, not samples.
+   Rows before the first packet (packet clock at ``packet_time_missing``)
+   are placeholders and carry no data.
+5. **Align the clocks**: packet j, first seen in pose row i, arrived between
+   pose stamps t[i-1] and t[i]. The on-board -> pose clock offset is the
+   median over packets of ``(t[i-1] + t[i]) / 2 - stamp_j``; packet times on
+   the pose clock are ``stamp_j + offset`` (the residual spread, and the clock
+   drift fitted to it, go into the provenance; a packet whose residual
+   exceeds ``max_clock_residual_s`` is flagged). Without a packet clock the
+   packet time is its arrival time t[i]. Transport latency cannot be told
+   apart from the offset and is taken as zero: on the DART logs the gyro's
+   yaw rate then lags the Vicon yaw rate by 30-50 ms (cross-correlation at
+   100 Hz), a delay left to the vehicle model's latency term.
+6. **Differentiate the pose**: at each control time tau, a polynomial of
+   order ``sg_order`` is fitted by least squares to the CoM pose samples with
+   ``|t - tau| <= sg_window_s / 2`` (on their actual time stamps) and
+   evaluated with its first derivative at tau: the Savitzky-Golay filter,
+   which on a uniform grid it equals exactly (``scipy.signal.savgol_filter``;
+   tested). Defaults: cubic over 0.21 s (21 frames at 100 Hz), -3 dB near
+   6 Hz, under the 10 Hz Nyquist frequency of the 20 Hz output.
+   ``x, y, psi`` are the fitted values; ``vx = cos(psi) xdot + sin(psi) ydot``,
+   ``vy = -sin(psi) xdot + cos(psi) ydot`` (rotation by -psi), ``r = psidot``.
+7. **Resample the on-board signals** to the control times: commands and the
+   dead-man zero-order hold (the latest packet at or before tau, as the car
+   holds them); measurements interpolate linearly between their sample times:
+   the gyro at the packet time, the wheel speed at the packet time minus half
+   its counting window (``wheel_speed_window_s``: it is an average over that
+   window).
+8. **Control grid**: ``tau_k = t0 + k / rate_hz`` over the span where every
+   output is defined: from ``max(first pose + window/2, first packet)`` to
+   ``min(last pose - window/2, last wheel-speed sample)``. Rows outside it are
+   counted in the provenance ("trimmed"), never silently lost.
+9. **Flag segments** (listed in the provenance with raw rows, times and output
+   rows, and set in ``flag_mask``): dead-man released (``deadman``), on-board
+   packet gaps over ``max_packet_gap_s`` (``packet_gap``: commands and
+   measurements there are stale holds/interpolations), clock residual
+   outliers (``clock``).
+
+Nothing here invents a sample outside the measured span or drops one without
+saying so, and the raw table is never modified.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import pandas as pd
+
+import drift
+from drift.logs.formats import LogFormat
+from drift.logs.raw import RawLog, missing_column_error
+
+# bit of the ``flag_mask`` column per segment kind
+FLAGS: dict[str, int] = {"deadman": 1, "packet_gap": 2, "clock": 4}
+
+COLUMN_UNITS: dict[str, str] = {
+    "t": "s since the episode's first row",
+    "episode": "episode number",
+    "x": "m, centre of mass, lab frame",
+    "y": "m, centre of mass, lab frame",
+    "psi": "rad, heading of the car's axis, unwrapped",
+    "vx": "m/s, body frame, forward",
+    "vy": "m/s, body frame, left",
+    "r": "rad/s, yaw rate from the pose, + counter-clockwise",
+    "omega": "rad/s, wheel angular speed (wheel_speed / wheel radius)",
+    "wheel_speed": "m/s, wheel surface speed omega R",
+    "r_imu": "rad/s, on-board gyro yaw rate",
+    "delta_cmd": "1, normalized steering command in [-1, 1], + = left",
+    "throttle_cmd": "1, throttle as applied (command x dead-man)",
+    "flag_mask": "bit mask of flagged segments: " + ", ".join(f"{v} = {k}" for k, v in FLAGS.items()),
+}
+
+
+@dataclass(frozen=True)
+class ConvertOptions:
+    """Processing parameters (module docstring, steps 1-9). Times in s, rates in Hz."""
+
+    rate_hz: float = 20.0
+    sg_window_s: float = 0.21
+    sg_order: int = 3
+    max_pose_gap_s: float = 0.05
+    max_packet_gap_s: float = 0.25
+    max_pose_speed_mps: float = 20.0
+    max_yaw_step_rad: float = 0.5
+    max_clock_residual_s: float = 0.05
+    max_stamp_jitter_s: float = 0.004
+
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "sg_window_s", "max_pose_gap_s", "max_packet_gap_s",
+                     "max_pose_speed_mps", "max_yaw_step_rad", "max_clock_residual_s",
+                     "max_stamp_jitter_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"ConvertOptions.{name} must be a positive number, got {value!r}")
+        if not (isinstance(self.sg_order, int) and 1 <= self.sg_order <= 5):
+            raise ValueError(f"ConvertOptions.sg_order must be an integer in 1..5, got {self.sg_order!r}")
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A flagged stretch of an episode.
+
+    ``kind``: a key of :data:`FLAGS`. ``t_start``/``t_end``: s on the episode
+    clock (``t``; may lie outside the output span). ``raw_rows``: first and
+    last raw row involved. ``rows``: first and last output row covered, or
+    ``None`` when no output row falls inside. ``note``: what happened.
+    """
+
+    kind: str
+    t_start: float
+    t_end: float
+    raw_rows: tuple[int, int]
+    rows: tuple[int, int] | None
+    note: str
+
+
+@dataclass(frozen=True)
+class TidyLog:
+    """One converted episode: the tidy table, its flagged segments and its provenance (JSON-ready)."""
+
+    data: pd.DataFrame
+    segments: tuple[Segment, ...]
+    provenance: dict[str, Any] = field(repr=False)
+
+
+@dataclass(frozen=True)
+class _Checked:
+    """Validated raw signals in the role units (arrays over raw rows, float64)."""
+
+    t: np.ndarray          # [N] pose frame times, s (rebuilt when the format has uniform frames)
+    pose_clock: dict[str, Any]  # how t was obtained
+    x: np.ndarray          # [N] m
+    y: np.ndarray          # [N] m
+    yaw: np.ndarray        # [N] rad, unwrapped motion-capture yaw
+    onboard: dict[str, np.ndarray]  # role -> [N]
+    starts: np.ndarray     # [P] first raw row of each packet
+    stamps: np.ndarray     # [P] packet clock stamps (arrival times without a packet clock)
+    placeholder_rows: int
+
+
+def _values(raw: RawLog, role: str) -> np.ndarray:
+    """Column of ``role`` in the role's unit, float64 [N]; a non-numeric column is an error."""
+    name = raw.fmt.column(role)
+    try:
+        column = np.asarray(raw.table[name], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise raw.error("column is not numeric", column=name) from None
+    return column * raw.fmt.factor(role)
+
+
+def _shown(raw: RawLog, role: str, row: int) -> str:
+    """The raw value of ``role`` in ``row`` as the file holds it (a float shown as Python writes it)."""
+    value = raw.table[raw.fmt.column(role)].iloc[row]
+    return repr(float(value)) if isinstance(value, (int, float, np.number)) else repr(value)
+
+
+def _first(mask: np.ndarray) -> int:
+    return int(np.flatnonzero(mask)[0])
+
+
+def _pose_clock(raw: RawLog, t: np.ndarray, options: ConvertOptions) -> tuple[np.ndarray, dict[str, Any]]:
+    """Step 1, pose time: stamps strictly increasing, no gap; uniform frames rebuilt if the format says."""
+    fmt = raw.fmt
+    dt = np.diff(t)
+    if (dt <= 0).any():
+        row = _first(dt <= 0) + 1
+        what = "repeats" if dt[row - 1] == 0 else "goes back from"
+        raise raw.error(f"time stamp {t[row]!r} {what} the previous row's {t[row - 1]!r} "
+                        f"(stamps must increase strictly)", row=row, role="pose_time")
+    if (dt > options.max_pose_gap_s).any():
+        row = _first(dt > options.max_pose_gap_s) + 1
+        raise raw.error(f"pose gap of {dt[row - 1]:.4f} s before this row exceeds max_pose_gap_s = "
+                        f"{options.max_pose_gap_s} s", row=row, role="pose_time")
+    stamps = {"stamp_dt_median_s": float(np.median(dt)), "stamp_dt_max_s": float(dt.max())}
+    if not fmt.pose_frames_uniform:
+        return t, {"method": "raw time stamps", **stamps}
+    frame = np.r_[0, np.cumsum(np.maximum(np.round(dt * fmt.pose_rate_hz), 1))]
+    line = np.polyfit(frame, t - t[0], 1)      # relative to t[0]: epoch stamps lose digits
+    frame_t = t[0] + np.polyval(line, frame)
+    jitter = np.abs(t - frame_t)
+    if (jitter > options.max_stamp_jitter_s).any():
+        row = _first(jitter > options.max_stamp_jitter_s)
+        raise raw.error(f"time stamp is {jitter[row]:.4f} s off the uniform frame grid "
+                        f"(max_stamp_jitter_s = {options.max_stamp_jitter_s}); the format says "
+                        f"its frames are uniform", row=row, role="pose_time")
+    return frame_t, {"method": "uniform frames: least-squares line through stamp vs frame number",
+                     **stamps, "fitted_rate_hz": float(1.0 / line[0]),
+                     "dropped_frames": int(frame[-1] - (len(t) - 1)),
+                     "stamp_jitter_max_abs_s": float(jitter.max()),
+                     "stamp_jitter_rms_s": float(np.sqrt(np.mean(jitter ** 2)))}
+
+
+def _unwrapped_yaw(raw: RawLog, t: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarray,
+                   options: ConvertOptions) -> np.ndarray:
+    """Step 1, pose jumps, and step 2: no position step faster than the limit; yaw unwrapped, no jump."""
+    speed = np.hypot(np.diff(x), np.diff(y)) / np.diff(t)
+    if (speed > options.max_pose_speed_mps).any():
+        row = _first(speed > options.max_pose_speed_mps) + 1
+        role = "x" if abs(x[row] - x[row - 1]) >= abs(y[row] - y[row - 1]) else "y"
+        raise raw.error(f"pose jumps at {speed[row - 1]:.1f} m/s from the previous row "
+                        f"(max_pose_speed_mps = {options.max_pose_speed_mps})", row=row, role=role)
+    if raw.fmt.yaw_wrapped and (np.abs(yaw) > math.pi + 1e-9).any():
+        row = _first(np.abs(yaw) > math.pi + 1e-9)
+        raise raw.error(f"yaw {yaw[row]!r} rad is outside [-pi, pi] although the format wraps it",
+                        row=row, role="yaw")
+    unwrapped = np.unwrap(yaw)
+    step = np.abs(np.diff(unwrapped))
+    if (step > options.max_yaw_step_rad).any():
+        row = _first(step > options.max_yaw_step_rad) + 1
+        raise raw.error(f"yaw jumps by {step[row - 1]:.3f} rad from the previous row after unwrapping "
+                        f"(max_yaw_step_rad = {options.max_yaw_step_rad})", row=row, role="yaw")
+    return unwrapped
+
+
+def _packets(raw: RawLog, t: np.ndarray, values: dict[str, np.ndarray],
+             data_roles: list[str]) -> tuple[np.ndarray, np.ndarray, int]:
+    """Step 4: (first row of each packet [P], packet stamps [P], number of placeholder rows).
+
+    With a packet clock: placeholder rows first (clock at ``packet_time_missing``), then a new
+    packet wherever the clock changes; it may not go back, and the on-board values may change only
+    with it. Without one: a new packet wherever an on-board value changes, stamped with its pose time.
+    """
+    fmt = raw.fmt
+    if not fmt.has("packet_time"):
+        block = np.column_stack([values[r] for r in data_roles])
+        starts = np.flatnonzero(np.r_[True, (block[1:] != block[:-1]).any(axis=1)])
+        return starts, t[starts], 0
+    clock = values["packet_time"]
+    placeholder = 0
+    if fmt.packet_time_missing is not None:
+        is_missing = clock == fmt.packet_time_missing * fmt.factor("packet_time")
+        if is_missing.all():
+            raise raw.error("no on-board packet: the packet clock never leaves its placeholder "
+                            f"value {fmt.packet_time_missing!r}", role="packet_time")
+        placeholder = int(np.argmin(is_missing))
+        if is_missing[placeholder:].any():
+            row = placeholder + _first(is_missing[placeholder:])
+            raise raw.error("packet clock returns to its placeholder value after packets have "
+                            "arrived", row=row, role="packet_time")
+    change = np.r_[True, clock[1:] != clock[:-1]]
+    change[:placeholder] = False
+    change[placeholder] = True
+    back = change[1:] & (clock[1:] < clock[:-1])   # back[i] is about row i + 1
+    back[:placeholder] = False                       # placeholders and the first packet
+    if back.any():
+        row = _first(back) + 1
+        raise raw.error(f"packet clock goes back from {clock[row - 1]!r} to {clock[row]!r}",
+                        row=row, role="packet_time")
+    for role in data_roles:
+        v = values[role]
+        moved = np.r_[False, v[1:] != v[:-1]] & ~change
+        moved[: placeholder + 1] = False
+        if moved.any():
+            raise raw.error("value changes without a new packet stamp (the on-board columns must "
+                            "be held between packets)", row=_first(moved), role=role)
+    return np.flatnonzero(change), clock[np.flatnonzero(change)], placeholder
+
+
+def _check_ranges(raw: RawLog, values: dict[str, np.ndarray], data_roles: list[str],
+                  placeholder: int) -> None:
+    """Step 1, on-board ranges over the rows that hold packets: commands in [-1, 1], dead-man 0/1,
+    wheel speed >= 0 for an unsigned encoder."""
+    for role in data_roles:
+        v = values[role][placeholder:]
+        if role in ("steering", "throttle"):
+            bad, problem = np.abs(v) > 1.0 + 1e-9, "is outside the normalized range [-1, 1]"
+        elif role == "deadman":
+            bad, problem = (v != 0.0) & (v != 1.0), "is not 0 or 1"
+        elif role == "wheel_speed" and raw.fmt.wheel_speed_unsigned:
+            bad, problem = v < 0, "is negative, but the format's encoder cannot read negative speeds"
+        else:
+            continue
+        if bad.any():
+            row = placeholder + _first(bad)
+            raise raw.error(f"value {_shown(raw, role, row)} {problem}", row=row, role=role)
+
+
+def validate(raw: RawLog, options: ConvertOptions = ConvertOptions()) -> _Checked:
+    """Step 1 (with 2 and 4): check every raw value the conversion uses; raise :class:`LogFormatError`.
+
+    Returns the signals in role units with the yaw unwrapped and the packets
+    detected. The checks are listed in the module docstring.
+    """
+    fmt = raw.fmt
+    missing = missing_column_error(raw.source, fmt, [str(c) for c in raw.table.columns])
+    if missing is not None:
+        raise missing
+    if len(raw.table) == 0:
+        raise raw.error("no data rows")
+    values = {role: _values(raw, role) for role in fmt.columns}
+    for role, v in values.items():
+        if not np.isfinite(v).all():
+            row = _first(~np.isfinite(v))
+            raise raw.error(f"value {_shown(raw, role, row)} is not finite", row=row, role=role)
+    if len(raw.table) < 2:
+        raise raw.error("only one row; a log needs at least two pose frames")
+    t, pose_clock = _pose_clock(raw, values["pose_time"], options)
+    yaw = _unwrapped_yaw(raw, t, values["x"], values["y"], values["yaw"], options)
+    data_roles = [r for r in fmt.onboard_roles if r != "packet_time"]
+    starts, stamps, placeholder = _packets(raw, t, values, data_roles)
+    if starts.size < 2:
+        raise raw.error(f"only {starts.size} on-board packet(s); a log needs at least two")
+    _check_ranges(raw, values, data_roles, placeholder)
+    return _Checked(t=t, pose_clock=pose_clock, x=values["x"], y=values["y"], yaw=yaw,
+                    onboard={r: values[r] for r in data_roles}, starts=starts, stamps=stamps,
+                    placeholder_rows=placeholder)
+
+
+def local_polynomial(t: np.ndarray, values: np.ndarray, tau: np.ndarray, half_width: float,
+                     order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Savitzky-Golay smoothing and first derivative on arbitrary sample times.
+
+    For each evaluation time ``tau_k`` fit ``p(s) = sum_j c_j s^j`` (j <= order,
+    ``s = (t_i - tau_k) / half_width``) by unweighted least squares to the
+    samples with ``|t_i - tau_k| <= half_width``; return ``p(0) = c_0`` and
+    ``p'(tau_k) = c_1 / half_width``. On a uniform grid with ``tau_k`` on a
+    sample this is ``scipy.signal.savgol_filter(values, 2m + 1, order)``.
+
+    Shapes: ``t`` [N] increasing, ``values`` [N, C], ``tau`` [K];
+    returns (value [K, C], derivative [K, C], per unit of ``t``). Raises
+    ``ValueError`` if a window holds fewer than ``order + 1`` samples.
+    """
+    lo = np.searchsorted(t, tau - half_width, side="left")
+    hi = np.searchsorted(t, tau + half_width, side="right")
+    count = hi - lo
+    if (count < order + 1).any():
+        k = int(np.flatnonzero(count < order + 1)[0])
+        raise ValueError(f"only {count[k]} samples within +/-{half_width} s of t = {tau[k]}, "
+                         f"a polynomial of order {order} needs {order + 1}")
+    width = int(count.max())
+    offsets = np.arange(width)
+    idx = np.minimum(lo[:, None] + offsets, len(t) - 1)          # [K, W]
+    inside = offsets < count[:, None]                              # [K, W]
+    s = np.where(inside, (t[idx] - tau[:, None]) / half_width, 0.0)
+    basis = s[..., None] ** np.arange(order + 1) * inside[..., None]   # [K, W, order+1]
+    gram = np.einsum("kwi,kwj->kij", basis, basis)                 # [K, order+1, order+1]
+    rhs = np.einsum("kwi,kwc->kic", basis, values[idx])            # [K, order+1, C]
+    coef = np.linalg.solve(gram, rhs)
+    return coef[:, 0, :], coef[:, 1, :] / half_width
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) index pairs of the runs of True in a 1-D boolean array."""
+    edges = np.diff(np.r_[0, mask.astype(np.int8), 0])
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1))
+
+
+def _rows_within(tau: np.ndarray, t_start: float, t_end: float) -> tuple[int, int] | None:
+    """First and last index of ``tau`` in [t_start, t_end), or None."""
+    lo = int(np.searchsorted(tau, t_start, side="left"))
+    hi = int(np.searchsorted(tau, t_end, side="left")) - 1
+    return (lo, hi) if hi >= lo else None
+
+
+def _align_clocks(raw: RawLog, chk: _Checked,
+                  options: ConvertOptions) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """Step 5: packet times on the pose clock [P], late-packet mask [P], and the alignment's record."""
+    starts, stamps, t = chk.starts, chk.stamps, chk.t
+    late = np.zeros(starts.size, dtype=bool)
+    if not raw.fmt.has("packet_time"):
+        return stamps, late, {"method": "no packet clock: packet time = pose time of its first row",
+                              "offset_s": 0.0}
+    seen = starts > 0                                   # a packet in row 0 has no arrival bracket
+    arrival = 0.5 * (t[starts[seen] - 1] + t[starts[seen]])
+    offset = float(np.median(arrival - stamps[seen]))
+    residual = arrival - (stamps[seen] + offset)
+    late[seen] = np.abs(residual) > options.max_clock_residual_s
+    drift_ppm = float(np.polyfit(stamps[seen], residual, 1)[0]) * 1e6 if seen.sum() >= 3 else 0.0
+    return stamps + offset, late, {
+        "method": "median arrival-bracket midpoint minus packet stamp", "offset_s": offset,
+        "packets_used": int(seen.sum()), "residual_median_abs_s": float(np.median(np.abs(residual))),
+        "residual_max_abs_s": float(np.max(np.abs(residual))), "drift_ppm": drift_ppm}
+
+
+def _segments(chk: _Checked, packet_t: np.ndarray, late: np.ndarray, deadman: np.ndarray | None,
+              tau: np.ndarray, options: ConvertOptions) -> list[Segment]:
+    """Step 9: flagged segments from the raw packets (dead-man runs, gaps, late packets), mapped to rows."""
+    starts = chk.starts
+    ends = np.r_[starts[1:] - 1, len(chk.t) - 1]                     # last raw row of each packet
+    packet_end_t = np.r_[packet_t[1:], chk.t[-1]]
+    segments: list[Segment] = []
+
+    def add(kind: str, first: int, last: int, t_start: float, t_end: float, note: str) -> None:
+        segments.append(Segment(kind=kind, t_start=float(t_start - tau[0]), t_end=float(t_end - tau[0]),
+                                raw_rows=(int(starts[first]), int(ends[last])),
+                                rows=_rows_within(tau, t_start, t_end), note=note))
+
+    if deadman is not None:
+        for first, last in _runs(deadman == 0):
+            where = ("before the first engage" if first == 0 else
+                     "after the last release" if last == starts.size - 1 else "drop while driving")
+            add("deadman", first, last, packet_t[first], packet_end_t[last],
+                f"dead-man released ({where}): throttle_cmd is 0")
+    for j in np.flatnonzero(np.diff(packet_t) > options.max_packet_gap_s):
+        add("packet_gap", j, j, packet_t[j], packet_t[j + 1],
+            f"no on-board packet for {packet_t[j + 1] - packet_t[j]:.3f} s "
+            f"(max_packet_gap_s = {options.max_packet_gap_s})")
+    for j in np.flatnonzero(late):
+        add("clock", j, j, packet_t[j], packet_end_t[j],
+            f"packet arrival disagrees with its stamp by more than {options.max_clock_residual_s} s")
+    return segments
+
+
+def convert(raw: RawLog, *, episode: int = 0, options: ConvertOptions = ConvertOptions()) -> TidyLog:
+    """Convert one raw log into a tidy episode at ``options.rate_hz`` (steps 1-9 of the module docstring).
+
+    Raises :class:`LogFormatError` for a log that breaks its format or is too
+    short for two control steps.
+    """
+    fmt = raw.fmt
+    # 1, 2, 4: validate, unwrap the yaw, detect the packets
+    chk = validate(raw, options)
+    t = chk.t
+    # 3: motion-capture point -> centre of mass, in the motion-capture body frame
+    f, l = fmt.pose_point_forward_m, fmt.pose_point_left_m
+    x_com = chk.x - (f * np.cos(chk.yaw) - l * np.sin(chk.yaw))
+    y_com = chk.y - (f * np.sin(chk.yaw) + l * np.cos(chk.yaw))
+    psi = chk.yaw + fmt.yaw_offset_rad
+    # 5: clock alignment (packet clock -> pose clock)
+    packet_t, late, clock = _align_clocks(raw, chk, options)
+    wheel_t = packet_t - 0.5 * fmt.wheel_speed_window_s
+
+    # 8: control grid over the span where every output is defined
+    half = 0.5 * options.sg_window_s
+    t_lo, t_hi = max(t[0] + half, packet_t[0]), min(t[-1] - half, wheel_t[-1])
+    n_rows = int(math.floor((t_hi - t_lo) * options.rate_hz + 1e-9)) + 1 if t_hi >= t_lo else 0
+    if n_rows < 2:
+        raise raw.error(f"too short: the span with pose (+/-{half} s of filter window) and on-board "
+                        f"data, {max(t_hi - t_lo, 0.0):.3f} s, holds fewer than two control steps "
+                        f"at {options.rate_hz} Hz")
+    t_out = np.arange(n_rows) / options.rate_hz
+    tau = t_lo + t_out
+
+    # 6: Savitzky-Golay fit on the pose frame times, body-frame velocities
+    try:
+        fit, rate = local_polynomial(t, np.column_stack([x_com, y_com, psi]), tau, half, options.sg_order)
+    except ValueError as exc:
+        raise raw.error(f"pose too sparse for the differentiation filter: {exc}",
+                        role="pose_time") from None
+    x_k, y_k, psi_k = fit.T
+    xdot, ydot, r_k = rate.T
+    vx = np.cos(psi_k) * xdot + np.sin(psi_k) * ydot
+    vy = -np.sin(psi_k) * xdot + np.cos(psi_k) * ydot
+
+    # 7: on-board signals: commands held, measurements interpolated
+    held = np.searchsorted(packet_t, tau, side="right") - 1          # latest packet at or before tau
+    per_packet = {role: v[chk.starts] for role, v in chk.onboard.items()}
+    deadman = per_packet.get("deadman")
+    gate = deadman[held] if deadman is not None else 1.0
+    wheel_speed = np.interp(tau, wheel_t, per_packet["wheel_speed"])
+    columns: dict[str, np.ndarray] = {
+        "t": t_out, "episode": np.full(n_rows, episode, dtype=np.int64),
+        "x": x_k, "y": y_k, "psi": psi_k, "vx": vx, "vy": vy, "r": r_k,
+        "omega": wheel_speed / fmt.wheel_radius_m, "wheel_speed": wheel_speed}
+    if "yaw_rate_imu" in per_packet:
+        columns["r_imu"] = np.interp(tau, packet_t, per_packet["yaw_rate_imu"])
+    columns["delta_cmd"] = per_packet["steering"][held] + 0.0     # + 0.0 turns a recorded -0.0 into 0.0
+    columns["throttle_cmd"] = per_packet["throttle"][held] * gate + 0.0
+
+    # 9: flagged segments
+    segments = _segments(chk, packet_t, late, deadman, tau, options)
+    flag_mask = np.zeros(n_rows, dtype=np.int64)
+    for seg in segments:
+        if seg.rows is not None:
+            flag_mask[seg.rows[0]: seg.rows[1] + 1] |= FLAGS[seg.kind]
+    columns["flag_mask"] = flag_mask
+
+    used = (t >= tau[0] - half) & (t <= tau[-1] + half)
+    provenance = {
+        "episode": episode, "source": raw.source, "from_file": raw.first_line is not None,
+        "sha256": raw.sha256, "bytes": raw.bytes, "registry_path": raw.registry_path,
+        "car": fmt.car, "surface": raw.surface, "format": fmt.to_dict(), "options": asdict(options),
+        "t0_pose_clock_s": float(tau[0]), "rows": n_rows, "duration_s": float(t_out[-1]),
+        "rate_hz": options.rate_hz,
+        "pose": {"rows": int(len(t)), **chk.pose_clock},
+        "packets": {"count": int(chk.starts.size), "placeholder_rows": chk.placeholder_rows,
+                    "median_period_s": float(np.median(np.diff(packet_t))),
+                    "max_period_s": float(np.max(np.diff(packet_t)))},
+        "clock": clock,
+        "trimmed": {
+            "note": "raw data outside the control grid (filter half-window, on-board span)",
+            "pose_rows_before": int(np.argmax(used)),
+            "pose_rows_after": int(len(t) - 1 - np.flatnonzero(used)[-1]),
+            "packets_before_first_hold": int(held[0]),
+            "packets_after_last_hold": int(chk.starts.size - 1 - held[-1]),
+        },
+        "segments": [asdict(s) for s in segments],
+    }
+    return TidyLog(data=pd.DataFrame(columns), segments=tuple(segments), provenance=provenance)
+
+
+def sidecar(logs: Sequence[TidyLog]) -> dict[str, Any]:
+    """The JSON sidecar of a dataset made of ``logs``: columns, flags, processing, every episode's provenance."""
+    steps = __doc__.split("carry the same numbers):", 1)[1].split("Nothing here", 1)[0]
+    steps = steps.replace("**", "").replace("``", "")
+    return {
+        "schema": "drift.logs tidy dataset, version 1",
+        "generated_by": f"drift {drift.__version__}, drift.logs.adapter.convert",
+        "columns": {name: COLUMN_UNITS[name] for name in logs[0].data.columns},
+        "flags": dict(FLAGS),
+        "processing": " ".join(steps.split()),
+        "episodes": [dict(log.provenance) for log in logs],
+    }
+
+
+def write_tidy(logs: Sequence[TidyLog], out_dir: str | os.PathLike[str],
+               name: str = "dataset") -> tuple[Path, Path]:
+    """Write ``out_dir/<name>.csv`` (all episodes) and ``out_dir/<name>.json`` (sidecar), atomically.
+
+    The CSV holds float64 values in round-trip precision. Raises ``ValueError``
+    for no logs, repeated episode numbers or episodes with different columns.
+    """
+    from drift.paths import atomic_write_text
+    if not logs:
+        raise ValueError("write_tidy: no episodes to write")
+    episodes = [int(log.data["episode"].iloc[0]) for log in logs]
+    if len(set(episodes)) != len(episodes):
+        raise ValueError(f"write_tidy: episode numbers repeat: {episodes}")
+    columns = list(logs[0].data.columns)
+    for log in logs[1:]:
+        if list(log.data.columns) != columns:
+            raise ValueError(f"write_tidy: episode {int(log.data['episode'].iloc[0])} has columns "
+                             f"{list(log.data.columns)}, episode {episodes[0]} has {columns}")
+    out_dir = Path(out_dir)
+    meta = sidecar(logs)
+    for episode in meta["episodes"]:
+        if episode["from_file"]:  # written relative to the sidecar, so the dataset can move
+            episode["source"] = Path(os.path.relpath(Path(episode["source"]).resolve(),
+                                                     out_dir.resolve())).as_posix()
+    table = pd.concat([log.data for log in logs], ignore_index=True)
+    csv_path = atomic_write_text(out_dir / f"{name}.csv", table.to_csv(index=False))
+    json_path = atomic_write_text(out_dir / f"{name}.json", json.dumps(meta, indent=2) + "\n")
+    return csv_path, json_path
+
+
+def read_tidy(csv_path: str | os.PathLike[str]) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """Read a dataset written by :func:`write_tidy`: (table, sidecar). The sidecar sits beside the CSV."""
+    csv_path = Path(csv_path)
+    with open(csv_path.with_suffix(".json"), encoding="utf-8") as handle:
+        meta = json.load(handle)
+    table = pd.read_csv(csv_path, dtype={"episode": np.int64, "flag_mask": np.int64})
+    return table, meta
+
+
+def convert_file(path: str | os.PathLike[str], fmt: LogFormat, *, episode: int = 0,
+                 surface: str | None = None, options: ConvertOptions = ConvertOptions()) -> TidyLog:
+    """:func:`drift.logs.raw.read_raw` then :func:`convert`."""
+    from drift.logs.raw import read_raw
+    return convert(read_raw(path, fmt, surface=surface), episode=episode, options=options)

@@ -1,0 +1,81 @@
+"""``python -m drift logs``: convert raw vehicle logs into a tidy dataset.
+
+Command::
+
+    python -m drift logs convert RAW... --format dart --out DIR [--name dataset]
+                                 [--rate 20] [--surface S] [--first-episode 0]
+
+Each RAW file becomes one episode (numbered from ``--first-episode`` in the
+order given); ``DIR/<name>.csv`` holds them all and ``DIR/<name>.json`` the
+provenance (processing steps and parameters, clock alignment, flagged
+segments). ``--format`` is a built-in format name or a format JSON file
+(:class:`drift.logs.LogFormat`). Every file is converted before anything is
+written, so a bad file leaves no partial dataset; the exit status is 2 then.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from drift.logs.adapter import ConvertOptions, TidyLog, convert_file, write_tidy
+from drift.logs.formats import FORMATS, LogFormatError, get_format
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Sub-command ``convert``."""
+    sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
+    conv = sub.add_parser("convert", help="convert raw logs into a tidy dataset at the control rate")
+    conv.add_argument("raw", nargs="+", type=Path, metavar="RAW", help="raw log files")
+    conv.add_argument("--format", default="dart",
+                      help=f"built-in format ({', '.join(sorted(FORMATS))}) or a format JSON file")
+    conv.add_argument("--out", type=Path, required=True, help="output directory")
+    conv.add_argument("--name", default="dataset", help="dataset file name stem (default: dataset)")
+    conv.add_argument("--rate", type=float, default=ConvertOptions.rate_hz, help="control rate in Hz")
+    conv.add_argument("--surface", default=None,
+                      help="recording surface (default: the registry's, when the file is registered)")
+    conv.add_argument("--first-episode", type=int, default=0, help="number of the first episode")
+
+
+def summary(logs: list[TidyLog]) -> str:
+    """One-screen text summary: per episode duration, rate, ranges and flagged segments."""
+    lines = []
+    for log in logs:
+        p, d = log.provenance, log.data
+        lines.append(f"episode {p['episode']}: {p['source']}")
+        lines.append(f"  car {p['car']}; surface {p['surface']}; registry {p['registry_path'] or '-'}")
+        lines.append(f"  {p['rows']} rows at {p['rate_hz']:g} Hz, {p['duration_s']:.2f} s; "
+                     f"{p['pose']['rows']} pose rows, {p['packets']['count']} on-board packets; "
+                     f"clock offset {p['clock']['offset_s']:.4f} s")
+        ranges = "  ".join(f"{c} [{d[c].min():.3g}, {d[c].max():.3g}]"
+                           for c in d.columns if c not in ("t", "episode", "flag_mask"))
+        lines.append(f"  ranges: {ranges}")
+        if not log.segments:
+            lines.append("  flagged segments: none")
+        for seg in log.segments:
+            rows = f"rows {seg.rows[0]}-{seg.rows[1]}" if seg.rows else "no output row"
+            lines.append(f"  flagged {seg.kind}: t {seg.t_start:.2f}..{seg.t_end:.2f} s ({rows}): {seg.note}")
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    """Convert, write, print the summary; returns the exit status (2 for a bad log)."""
+    try:
+        fmt = get_format(args.format)
+        options = ConvertOptions(rate_hz=args.rate)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    logs = []
+    for k, path in enumerate(args.raw):
+        try:
+            logs.append(convert_file(path, fmt, episode=args.first_episode + k, surface=args.surface,
+                                     options=options))
+        except (LogFormatError, FileNotFoundError, IsADirectoryError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    csv_path, json_path = write_tidy(logs, args.out, args.name)
+    print(summary(logs))
+    print(f"wrote {csv_path} and {json_path}")
+    return 0

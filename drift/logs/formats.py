@@ -1,0 +1,261 @@
+"""Raw log formats: a declarative description of how a lab recorder writes its logs.
+
+Adding a format
+---------------
+A new recorder is described by a :class:`LogFormat` value, not by code: which
+column holds which signal (its *role*), the factor that turns the column into
+the unit the adapter works in, the nominal rates, where the motion-capture
+point sits on the car, and the car's wheel radius. Pass it to
+:func:`drift.logs.read_raw` / :func:`drift.logs.convert_file`, or save it as
+JSON (:meth:`LogFormat.to_json`) and give the file to the command line:
+``python -m drift logs convert RAW --format my_lab.json --out DIR``.
+
+Roles (``columns`` maps role -> column name in the raw file):
+
+=================  ========  ==========================================================
+role               unit      meaning
+=================  ========  ==========================================================
+``pose_time``      s         motion-capture time stamp of the row (one row per frame)
+``x``, ``y``       m         position of the motion-capture point, lab frame
+``yaw``            rad       heading of the motion-capture body, + counter-clockwise
+``steering``       1         normalized steering command in [-1, 1], + = left
+``throttle``       1         normalized throttle command in [-1, 1], before the dead-man
+``wheel_speed``    m/s       wheel surface speed omega R (an angular speed column in
+                             rad/s is given the scale ``wheel_radius_m``)
+``packet_time``    s         optional: on-board clock stamp of the packet held in the
+                             row; a change marks a new packet. Without it, a new
+                             packet is a row where any on-board column changes.
+``deadman``        1         optional: dead-man switch, 1 = throttle applied, 0 = cut
+``yaw_rate_imu``   rad/s     optional: on-board gyro yaw rate, + counter-clockwise
+=================  ========  ==========================================================
+
+``scale`` maps a role to the factor that multiplies the raw column to give the
+unit above (e.g. ``{"x": 0.001}`` for millimetres, ``{"yaw": pi/180}`` for
+degrees, ``{"steering": -1.0}`` for a recorder whose + is right). Roles not
+listed have scale 1.
+
+Pose (``pose_*`` roles) is sampled at ``pose_rate_hz`` (nominal: it counts
+frames when ``pose_frames_uniform``; the real rates are measured from the log
+and recorded in the provenance); the on-board columns
+(``steering``, ``throttle``, ``wheel_speed``, ``packet_time``, ``deadman``,
+``yaw_rate_imu``) arrive in packets at ``packet_rate_hz`` and are held
+(zero-order) in the pose rows until the next packet. The motion-capture point
+sits ``pose_point_forward_m`` ahead of and ``pose_point_left_m`` left of the
+centre of mass, in the motion-capture body frame; the car's axis points
+``yaw_offset_rad`` counter-clockwise of the motion-capture yaw.
+
+Example: a lab that logs millimetres and degrees, with no dead-man::
+
+    LogFormat(
+        name="my-lab", car="my-car",
+        columns={"pose_time": "t", "x": "px_mm", "y": "py_mm", "yaw": "yaw_deg",
+                 "steering": "steer", "throttle": "thr", "wheel_speed": "omega_rad_s"},
+        scale={"x": 1e-3, "y": 1e-3, "yaw": math.pi / 180, "wheel_speed": 0.05},
+        pose_rate_hz=120.0, packet_rate_hz=50.0,
+        pose_point_forward_m=0.0, pose_point_left_m=0.0, yaw_offset_rad=0.0,
+        wheel_radius_m=0.05)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping
+
+POSE_ROLES: tuple[str, ...] = ("pose_time", "x", "y", "yaw")
+ONBOARD_REQUIRED: tuple[str, ...] = ("steering", "throttle", "wheel_speed")
+ONBOARD_OPTIONAL: tuple[str, ...] = ("packet_time", "deadman", "yaw_rate_imu")
+REQUIRED_ROLES: tuple[str, ...] = POSE_ROLES + ONBOARD_REQUIRED
+ROLES: tuple[str, ...] = REQUIRED_ROLES + ONBOARD_OPTIONAL
+
+
+class LogFormatError(ValueError):
+    """A raw log that does not follow its format.
+
+    The message names the file (``source``), the data row (0-based, with the
+    file line when the log came from a file) and the column; the same values
+    are attributes for programs.
+    """
+
+    def __init__(self, source: str, problem: str, *, row: int | None = None,
+                 column: str | None = None, line: int | None = None):
+        self.source, self.problem, self.row, self.column, self.line = source, problem, row, column, line
+        where = [source]
+        if row is not None:
+            where.append(f"row {row}" + (f" (line {line})" if line is not None else ""))
+        if column is not None:
+            where.append(f"column '{column}'")
+        super().__init__(", ".join(where) + ": " + problem)
+
+
+@dataclass(frozen=True)
+class LogFormat:
+    """Declarative description of a raw log format (module docstring: roles, units, example).
+
+    Lengths in m, angles in rad, rates in Hz, times in s.
+    ``wheel_speed_window_s``: the wheel speed in a packet is an average over
+    this window ending at the packet stamp (0 for an instantaneous value).
+    ``wheel_speed_step``: quantization step of the wheel speed in m/s (``None``
+    if continuous); ``wheel_speed_unsigned``: the sensor cannot read negative
+    speeds, so a negative value is corrupt. ``packet_time_missing``: the value
+    of the packet clock in rows recorded before the first packet arrived
+    (``None``: no such placeholder). ``yaw_wrapped``: the recorder wraps the
+    yaw to (-pi, pi]. ``pose_frames_uniform``: the motion-capture frames are
+    taken at a fixed rate and the time stamps jitter only by transport, so the
+    adapter rebuilds the frame times from the stamps (a straight line through
+    stamp against frame number, frames counted from the rounded intervals).
+    """
+
+    name: str
+    car: str
+    columns: Mapping[str, str]
+    pose_rate_hz: float
+    packet_rate_hz: float
+    pose_point_forward_m: float
+    pose_point_left_m: float
+    yaw_offset_rad: float
+    wheel_radius_m: float
+    scale: Mapping[str, float] = field(default_factory=dict)
+    wheel_speed_window_s: float = 0.0
+    wheel_speed_step: float | None = None
+    wheel_speed_unsigned: bool = False
+    packet_time_missing: float | None = None
+    yaw_wrapped: bool = True
+    pose_frames_uniform: bool = False
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        columns = dict(self.columns)
+        scale = {k: float(v) for k, v in dict(self.scale).items()}
+        unknown = sorted(set(columns) - set(ROLES))
+        if unknown:
+            raise ValueError(f"LogFormat {self.name!r}: unknown role(s) {unknown}; roles are {list(ROLES)}")
+        missing = [r for r in REQUIRED_ROLES if r not in columns]
+        if missing:
+            raise ValueError(f"LogFormat {self.name!r}: no column given for required role(s) {missing}")
+        names = list(columns.values())
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        if repeated:
+            raise ValueError(f"LogFormat {self.name!r}: column(s) {repeated} serve more than one role")
+        bad_scale = sorted(set(scale) - set(columns))
+        if bad_scale:
+            raise ValueError(f"LogFormat {self.name!r}: scale given for role(s) {bad_scale} "
+                             f"that have no column")
+        for role, factor in scale.items():
+            if not math.isfinite(factor) or factor == 0.0:
+                raise ValueError(f"LogFormat {self.name!r}: scale of {role!r} must be finite and "
+                                 f"non-zero, got {factor}")
+        for name in ("pose_rate_hz", "packet_rate_hz", "wheel_radius_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"LogFormat {self.name!r}: {name} must be positive, got {value}")
+        for name in ("pose_point_forward_m", "pose_point_left_m", "yaw_offset_rad", "wheel_speed_window_s"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"LogFormat {self.name!r}: {name} must be finite")
+        if self.wheel_speed_window_s < 0:
+            raise ValueError(f"LogFormat {self.name!r}: wheel_speed_window_s must be >= 0")
+        object.__setattr__(self, "columns", MappingProxyType(columns))
+        object.__setattr__(self, "scale", MappingProxyType(scale))
+
+    def column(self, role: str) -> str:
+        """Raw column name of ``role``."""
+        return self.columns[role]
+
+    def factor(self, role: str) -> float:
+        """Factor from the raw column of ``role`` to the role's unit (1 unless ``scale`` says)."""
+        return self.scale.get(role, 1.0)
+
+    def has(self, role: str) -> bool:
+        """Whether the format records ``role``."""
+        return role in self.columns
+
+    @property
+    def onboard_roles(self) -> tuple[str, ...]:
+        """On-board roles this format records, in :data:`ROLES` order."""
+        return tuple(r for r in ONBOARD_REQUIRED + ONBOARD_OPTIONAL if r in self.columns)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready dict of every field."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out["columns"], out["scale"] = dict(self.columns), dict(self.scale)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "LogFormat":
+        """Inverse of :meth:`to_dict`; unknown keys are refused."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"LogFormat: unknown field(s) {unknown}; fields are {sorted(known)}")
+        return cls(**data)
+
+    def to_json(self, path: str | os.PathLike[str]) -> Path:
+        """Write the format as JSON (atomically)."""
+        from drift.paths import atomic_write_text
+        return atomic_write_text(path, json.dumps(self.to_dict(), indent=2) + "\n")
+
+    @classmethod
+    def from_json(cls, path: str | os.PathLike[str]) -> "LogFormat":
+        """Read a format written by :meth:`to_json` (or by hand)."""
+        with open(path, encoding="utf-8") as handle:
+            return cls.from_dict(json.load(handle))
+
+
+# The DART recorder (ROS_packages/racecar_pkg/src/record_sensors_and_vicon.py), as documented in
+# ../shared/datasets/dart-jetracer/README.md: one row per Vicon message (~100 Hz), the latest
+# on-board packet (~10 Hz) held in each row. The Vicon point is 0.115 m ahead of the rear axle and
+# the COM 0.0930 m ahead of it, so the point is 0.022 m ahead of the COM, and -0.01 m to its left.
+# Encoder: 10 detections per motor revolution, ratio 11/39, R = 0.0233 m, counted over 0.1 s, so
+# one count is 2 pi R (11/39) / (10 * 0.1 s) = 0.0413 m/s.
+DART_WHEEL_RADIUS_M = 0.0233
+DART = LogFormat(
+    name="dart",
+    car="dart-jetracer (TU Delft DART, 1.58 kg, 1:10 class)",
+    columns={
+        "pose_time": "vicon time",
+        "x": "vicon x",
+        "y": "vicon y",
+        "yaw": "vicon yaw",
+        "steering": "steering",
+        "throttle": "throttle",
+        "wheel_speed": "vel encoder",
+        "packet_time": "elapsed time sensors",
+        "deadman": "safety_value",
+        "yaw_rate_imu": "W (IMU)",
+    },
+    pose_rate_hz=100.0,
+    packet_rate_hz=10.0,
+    pose_point_forward_m=0.115 - 0.0930,
+    pose_point_left_m=-0.01,
+    yaw_offset_rad=0.00769,
+    wheel_radius_m=DART_WHEEL_RADIUS_M,
+    wheel_speed_window_s=0.1,
+    wheel_speed_step=2 * math.pi * DART_WHEEL_RADIUS_M * (11 / 39) / (10 * 0.1),
+    wheel_speed_unsigned=True,
+    packet_time_missing=0.0,
+    yaw_wrapped=True,
+    # Vicon cameras expose at a fixed 100 Hz; in every DART file the stamps stay within 2 ms of a
+    # straight line through stamp vs. frame number (no dropped frames), and the rebuilt frame times
+    # give visibly smoother velocities than the raw stamps (second-difference std of vx at 20 Hz
+    # 0.0117 -> 0.0074 m/s on the tape-and-tiles circles).
+    pose_frames_uniform=True,
+    description="DART recorder CSV: Vicon pose ~100 Hz, on-board packets ~10 Hz held in the rows",
+)
+
+FORMATS: Mapping[str, LogFormat] = MappingProxyType({DART.name: DART})
+
+
+def get_format(name_or_path: str | os.PathLike[str]) -> LogFormat:
+    """A built-in format by name (``"dart"``) or a format JSON file by path."""
+    key = str(name_or_path)
+    if key in FORMATS:
+        return FORMATS[key]
+    if Path(key).is_file():
+        return LogFormat.from_json(key)
+    raise ValueError(f"unknown log format {key!r}: not a built-in ({sorted(FORMATS)}) "
+                     f"and not a format JSON file")

@@ -1,0 +1,215 @@
+"""Moment matching of GP predictions under a Gaussian input, with exact reverse-mode derivatives.
+
+For ``x ~ N(m, s)`` and E independent squared-exponential GPs ``f_a(x) = sum_i beta_ai k_a(x, X_i)``
+(``k_a(x, x') = sf_a^2 exp(-(x - x')^T Lambda_a^-1 (x - x') / 2)``, ``Lambda_a = diag(l_a^2)``)
+this module computes, exactly (Deisenroth 2010, ch. 2; as gp0.m / gp2.m):
+
+* ``M[a] = E_x[mu_a(x)] = beta_a^T q_a``,
+  ``q_ai = sf_a^2 |s Lambda_a^-1 + I|^(-1/2) exp(-zeta_i^T (Lambda_a + s)^-1 zeta_i / 2)``,
+  ``zeta_i = X_i - m``;
+* ``S[a, b] = beta_a^T Q_ab beta_b - M_a M_b (+ delta_ab (sf_a^2 - tr(iK_a Q_aa)))`` with
+  ``Q_ab,ij = |R|^(-1/2) k_a(X_i, m) k_b(X_j, m) exp(z_ij^T R^-1 s z_ij / 2)``,
+  ``R = s (Lambda_a^-1 + Lambda_b^-1) + I``, ``z_ij = Lambda_a^-1 zeta_i + Lambda_b^-1 zeta_j``.
+  The bracket is the expected latent variance ``E_x[var_a(x)]`` (gp0); it is absent for a
+  deterministic GP such as the RBF policy (gp2). The observation noise ``sn^2`` is *not* included,
+  as in the reference;
+* ``V[:, a] = s^-1 Cov[x, f_a(x)] = (Lambda_a + s)^-1 sum_i beta_ai q_ai zeta_i`` — the
+  reference's convention (``V`` is ``inv(s) * Cov``, not the raw cross-covariance).
+
+Derivatives are reverse mode: :func:`gp_moments` returns the moments and a function mapping
+cotangents ``(M_bar, S_bar, V_bar)`` to the cotangents of every input (``X, beta, log l, log sf^2,
+m, s``). Cotangents of ``s`` are returned symmetrised, ``(G + G^T)/2``, which equals the reference's
+entry-wise derivative (it is symmetric). Derivations are in the comments, step by step.
+
+Shapes: ``X (n, D)``, ``beta (n, E)``, ``log_l (D, E)``, ``log_sf2 (E,)``, ``m (D,)``, ``s (D, D)``,
+``iK (E, n, n)`` or ``None``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from drift.mm.checks import check_gaussian, sym
+
+
+@dataclass(frozen=True)
+class GPMomentGrads:
+    """Cotangents of the inputs of :func:`gp_moments` (same shapes as the inputs)."""
+
+    X: np.ndarray
+    beta: np.ndarray
+    log_l: np.ndarray
+    log_sf2: np.ndarray
+    m: np.ndarray
+    s: np.ndarray
+
+
+def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None):
+    """Mean, covariance and ``inv(s) Cov[x, f]`` of E SE-GPs at ``x ~ N(m, s)`` (gp0.m / gp2.m).
+
+    ``iK`` (E, n, n), the inverse of ``K_a + sn_a^2 I``, adds the expected latent variance
+    (gp0, dynamics model); ``iK=None`` propagates the posterior mean only (gp2, RBF policy).
+    Returns ``(M (E,), S (E, E), V (D, E), vjp)`` with ``vjp(M_bar, S_bar, V_bar) -> GPMomentGrads``.
+    """
+    m, s = check_gaussian(m, s, "GP input", psd=False)
+    n, D = X.shape
+    E = beta.shape[1]
+    ell2 = np.exp(2.0 * log_l)                       # (D, E) squared length scales Lambda
+    iL = 1.0 / ell2                                   # (D, E) Lambda^-1
+    sf2 = np.exp(log_sf2)                             # (E,)
+    zeta = X - m                                      # (n, D)
+    eye = np.eye(D)
+
+    # ---- 1. mean and input-output covariance: q_ai, M_a, V_a ---------------------------------
+    A = np.empty((E, D, D))                           # (Lambda_a + s)^-1
+    q = np.empty((n, E))
+    logc = np.empty(E)
+    zA = np.empty((E, n, D))                          # zeta A_a
+    for a in range(E):
+        B = s + np.diag(ell2[:, a])
+        A[a] = np.linalg.inv(B)
+        A[a] = 0.5 * (A[a] + A[a].T)
+        _, logdetB = np.linalg.slogdet(B)
+        # |s Lambda^-1 + I| = |Lambda + s| / |Lambda|
+        logc[a] = log_sf2[a] - 0.5 * (logdetB - np.sum(np.log(ell2[:, a])))
+        zA[a] = zeta @ A[a]
+        q[:, a] = np.exp(logc[a] - 0.5 * np.einsum("nd,nd->n", zA[a], zeta))
+    w = beta * q                                      # (n, E)
+    M = w.sum(axis=0)
+    V = np.einsum("end,ne->de", zA, w)                # A_a zeta^T w_a
+
+    # ---- 2. covariance: Q_ab for b <= a -------------------------------------------------------
+    # log Q_ab,ij = -log|R|/2 + ga_i + gb_j + (P_a T)_i . (P_b)_j, with P_a = zeta Lambda_a^-1,
+    # T = R^-1 s, ga_i = log k_a(X_i, m) + (P_a T P_a^T)_ii / 2 (gb likewise). The whole n x n
+    # exponent is one matrix product of [P_a T, ga - log|R|/2, 1] and [P_b, 1, gb]; all pairs are
+    # stacked so that one batched product and one exp do the work.
+    P = zeta[None, :, :] * iL.T[:, None, :]           # (E, n, D): zeta Lambda_a^-1
+    kq = log_sf2[:, None] - 0.5 * np.einsum("end,nd->en", P, zeta)   # (E, n) log k_a(X_i, m)
+    pa = [a for a in range(E) for b in range(a + 1)]
+    pb = [b for a in range(E) for b in range(a + 1)]
+    npair = len(pa)
+    Sig = iL[:, pa].T + iL[:, pb].T                   # (npair, D) diag of Lambda_a^-1 + Lambda_b^-1
+    R = s[None, :, :] * Sig[:, None, :] + eye         # s Sigma + I
+    Rinv = np.linalg.inv(R)
+    T = Rinv @ s
+    T = 0.5 * (T + np.swapaxes(T, 1, 2))
+    logdetR = np.linalg.slogdet(R)[1]
+    PT = P[pa] @ T                                    # (npair, n, D)
+    ga = kq[pa] + 0.5 * np.einsum("pnd,pnd->pn", PT, P[pa]) - 0.5 * logdetR[:, None]
+    gb = kq[pb] + 0.5 * np.einsum("pnd,pnd->pn", P[pb] @ T, P[pb])
+    ones = np.ones((npair, n, 1))
+    Aaug = np.concatenate([PT, ga[:, :, None], ones], axis=2)
+    Baug = np.concatenate([P[pb], ones, gb[:, :, None]], axis=2)
+    Q = np.matmul(Aaug, np.swapaxes(Baug, 1, 2))
+    np.exp(Q, out=Q)                                  # (npair, n, n)
+    Qb = np.einsum("pij,jp->pi", Q, beta[:, pb])      # Q_ab beta_b
+    raw = np.einsum("ip,pi->p", beta[:, pa], Qb)
+    diag_pairs = [p for p in range(npair) if pa[p] == pb[p]]
+    if iK is not None:
+        for p in diag_pairs:
+            a = pa[p]
+            raw[p] += sf2[a] - np.einsum("ij,ij->", iK[a], Q[p])
+    S = np.empty((E, E))
+    S[pa, pb] = raw
+    S[pb, pa] = raw
+    S = S - np.outer(M, M)
+    S = 0.5 * (S + S.T)
+
+    def vjp(M_bar=None, S_bar=None, V_bar=None) -> GPMomentGrads:
+        M_bar = np.zeros(E) if M_bar is None else np.asarray(M_bar, dtype=float).copy()
+        S_bar = np.zeros((E, E)) if S_bar is None else np.asarray(S_bar, dtype=float)
+        V_bar = np.zeros((D, E)) if V_bar is None else np.asarray(V_bar, dtype=float)
+        g_zeta = np.zeros((n, D))
+        g_beta = np.zeros((n, E))
+        g_iL = np.zeros((D, E))                       # cotangent of Lambda^-1 (diag)
+        g_ell2 = np.zeros((D, E))                     # cotangent of Lambda (diag)
+        g_logsf2 = np.zeros(E)
+        g_s = np.zeros((D, D))
+
+        # S = raw - M M^T: M_bar += -(S_bar + S_bar^T) M
+        M_bar -= (S_bar + S_bar.T) @ M
+        # ---- covariance pairs ----
+        # raw_p = beta_a^T Q beta_b [+ sf2 - tr(iK Q)], so Q_bar = w beta_a beta_b^T [- w iK] and
+        # L_bar = Q_bar * Q. The first part is diag(beta_a) Q diag(beta_b) * w: every product with
+        # it is a product with Q, so no n x n temporary is formed except for the trace term.
+        wgt = np.where(np.array(pa) == np.array(pb), S_bar[pa, pb], S_bar[pa, pb] + S_bar[pb, pa])
+        Pa, Pb = P[pa], P[pb]
+        Za = np.concatenate([beta[:, pa].T[:, :, None], beta[:, pa].T[:, :, None] * Pa], axis=2)
+        Zb = np.concatenate([beta[:, pb].T[:, :, None], beta[:, pb].T[:, :, None] * Pb], axis=2)
+        QZb = np.matmul(Q, Zb)                        # (npair, n, D+1)
+        QtZa = np.matmul(np.swapaxes(Q, 1, 2), Za)
+        wa = wgt[:, None] * beta[:, pa].T             # (npair, n)
+        wb = wgt[:, None] * beta[:, pb].T
+        ra = wa * QZb[:, :, 0]                        # row sums of L_bar
+        rb = wb * QtZa[:, :, 0]                       # column sums of L_bar
+        LPb = wa[:, :, None] * QZb[:, :, 1:]          # L_bar P_b
+        LtPa = wb[:, :, None] * QtZa[:, :, 1:]        # L_bar^T P_a
+        np.add.at(g_beta.T, pa, wgt[:, None] * QZb[:, :, 0])
+        np.add.at(g_beta.T, pb, wgt[:, None] * QtZa[:, :, 0])
+        if iK is not None:
+            for p in diag_pairs:
+                if wgt[p] == 0.0:
+                    continue
+                a = pa[p]
+                L2 = -wgt[p] * (iK[a] * Q[p])
+                g_logsf2[a] += wgt[p] * sf2[a]
+                r2 = L2.sum(axis=1)
+                ra[p] += r2
+                rb[p] += r2                           # L2 is symmetric
+                LPb[p] += L2 @ Pb[p]
+                LtPa[p] += L2.T @ Pa[p]
+        g_logdetR = -0.5 * ra.sum(axis=1)             # (npair,)
+        g_Pa = LPb @ T                                # bilinear term (P_a T) P_b^T
+        g_Pb = LtPa @ T
+        g_T = np.matmul(np.swapaxes(Pa, 1, 2), LPb)
+        # ga = kq_a + P_a T P_a^T / 2 ; gb likewise
+        g_Pa += ra[:, :, None] * PT
+        g_Pb += rb[:, :, None] * (Pb @ T)
+        g_T += 0.5 * (np.matmul(np.swapaxes(Pa * ra[:, :, None], 1, 2), Pa)
+                      + np.matmul(np.swapaxes(Pb * rb[:, :, None], 1, 2), Pb))
+        # kq_a = log sf2_a - zeta^T Lambda_a^-1 zeta / 2 ;  P_a = zeta Lambda_a^-1
+        z2 = zeta**2
+        for p in range(npair):
+            for c, rc, gPc, Pc in ((pa[p], ra[p], g_Pa[p], Pa[p]), (pb[p], rb[p], g_Pb[p], Pb[p])):
+                g_logsf2[c] += rc.sum()
+                g_zeta += -(rc[:, None] * Pc) + gPc * iL[:, c][None, :]
+                g_iL[:, c] += -0.5 * (rc @ z2) + np.einsum("nd,nd->d", gPc, zeta)
+        # T = (s Sigma + I)^-1 s :  dT = N ds N^T - T dSigma T,  N = (I + s Sigma)^-1
+        Nt = np.swapaxes(Rinv, 1, 2)
+        g_s += np.sum(Nt @ g_T @ Rinv, axis=0)
+        g_Sig = -np.einsum("pii->pi", T @ g_T @ T)
+        # log|R|: d = tr(R^-1 (ds Sigma + s dSigma))
+        g_s += np.sum(g_logdetR[:, None, None] * (Nt * Sig[:, None, :]), axis=0)
+        g_Sig = g_Sig + g_logdetR[:, None] * np.einsum("pii->pi", T)
+        np.add.at(g_iL.T, pa, g_Sig)
+        np.add.at(g_iL.T, pb, g_Sig)
+        # ---- mean and V ----
+        for a in range(E):
+            Aa = A[a]
+            AVb = Aa @ V_bar[:, a]                    # (D,)
+            wbar = M_bar[a] + zeta @ AVb              # (n,)
+            g_zeta += np.outer(w[:, a], AVb)
+            g_A = np.outer(V_bar[:, a], zeta.T @ w[:, a])
+            g_beta[:, a] += wbar * q[:, a]
+            rho = wbar * w[:, a]                      # qbar * q
+            rsum = rho.sum()
+            g_zeta += -rho[:, None] * zA[a]
+            g_A += -0.5 * (zeta * rho[:, None]).T @ zeta
+            # log c = log sf2 - (log|Lambda + s| - log|Lambda|)/2
+            g_logsf2[a] += rsum
+            g_B = -0.5 * rsum * Aa                    # d log|B| / dB = B^-1 = A
+            g_ell2[:, a] += 0.5 * rsum / ell2[:, a]
+            # A = B^-1: dA = -A dB A
+            g_B += -Aa @ g_A @ Aa
+            g_s += g_B
+            g_ell2[:, a] += np.diag(g_B)
+        # Lambda^-1 -> Lambda: d(1/L) = -dL / L^2;  Lambda = exp(2 log l)
+        g_ell2 += -g_iL * iL**2
+        g_log_l = 2.0 * ell2 * g_ell2
+        return GPMomentGrads(X=g_zeta, beta=g_beta, log_l=g_log_l, log_sf2=g_logsf2,
+                             m=-g_zeta.sum(axis=0), s=sym(g_s))
+
+    return M, S, V, vjp

@@ -1,0 +1,262 @@
+"""Long-term prediction and the expected cumulative cost with its exact gradient
+(as propagate.m / propagated.m / value.m of the reference PILCO).
+
+One step of :func:`propagate`, state ``x ~ N(m, s)`` of dimension D0:
+
+1. angles ``x[angi]`` are augmented with ``[sin, cos]`` (gTrig), appended after the state;
+2. the policy acts on the augmented entries ``poli`` and gives ``u``; the cross-covariance of the
+   augmented state with ``u`` is ``S[:, poli] C_u``;
+3. the dynamics model acts on ``[aug[dyni]; u]`` and gives ``delta ~ N(Md, Sd)`` with the
+   cross-covariance ``S[:, inputs] V``;
+4. ``x_next = delta + x`` on the entries ``difi`` and ``delta`` elsewhere.
+
+No process or measurement noise is added (the reference's last commit removed it). Every step
+returns its vector-Jacobian product, so :func:`value_and_grad` is one forward and one backward
+sweep (reverse mode): its cost is a small multiple of the forward pass, independent of the number
+of policy parameters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drift.mm.checks import MomentMatchingError, check_finite, check_gaussian, sym
+from drift.mm.gpmm import gp_moments
+from drift.mm.loss import SaturatingCost, loss_sat
+from drift.mm.squash import gtrig
+
+
+@dataclass(frozen=True)
+class Plant:
+    """Index bookkeeping of the state (0-based), as the reference's ``plant`` struct.
+
+    ``D0`` state dimension; ``angi`` angle entries (gTrig-augmented); ``poli`` entries of the
+    augmented state the policy sees; ``dyni`` entries the dynamics model sees (the action is
+    appended); ``difi`` entries predicted as differences (``x + delta``).
+    """
+
+    D0: int
+    poli: tuple
+    dyni: tuple
+    difi: tuple
+    angi: tuple = ()
+
+    def __post_init__(self):
+        D1 = self.D0 + 2 * len(self.angi)
+        for name in ("poli", "dyni"):
+            idx = tuple(int(i) for i in getattr(self, name))
+            if any(i < 0 or i >= D1 for i in idx):
+                raise MomentMatchingError(f"plant.{name} {idx} out of range for the augmented "
+                                          f"state of dimension {D1}")
+            object.__setattr__(self, name, idx)
+        for name in ("difi", "angi"):
+            idx = tuple(int(i) for i in getattr(self, name))
+            if any(i < 0 or i >= self.D0 for i in idx):
+                raise MomentMatchingError(f"plant.{name} {idx} out of range for state dim {self.D0}")
+            object.__setattr__(self, name, idx)
+
+    @classmethod
+    def simple(cls, D0: int) -> "Plant":
+        """No angles; the policy and dynamics see the whole state; all entries are differences."""
+        r = tuple(range(D0))
+        return cls(D0=D0, poli=r, dyni=r, difi=r)
+
+
+@dataclass(frozen=True)
+class GPDynamics:
+    """The dynamics GP as moment matching needs it: one SE-GP per state entry (gp0).
+
+    ``X (n, D)``, ``beta (n, E)``, ``log_l (D, E)``, ``log_sf2 (E,)``, ``iK (E, n, n)``.
+    Build it with :meth:`from_data` or from a trained :class:`drift.gp.GPModel` (``from_model``).
+    """
+
+    X: np.ndarray
+    beta: np.ndarray
+    log_l: np.ndarray
+    log_sf2: np.ndarray
+    iK: np.ndarray
+
+    @classmethod
+    def from_data(cls, X, Y, hyp) -> "GPDynamics":
+        """Posterior of zero-mean SE-GPs with log-hyperparameters ``hyp (D+2, E)`` (reference layout)."""
+        X = check_finite("dynamics inputs X", X)
+        Y = check_finite("dynamics targets Y", Y)
+        hyp = check_finite("dynamics hyp", hyp)
+        n, D = X.shape
+        E = Y.shape[1]
+        if Y.shape[0] != n or hyp.shape != (D + 2, E):
+            raise MomentMatchingError(f"dynamics shapes inconsistent: X {X.shape}, Y {Y.shape}, "
+                                      f"hyp {hyp.shape} (expected {(D + 2, E)})")
+        from drift.mm.policy import se_gram
+
+        iK = np.empty((E, n, n))
+        beta = np.empty((n, E))
+        for a in range(E):
+            K = se_gram(X, hyp[:D, a], 2 * hyp[D, a]) + np.exp(2 * hyp[D + 1, a]) * np.eye(n)
+            try:
+                Lc = np.linalg.cholesky(K)
+            except np.linalg.LinAlgError as exc:
+                raise MomentMatchingError(f"Cholesky of the dynamics Gram matrix failed for "
+                                          f"output {a}") from exc
+            iL = np.linalg.inv(Lc)
+            iK[a] = iL.T @ iL
+            beta[:, a] = iK[a] @ Y[:, a]
+        return cls(X=X, beta=beta, log_l=hyp[:D].copy(), log_sf2=2 * hyp[D].copy(), iK=iK)
+
+    @classmethod
+    def from_model(cls, model) -> "GPDynamics":
+        """From a trained GP with attributes ``X, beta, iK, log_hyp`` (zero prior mean)."""
+        if getattr(model, "prior_mean", None) is not None:
+            raise MomentMatchingError("a GP with a prior mean needs drift.mm.transfer, not GPDynamics")
+        D = model.X.shape[1]
+        return cls(X=model.X, beta=model.beta, log_l=model.log_hyp[:D].copy(),
+                   log_sf2=2 * model.log_hyp[D].copy(), iK=model.iK)
+
+    @property
+    def input_dim(self) -> int:
+        return self.X.shape[1]
+
+    def moments(self, m, s):
+        """gp0: ``(M, S, V, vjp)``; ``vjp(M_bar, S_bar, V_bar) -> (m_bar, s_bar)``."""
+        M, S, V, vjp = gp_moments(self.X, self.beta, self.log_l, self.log_sf2, m, s, self.iK)
+
+        def vjp_ms(M_bar, S_bar, V_bar):
+            g = vjp(M_bar, S_bar, V_bar)
+            return g.m, g.s
+
+        return M, S, V, vjp_ms
+
+
+def propagate(m, s, plant: Plant, dynamics, policy):
+    """One step ``N(m, s) -> N(M, S)`` (propagated.m). Returns ``(M, S, vjp)`` with
+    ``vjp(M_bar, S_bar) -> (m_bar, s_bar, p_bar)`` (``p_bar`` wrt ``policy.params``)."""
+    m, s = check_gaussian(m, s, "state", psd=False)
+    D0 = plant.D0
+    if len(m) != D0:
+        raise MomentMatchingError(f"state has dimension {len(m)}, plant expects {D0}")
+    # 1. angles -> [sin, cos]
+    if plant.angi:
+        Mt, Vt, Ct, vjp_t = gtrig(m, s, plant.angi, 1.0)
+        sCt = s @ Ct
+        ma = np.concatenate([m, Mt])
+        sa = sym(np.block([[s, sCt], [sCt.T, Vt]]))
+    else:
+        ma, sa = m, s
+    D1 = len(ma)
+    # 2. policy
+    poli = list(plant.poli)
+    Mu, Su, Cu, vjp_u = policy.moments(ma[poli], sa[np.ix_(poli, poli)])
+    U = len(Mu)
+    qu = sa[:, poli] @ Cu
+    m2 = np.concatenate([ma, Mu])
+    s2 = sym(np.block([[sa, qu], [qu.T, Su]]))
+    # 3. dynamics on [aug(dyni); u]
+    ii = list(plant.dyni) + list(range(D1, D1 + U))
+    Md, Sd, Vd, vjp_d = dynamics.moments(m2[ii], s2[np.ix_(ii, ii)])
+    if len(Md) != D0:
+        raise MomentMatchingError(f"dynamics model predicts {len(Md)} outputs, state has {D0}")
+    cd = s2[:, ii] @ Vd                               # Cov[x2, delta]  (D2, D0)
+    # 4. next state
+    difi = list(plant.difi)
+    M = Md.copy()
+    M[difi] += m2[difi]
+    S = Sd.copy()
+    S[np.ix_(difi, difi)] += s2[np.ix_(difi, difi)]
+    S[difi, :] += cd[difi, :]
+    S[:, difi] += cd[difi, :].T
+    S = sym(S)
+
+    def vjp(M_bar, S_bar):
+        M_bar = np.asarray(M_bar, dtype=float)
+        S_bar = np.asarray(S_bar, dtype=float)
+        D2 = len(m2)
+        m2_bar = np.zeros(D2)
+        s2_bar = np.zeros((D2, D2))
+        # 4.
+        m2_bar[difi] += M_bar[difi]
+        s2_bar[np.ix_(difi, difi)] += S_bar[np.ix_(difi, difi)]
+        cd_bar = np.zeros_like(cd)
+        cd_bar[difi, :] = S_bar[difi, :] + S_bar[:, difi].T
+        # 3.
+        s2_bar[:, ii] += cd_bar @ Vd.T
+        Vd_bar = s2[:, ii].T @ cd_bar
+        mi_bar, si_bar = vjp_d(M_bar, S_bar, Vd_bar)
+        m2_bar[ii] += mi_bar
+        s2_bar[np.ix_(ii, ii)] += si_bar
+        # 2.
+        ma_bar = m2_bar[:D1].copy()
+        Mu_bar = m2_bar[D1:]
+        qu_bar = s2_bar[:D1, D1:] + s2_bar[D1:, :D1].T
+        sa_bar = s2_bar[:D1, :D1].copy()
+        Su_bar = s2_bar[D1:, D1:]
+        sa_bar[:, poli] += qu_bar @ Cu.T
+        Cu_bar = sa[:, poli].T @ qu_bar
+        mp_bar, sp_bar, p_bar = vjp_u(Mu_bar, Su_bar, Cu_bar)
+        ma_bar[poli] += mp_bar
+        sa_bar[np.ix_(poli, poli)] += sp_bar
+        # 1.
+        if plant.angi:
+            m_bar = ma_bar[:D0].copy()
+            s_bar = sa_bar[:D0, :D0].copy()
+            X_bar = sa_bar[:D0, D0:] + sa_bar[D0:, :D0].T
+            s_bar += X_bar @ Ct.T
+            mt_bar, st_bar = vjp_t(ma_bar[D0:], sa_bar[D0:, D0:], s @ X_bar)
+            m_bar += mt_bar
+            s_bar += st_bar
+        else:
+            m_bar, s_bar = ma_bar, sa_bar
+        return m_bar, sym(s_bar), p_bar
+
+    return M, S, vjp
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """Predicted state distributions and costs of a policy (t = 0..H; cost t = 1..H)."""
+
+    M: np.ndarray          # (H+1, D0)
+    S: np.ndarray          # (H+1, D0, D0)
+    cost: np.ndarray       # (H,) gamma^t E[cost(x_t)], t = 1..H
+    cost_var: np.ndarray   # (H,) Var[cost(x_t)]
+
+    @property
+    def J(self) -> float:
+        return float(np.sum(self.cost))
+
+
+def value_and_grad(policy, m0, S0, plant: Plant, dynamics, cost: SaturatingCost, H: int,
+                   gamma: float = 1.0, *, grad: bool = True):
+    """Expected cumulative cost ``J = sum_{t=1..H} gamma^t E[cost(x_t)]`` and ``dJ/dp`` (value.m).
+
+    The cost of the initial state is not counted (as value.m). Returns ``(J, dJdp, rollout)``;
+    ``dJdp`` is None when ``grad=False``.
+    """
+    if H < 1:
+        raise MomentMatchingError(f"horizon H must be >= 1, got {H}")
+    m, s = check_gaussian(m0, S0, "initial state")
+    Ms, Ss, costs, cvars, vjps, dL = [m], [s], [], [], [], []
+    for t in range(1, H + 1):
+        m, s, vjp = propagate(m, s, plant, dynamics, policy)
+        if not (np.all(np.isfinite(m)) and np.all(np.isfinite(s))):
+            raise MomentMatchingError(f"the predicted state became non-finite at step {t}")
+        out = loss_sat(cost, m, s, derivatives=False)
+        w = gamma**t
+        costs.append(w * out["L"])
+        cvars.append(out["S"])
+        dL.append((w * out["dLdm"], w * out["dLds"]))
+        vjps.append(vjp)
+        Ms.append(m)
+        Ss.append(s)
+    roll = Rollout(M=np.array(Ms), S=np.array(Ss), cost=np.array(costs), cost_var=np.array(cvars))
+    if not grad:
+        return roll.J, None, roll
+    p_bar = np.zeros_like(policy.params)
+    m_bar, s_bar = np.zeros_like(m), np.zeros_like(s)
+    for t in range(H, 0, -1):
+        m_bar = m_bar + dL[t - 1][0]
+        s_bar = s_bar + dL[t - 1][1]
+        m_bar, s_bar, pb = vjps[t - 1](m_bar, s_bar)
+        p_bar += pb
+    return roll.J, p_bar, roll

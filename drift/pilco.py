@@ -1,0 +1,158 @@
+"""The PILCO loop (Deisenroth & Rasmussen 2011; paper §II): collect data, learn a GP dynamics
+model, optimize the policy on the model's long-term predictions, apply it, repeat.
+
+A *world* is anything with ``rollout(policy, H, rng) -> Episode`` and the properties ``m0, S0``
+(initial state distribution), ``plant`` and ``cost``; the 1-D domain and the car worlds implement
+it, and a real car would too. How the GP model is turned into moment-matching dynamics is a
+parameter (``model_kind``): a plain simulator GP, the forward-transfer GP (prior mean = another
+world's GP) or the reverse-transfer mixture (eqs 1-5) — so the same loop serves every line of
+Algorithm 1.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, replace
+from typing import Callable, Sequence
+
+import numpy as np
+import scipy.optimize
+
+from drift.gp.regression import GPModel, fit
+from drift.mm.checks import MomentMatchingError
+from drift.mm.propagate import GPDynamics, value_and_grad
+from drift.mm.transfer import MixedDynamics, TransferDynamics
+
+logger = logging.getLogger(__name__)
+
+
+class PolicyOptimizationError(RuntimeError):
+    """The policy optimizer found no finite expected cost."""
+
+
+@dataclass(frozen=True)
+class PilcoConfig:
+    """Sizes of one PILCO run. ``H`` steps per episode (and prediction horizon), ``n_iter``
+    policy updates (each followed by one episode in the world), ``opt_iter`` L-BFGS iterations
+    per update, ``gp_restarts`` restarts of the evidence maximization."""
+
+    H: int = 60
+    n_iter: int = 4
+    opt_iter: int = 60
+    gp_restarts: int = 2
+    gamma: float = 1.0
+
+
+@dataclass(frozen=True)
+class Iteration:
+    """One policy update and the episode that followed it."""
+
+    policy: object
+    predicted_J: float
+    model: GPModel
+    episode: object
+    optimizer_status: str
+
+
+@dataclass(frozen=True)
+class PilcoRun:
+    """All episodes (initial ones first), the iterations, and the final model and policy."""
+
+    episodes: tuple
+    iterations: tuple
+    policy: object
+    model: GPModel
+
+    @property
+    def real_costs(self) -> np.ndarray:
+        """Total cost of the episode after each update."""
+        return np.array([it.episode.total_cost for it in self.iterations])
+
+
+def transitions(episodes: Sequence) -> tuple[np.ndarray, np.ndarray]:
+    """GP training data from episodes: inputs ``[x_t, u_t]``, targets ``x_{t+1} - x_t``."""
+    if not episodes:
+        raise ValueError("no episodes to learn from")
+    X = np.vstack([np.hstack([ep.x[:-1], ep.u]) for ep in episodes])
+    Y = np.vstack([np.diff(ep.x, axis=0) for ep in episodes])
+    return X, Y
+
+
+def learn_model(episodes, rng, *, prior_mean: GPModel | None = None, restarts: int = 2) -> GPModel:
+    """Evidence-maximized GP on the transitions of ``episodes`` (optionally with a prior mean)."""
+    X, Y = transitions(episodes)
+    return fit(X, Y, rng=rng, prior_mean=prior_mean, restarts=restarts)
+
+
+def moment_dynamics(model: GPModel, rw_model: GPModel | None = None, **mixing):
+    """Moment-matching dynamics for a trained model.
+
+    * ``model`` with no prior mean and no ``rw_model``: the plain GP (gp0);
+    * ``model`` whose prior mean is another GP: forward transfer (:class:`TransferDynamics`);
+    * ``rw_model`` given: reverse transfer, ``model`` (simulator) mixed with ``rw_model``
+      (real world, forward-transfer GP) by ``p_rw``; ``mixing`` goes to :class:`MixedDynamics`.
+    """
+    if rw_model is not None:
+        return MixedDynamics(sim=moment_dynamics(model), rw=TransferDynamics.from_models(rw_model),
+                             **mixing)
+    if model.prior_mean is not None:
+        return TransferDynamics.from_models(model)
+    return GPDynamics.from_model(model)
+
+
+def optimize_policy(policy, dynamics, world, H: int, *, max_iter: int = 60, gamma: float = 1.0):
+    """Minimize the expected cumulative cost over the policy parameters (L-BFGS-B with the exact
+    gradient). Returns ``(policy, J, status)``; the best finite point is kept even when the line
+    search stops early (``status`` says so). Raises :class:`PolicyOptimizationError` when no
+    finite cost was found."""
+    best = {"J": np.inf, "p": None}
+
+    def fun(p):
+        try:
+            J, g, _ = value_and_grad(policy.with_params(p), world.m0, world.S0, world.plant,
+                                     dynamics, world.cost, H, gamma)
+        except MomentMatchingError as exc:
+            logger.debug("policy evaluation failed: %s", exc)
+            return 1e10, np.zeros_like(p)
+        if not (np.isfinite(J) and np.all(np.isfinite(g))):
+            return 1e10, np.zeros_like(p)
+        if J < best["J"]:
+            best.update(J=J, p=p.copy())
+        return J, g
+
+    res = scipy.optimize.minimize(fun, policy.params, jac=True, method="L-BFGS-B",
+                                  options={"maxiter": max_iter})
+    if best["p"] is None:
+        raise PolicyOptimizationError(f"no finite expected cost during policy optimization "
+                                      f"(optimizer: {res.message})")
+    return policy.with_params(best["p"]), float(best["J"]), str(res.message)
+
+
+def pilco(world, policy, rng: np.random.Generator, cfg: PilcoConfig, *,
+          episodes: Sequence = (), make_dynamics: Callable | None = None,
+          prior_mean: GPModel | None = None) -> PilcoRun:
+    """Run ``cfg.n_iter`` PILCO iterations in ``world`` starting from ``policy`` and ``episodes``.
+
+    Each iteration: train the GP on all episodes (with ``prior_mean`` for forward transfer),
+    build the moment-matching dynamics (``make_dynamics(model)``, default
+    :func:`moment_dynamics`), optimize the policy, run one episode with it.
+    """
+    make_dynamics = moment_dynamics if make_dynamics is None else make_dynamics
+    episodes = list(episodes)
+    if not episodes:
+        episodes.append(world.rollout(policy, cfg.H, rng))
+    iterations = []
+    model = None
+    for _ in range(cfg.n_iter):
+        model = learn_model(episodes, rng, prior_mean=prior_mean, restarts=cfg.gp_restarts)
+        dynamics = make_dynamics(model)
+        policy, J, status = optimize_policy(policy, dynamics, world, cfg.H,
+                                            max_iter=cfg.opt_iter, gamma=cfg.gamma)
+        ep = world.rollout(policy, cfg.H, rng)
+        episodes.append(ep)
+        iterations.append(Iteration(policy=policy, predicted_J=J, model=model, episode=ep,
+                                    optimizer_status=status))
+    if model is None:
+        model = learn_model(episodes, rng, prior_mean=prior_mean, restarts=cfg.gp_restarts)
+    return PilcoRun(episodes=tuple(episodes), iterations=tuple(iterations), policy=policy,
+                    model=model)

@@ -1,0 +1,68 @@
+"""Shared test fixtures and the ``slow`` marker.
+
+Tests marked ``@pytest.mark.slow`` are skipped unless pytest runs with
+``--run-slow`` (``make test-full``). Reference numbers come from the shared
+directory beside the checkout (``drift.paths.reference_dir()``); when it is
+missing a test that needs it is skipped on a developer's machine and fails
+under CI (environment variable ``CI`` set), where it must always be present.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from drift import paths
+
+
+def pytest_addoption(parser):
+    parser.addoption("--run-slow", action="store_true", default=False,
+                     help="also run tests marked slow (make test-full)")
+
+
+def pytest_collection_modifyitems(config, items):
+    if config.getoption("--run-slow"):
+        return
+    skip = pytest.mark.skip(reason="slow: run with --run-slow (make test-full)")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
+
+
+def in_ci() -> bool:
+    """True when the environment variable ``CI`` is set to anything but '', '0' or 'false'."""
+    return os.environ.get("CI", "").strip().lower() not in ("", "0", "false")
+
+
+@pytest.fixture(scope="session")
+def reference_dir() -> Path:
+    """The reference directory (``../shared/reference``); skip without it, fail without it in CI."""
+    try:
+        return paths.reference_dir()
+    except FileNotFoundError as exc:
+        if in_ci():
+            pytest.fail(f"reference numbers are required in CI: {exc}")
+        pytest.skip(str(exc))
+
+
+def _read_json(path: Path):
+    if not path.is_file():
+        raise FileNotFoundError(f"reference file not found: {path}")
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+@pytest.fixture(scope="session")
+def load_reference(reference_dir):
+    """``load_reference(name)``: parsed JSON of ``reference/pilco-matlab/<name>.json`` (a fresh copy per call)."""
+    def load(name: str):
+        return _read_json(reference_dir / "pilco-matlab" / f"{name}.json")
+    return load
+
+
+@pytest.fixture(scope="session")
+def bench_reference(reference_dir):
+    """Parsed ``reference/bench/bench_car.json`` (shared by the session's tests: do not modify it)."""
+    return _read_json(reference_dir / "bench" / "bench_car.json")

@@ -1,0 +1,170 @@
+"""The notebooks: each paper notebook runs with its smoke parameters; the runner itself works.
+
+The parametrized tests run once per ``notebooks/*.py``. The runner is also
+tested on tiny notebooks written here, so it is tested for real whatever
+notebooks exist.
+"""
+
+from __future__ import annotations
+
+import ast
+import textwrap
+
+import pytest
+
+from drift.notebooks import (NotebookError, NotebookStructureError, check_structure, load_smoke_parameters,
+                             notebook_paths, parameter_names, read_notebook, run_notebook, run_notebooks)
+
+NOTEBOOKS = notebook_paths()
+
+
+def _ids(paths):
+    return [p.stem for p in paths]
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=_ids(NOTEBOOKS))
+def test_notebook_structure(path):
+    nb = read_notebook(path)  # first cell markdown, one parameters cell assigning figures_dir
+    first = nb.cells[0].source
+    assert "Fig" in first or "Table" in first, f"{path.name}: the first cell names no figure or table"
+    code = [cell for cell in nb.cells if cell.cell_type == "code"]
+    last = code[-1].source
+    asserts = [node for node in ast.walk(ast.parse(_without_magics(last))) if isinstance(node, ast.Assert)]
+    assert asserts, f"{path.name}: the last code cell checks nothing (no assert)"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=_ids(NOTEBOOKS))
+def test_notebook_runs_with_smoke_parameters(path, tmp_path):
+    figures = tmp_path / "figures"
+    figures.mkdir()
+    parameters = {**load_smoke_parameters().get(path.stem, {}), "figures_dir": str(figures)}
+    output = run_notebook(path, parameters, tmp_path / f"{path.stem}.ipynb")
+    assert output.is_file()
+    assert any(p.is_file() for p in figures.rglob("*")), f"{path.name} wrote no file into figures_dir"
+
+
+def test_smoke_file_names_existing_notebooks():
+    smoke = load_smoke_parameters()
+    stems = {p.stem for p in NOTEBOOKS}
+    assert set(smoke) <= stems, f"smoke.json names notebooks that do not exist: {sorted(set(smoke) - stems)}"
+    for stem, params in smoke.items():
+        declared = parameter_names(read_notebook(next(p for p in NOTEBOOKS if p.stem == stem)), stem)
+        assert set(params) <= set(declared), f"smoke.json: {stem} has no parameters {set(params) - set(declared)}"
+
+
+def _without_magics(source):
+    return "\n".join(line for line in source.splitlines() if not line.lstrip().startswith(("%", "!")))
+
+
+# --- the runner, on tiny notebooks made here -------------------------------------------------------
+
+GOOD = '''\
+# %% [markdown]
+# # Fig 0: a tiny notebook
+
+# %% tags=["parameters"]
+figures_dir = "../figures"
+n = 2
+
+# %%
+import os
+import pathlib
+pathlib.Path(figures_dir, "{name}.txt").write_text(f"{{n}} {{os.environ.get('OMP_NUM_THREADS')}}")
+
+# %%
+assert n > 0
+'''
+
+FAILING = '''\
+# %% [markdown]
+# # Table 0
+
+# %% tags=["parameters"]
+figures_dir = "../figures"
+
+# %%
+x = 1
+
+# %%
+raise ValueError("x is wrong on purpose")
+'''
+
+
+def _write(directory, name, text):
+    path = directory / f"{name}.py"
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def test_runner_executes_with_parameters(tmp_path):
+    path = _write(tmp_path, "tiny", GOOD.format(name="tiny"))
+    figures = tmp_path / "figures"
+    figures.mkdir()
+    output = run_notebook(path, {"figures_dir": figures, "n": 5}, tmp_path / "out" / "tiny.ipynb")
+    assert output == tmp_path / "out" / "tiny.ipynb" and output.is_file()
+    assert (figures / "tiny.txt").read_text().split()[0] == "5"
+
+
+def test_runner_names_the_failing_notebook_and_cell(tmp_path):
+    path = _write(tmp_path, "broken", FAILING)
+    output = tmp_path / "broken.ipynb"
+    with pytest.raises(NotebookError) as info:
+        run_notebook(path, {"figures_dir": str(tmp_path)}, output)
+    message = str(info.value)
+    assert "broken.py" in message
+    assert "cell 3" in message and "raise ValueError" in message
+    assert "x is wrong on purpose" in message
+    assert output.is_file()  # the executed notebook with the traceback is kept
+
+
+def test_runner_rejects_unknown_parameters_before_running(tmp_path):
+    path = _write(tmp_path, "tiny", GOOD.format(name="tiny"))
+    with pytest.raises(NotebookStructureError, match=r"\['m'\].*not assigned"):
+        run_notebook(path, {"figures_dir": str(tmp_path), "m": 1}, tmp_path / "tiny.ipynb")
+    assert not (tmp_path / "tiny.ipynb").exists()
+
+
+@pytest.mark.parametrize("text, problem", [
+    (GOOD.replace("# %% [markdown]\n# # Fig 0: a tiny notebook\n\n", ""), "first cell must be markdown"),
+    (GOOD.replace('# %%\nimport os', '# %% tags=["parameters"]\nimport os'), "exactly one cell tagged"),
+    (GOOD.replace(' tags=["parameters"]', ""), "found 0"),
+    (GOOD.replace('figures_dir = "../figures"\n', ""), "must assign figures_dir"),
+    (GOOD.replace("n = 2", "n = = 2"), "not valid Python"),
+])
+def test_structure_is_checked(tmp_path, text, problem):
+    path = _write(tmp_path, "bad", text.format(name="bad"))
+    with pytest.raises(NotebookStructureError, match=problem):
+        read_notebook(path)
+
+
+def test_parameter_names_ignore_magics():
+    import jupytext
+
+    nb = jupytext.reads('# %% [markdown]\n# Fig\n\n# %% tags=["parameters"]\n# %matplotlib inline\n'
+                        'a = 1\nb: int = 2\nc, d = 3, 4\n', fmt="py:percent")
+    assert parameter_names(nb) == ("a", "b", "c", "d")
+    with pytest.raises(NotebookStructureError, match="figures_dir"):
+        check_structure(nb, "magic")
+
+
+def test_parallel_runs_are_single_threaded(tmp_path):
+    paths = [_write(tmp_path, name, GOOD.format(name=name)) for name in ("one", "two")]
+    figures = tmp_path / "figures"
+    figures.mkdir()
+    parameters = {p.stem: {"figures_dir": str(figures)} for p in paths}
+    runs = {run.name: run for run in run_notebooks(paths, parameters, tmp_path / "out", jobs=2)}
+    assert sorted(runs) == ["one", "two"]
+    assert all(run.ok and run.output_path.is_file() and run.wall_s > 0 for run in runs.values())
+    for name in runs:
+        assert (figures / f"{name}.txt").read_text().split() == ["2", "1"]  # OMP_NUM_THREADS=1
+
+
+def test_smoke_file_is_validated(tmp_path):
+    bad = tmp_path / "smoke.json"
+    bad.write_text('{"fig04_oned": [1, 2]}')
+    with pytest.raises(ValueError, match="fig04_oned"):
+        load_smoke_parameters(bad)
+    bad.write_text('{"fig04_oned": {"figures_dir": "/somewhere"}}')
+    with pytest.raises(ValueError, match="computed at run time"):
+        load_smoke_parameters(bad)
+    assert load_smoke_parameters(tmp_path / "absent.json") == {}
