@@ -215,13 +215,15 @@ def draw_heatmap(table, grid: Mapping[str, Sequence[Any]], metric: str, out_dir:
 
     fig = Figure(figsize=(1.6 + 1.1 * mean.shape[1], 1.2 + 0.6 * mean.shape[0]), layout="constrained")
     ax = fig.add_subplot()
-    image = ax.imshow(mean.to_numpy(dtype=float), aspect="auto", cmap="viridis")
+    data = mean.to_numpy(dtype=float)
+    image = ax.imshow(data, aspect="auto", cmap="viridis")
     ax.set_xticks(range(mean.shape[1]), [str(v) for v in mean.columns])
     ax.set_yticks(range(mean.shape[0]), [str(v) for v in mean.index])
     ax.set_xlabel(col_axis or "")
     ax.set_ylabel(row_axis)
-    for (i, j), value in _enumerate2d(mean.to_numpy(dtype=float)):
-        ax.text(j, i, f"{value:.3g}", ha="center", va="center", color="w", fontsize=8)
+    for (i, j), value in _enumerate2d(data):  # dark text on the light (high) end of viridis
+        ax.text(j, i, f"{value:.3g}", ha="center", va="center", fontsize=8,
+                color="k" if image.norm(value) > 0.6 else "w")
     fig.colorbar(image, ax=ax, label=metric)
     ax.set_title(metric + (f" (mean over {', '.join(others)})" if others else ""), fontsize=9)
     paths = []

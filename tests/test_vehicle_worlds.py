@@ -62,3 +62,14 @@ def test_noisy_model_validates_its_specification():
         NoisyModel(sigma_s(), process_noise={"vx": -1.0})
     with pytest.raises(TypeError, match="Generator"):
         sigma_c().sample(42)
+
+
+def test_worlds_survive_pickling_for_parallel_workers():
+    import pickle
+
+    world = sigma_c()
+    copy = pickle.loads(pickle.dumps(world))
+    assert copy == world
+    U = np.tile([0.3, 0.5], (10, 1))
+    np.testing.assert_array_equal(copy.simulate(CRUISE, U, np.random.default_rng(5)).states,
+                                  world.simulate(CRUISE, U, np.random.default_rng(5)).states)

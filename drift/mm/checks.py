@@ -19,7 +19,7 @@ def check_finite(name: str, a) -> np.ndarray:
     a = np.asarray(a, dtype=float)
     if not np.all(np.isfinite(a)):
         bad = np.argwhere(~np.isfinite(a))[0]
-        raise MomentMatchingError(f"{name} contains a non-finite value {a[tuple(bad)]!r} "
+        raise MomentMatchingError(f"{name} contains a non-finite value {float(a[tuple(bad)])!r} "
                                   f"at index {tuple(int(i) for i in bad)}")
     return a
 

@@ -31,7 +31,9 @@ hook                      returns (``q`` attribute it replaces)
 Also available in ``q``: ``q.x`` (the :class:`~drift.vehicle.model.State`),
 ``q.u`` (the commands), ``q.p`` (vehicle parameters), the wheel-frame contact
 velocities ``q.v_lon_f, q.v_lat_f, q.v_lon_r, q.v_lat_r`` and their regularised
-magnitudes ``q.vref_f, q.vref_r`` (m/s). Two hooks act outside the ODE:
+magnitudes ``q.vref_f, q.vref_r`` (m/s), and from the ``drive_force`` stage
+on the tire forces ``q.fx_f, q.fy_f, q.fx_r, q.fy_r`` (N, wheel frames). Two
+hooks act outside the ODE:
 ``delay`` (seconds of actuation delay, applied by the simulator) and
 ``initial_state`` (values of the effect's states when the caller gives none).
 
@@ -111,6 +113,14 @@ class Effect:
 
     def __repr__(self):
         return f"<effect {self.name}>"
+
+    # Effects are stateless: two objects of the same class are the same effect
+    # (so models compare equal after pickling, e.g. across worker processes).
+    def __eq__(self, other):
+        return type(self) is type(other) and self.name == other.name
+
+    def __hash__(self):
+        return hash((type(self).__qualname__, self.name))
 
     # -- hooks inside the ODE (identity by default) -----------------------------
     def throttle(self, v, q, B):
@@ -247,7 +257,9 @@ class LoadTransfer(Effect):
     """
 
     name = "load_transfer"
-    params = (Param("cog_height", "m", 0.04, 0.0, 0.1, "height of the centre of mass above ground"),)
+    params = (Param("cog_height", "m", 0.04, 0.0, 0.1,
+                    "CoM height above ground (plausible 0.04: 0.023 m wheels, chassis and the "
+                    "computer on top; not in the README)"),)
 
     def check(self, v, params):
         # Keep the closed form's denominator >= 0.1 for any force direction.

@@ -20,9 +20,16 @@ polishing to ``tol``); among the converged, physical solutions (commands in
 is on the drift branch when its rear axle is saturated (rear slip angle beyond
 the point where the rear lateral curve reaches 90 % of its supremum), else on
 the normal branch; the drift answer is the drift solution with the largest
-sideslip, the normal answer the normal solution with the smallest. The linearisation ``A = df/dx`` (CasADi AD) gives eigenvalues:
-drift equilibria are expected to be unstable (a positive real part), which is
-why a feedback policy is needed to hold one.
+sideslip, the normal answer the normal solution with the smallest.
+
+The linearisation ``A = df/dx`` (CasADi AD) gives the eigenvalues. For a
+rear-driven car (effect ``rear_drive``) the drift branch countersteers and is
+unstable (one positive real eigenvalue), the classic result that a feedback
+policy is needed to hold it. The 4WD DART car (all wheels spinning at one
+speed) behaves differently: its spinning front wheels pull the nose into the
+turn, so its drifts at R = 0.8 m steer into the turn and are stable at fixed
+commands, as the DART logs show (a 20 s drift at constant full lock and full
+throttle).
 """
 
 from __future__ import annotations
@@ -35,7 +42,7 @@ import numpy as np
 from scipy import optimize
 
 from drift.vehicle.backend import CA, NP
-from drift.vehicle.model import Input, Model, State
+from drift.vehicle.model import Model, State
 from drift.vehicle.tires import steering_angle
 
 BRANCHES = ("drift", "normal")
@@ -97,7 +104,8 @@ def linearize(model: Model, x: State, u) -> tuple[np.ndarray, np.ndarray]:
     n = len(model.state_names)
     xs, us = casadi.SX.sym("x", n), casadi.SX.sym("u", 2)
     f = model.rhs_vector(xs, us, CA)
-    jac = casadi.Function("linearization", [xs, us], [casadi.jacobian(f, xs), casadi.jacobian(f, us)])
+    jac = casadi.Function("linearization", [xs, us],
+                          [casadi.jacobian(f, xs), casadi.jacobian(f, us)])
     A, B = jac(x.to_array(model.state_names), np.asarray(u, dtype=float))
     return np.array(A, dtype=float), np.array(B, dtype=float)
 
@@ -113,9 +121,14 @@ def solve_equilibrium(model: Model, radius: float | None = 0.8, speed: float | N
     paper's 0.8 m; pass ``radius=None`` to fix both commands). ``direction`` is
     +1 for counter-clockwise (``r > 0``) and -1 for clockwise, as in the DART
     drift logs. ``branch`` is ``"drift"`` (rear axle saturated, largest
-    sideslip) or ``"normal"`` (rear unsaturated, smallest sideslip). ``guesses`` optionally replaces the built-in starting points:
-    dicts with any of ``V, beta, slip_ratio, steering, throttle, radius``
-    (``slip_ratio`` = ``omega R / V``). Raises :class:`NoEquilibriumError`.
+    sideslip) or ``"normal"`` (rear unsaturated, smallest sideslip).
+    ``guesses`` optionally replaces the built-in starting points: dicts with
+    any of ``V`` (m/s), ``beta`` (rad, > 0 = velocity pointing out of the
+    turn), ``slip_ratio`` (``omega R / V``), ``steering`` (> 0 = into the
+    turn), ``throttle`` and ``radius`` (m). ``tol`` bounds the residual (state
+    derivatives, with ``omega_dot`` expressed as ``R omega_dot`` in m/s^2).
+    Raises :class:`NoEquilibriumError` when no start converges to a physical
+    point of the requested branch.
     """
     import casadi
 

@@ -3,14 +3,14 @@
 One loop (:func:`simulate`) serves open-loop command sequences and closed-loop
 policies, deterministic and noisy worlds. The integration step is written once
 (:func:`rk4_step`, backend-generic) and evaluated either with numpy or as a
-compiled CasADi function (:class:`Stepper`, the default, about 30 times faster
-per step in pure Python loops); both give the same numbers to rounding.
+compiled CasADi function (:class:`Stepper`, the default, about 70 times faster
+per step); both give the same numbers to rounding.
 
 Timing: control step ``dt`` (default 0.05 s, 20 Hz); each control interval is
 integrated with ``substeps`` classical RK4 steps of ``h = dt / substeps``
 (default 20, ``h = 2.5`` ms). Explicit RK4 is stable while ``h lambda`` stays
 inside its stability region (down to about -2.78 on the negative real axis).
-The fastest mode is the wheel-slip mode at rest, about -470 1/s for the DART
+The fastest mode is the wheel-slip mode at rest, about -500 1/s for the DART
 defaults (10 substeps would do, at ``h lambda = -2.4``); 20 leave room for
 higher friction, lighter wheels and Σc's parameter perturbations. Every
 :func:`simulate` call checks the step at rest (:func:`check_inner_step`) and
@@ -174,11 +174,13 @@ def rk4_amplification(model: Model, h: float) -> tuple[float, complex]:
 
 def check_inner_step(model: Model, dt: float, substeps: int) -> None:
     """Raise ``ValueError`` if RK4 with ``h = dt / substeps`` is unstable for ``model``."""
+    # 1 + 1e-12: a decaying mode's amplification exceeds 1 only when RK4 is unstable for it
+    # (slow modes sit just below 1 and must not trip the check through rounding)
     amp, fastest = rk4_amplification(model, dt / substeps)
-    if amp < 1.0:
+    if amp <= 1.0 + 1e-12:
         return
     needed = substeps
-    while rk4_amplification(model, dt / needed)[0] >= 1.0 and needed < 100000:
+    while rk4_amplification(model, dt / needed)[0] > 1.0 + 1e-12 and needed < 100000:
         needed *= 2
     raise ValueError(
         f"substeps={substeps} (h = {1e3 * dt / substeps:.3g} ms) makes RK4 unstable for this "
@@ -225,9 +227,9 @@ def simulate(model: Model, x0: State | Mapping[str, float], controls, dt: float 
         step, ``x_{k+1} += sigma * N(0, 1)`` with ``sigma`` per state name
         (units of the state); needs an explicit ``numpy.random.Generator``.
     substeps : RK4 steps per control interval (checked for stability).
-    engine : ``"casadi"`` (compile the step for this call, ~0.03 s, then
-        ~0.3 ms per control step), a prebuilt :class:`Stepper` (compiled once,
-        reused), or ``"numpy"`` (the numpy backend, ~10 ms per control step).
+    engine : ``"casadi"`` (compile the step for this call, ~0.06 s, then
+        ~0.5 ms per control step), a prebuilt :class:`Stepper` (compiled once,
+        reused), or ``"numpy"`` (the numpy backend, ~30 ms per control step).
         All evaluate the same equations and agree to rounding.
     u_before : command taken as issued before ``t = 0`` (seen during the delay).
 

@@ -27,7 +27,7 @@ from typing import Mapping
 import numpy as np
 
 from drift.vehicle.model import Model
-from drift.vehicle.params import VehicleParams
+from drift.vehicle.params import Values, VehicleParams
 from drift.vehicle.simulate import Trajectory, simulate
 
 #: effects of Σs, in order.
@@ -77,8 +77,8 @@ class NoisyModel:
     perturbation: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self):
-        object.__setattr__(self, "process_noise", MappingProxyType(dict(self.process_noise)))
-        object.__setattr__(self, "perturbation", MappingProxyType(dict(self.perturbation)))
+        object.__setattr__(self, "process_noise", Values(self.process_noise))
+        object.__setattr__(self, "perturbation", Values(self.perturbation))
         specs = self.model.parameter_specs()
         for name, s in self.perturbation.items():
             if name not in specs:
