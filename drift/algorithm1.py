@@ -116,7 +116,8 @@ def algorithm1(sim_world, real_world, init_policy_fn: Callable, cfg: Alg1Config,
     for _ in range(cfg.max_outer):
         # line 6: PILCO in Σrw from π_c with the Σc GP as the prior mean (forward transfer)
         rng = np.random.default_rng(next(seeds))
-        rw_run = pilco(real_world, pi_c, rng, cfg.real, episodes=real_episodes,
+        first = real_world.rollout(pi_c, cfg.real.H, rng)     # apply π_c, then improve it
+        rw_run = pilco(real_world, pi_c, rng, cfg.real, episodes=real_episodes + [first],
                        prior_mean=sim_run.model)
         real_episodes = list(rw_run.episodes)
         stages.append(Stage(line=6, world="real", run=rw_run))

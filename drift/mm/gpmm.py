@@ -27,12 +27,42 @@ Shapes: ``X (n, D)``, ``beta (n, E)``, ``log_l (D, E)``, ``log_sf2 (E,)``, ``m (
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
 from drift.mm.checks import check_gaussian, sym
+
+
+def threads() -> int:
+    """Threads for the n x n work of the covariance pairs: env ``DRIFT_THREADS``, else 1 when
+    ``OMP_NUM_THREADS=1`` (one thread per process, as in parallel learning runs), else the number
+    of CPUs. numpy's exp and matmul release the GIL, so the threads run in parallel."""
+    env = os.environ.get("DRIFT_THREADS")
+    if env:
+        return max(1, int(env))
+    if os.environ.get("OMP_NUM_THREADS") == "1":
+        return 1
+    return os.cpu_count() or 1
+
+
+_POOL: ThreadPoolExecutor | None = None
+
+
+def _over_pairs(work, npair: int, n: int, min_size: int = 40_000) -> None:
+    """Run ``work(slice)`` over the pair axis, split across :func:`threads` threads when the
+    problem is large enough to gain from it."""
+    global _POOL
+    k = min(threads(), npair)
+    if k <= 1 or npair * n * n < min_size:
+        work(slice(0, npair))
+        return
+    if _POOL is None or _POOL._max_workers < k:
+        _POOL = ThreadPoolExecutor(max_workers=k)
+    bounds = np.linspace(0, npair, k + 1).astype(int)
+    list(_POOL.map(work, [slice(bounds[i], bounds[i + 1]) for i in range(k)]))
 
 
 @dataclass(frozen=True)
@@ -103,8 +133,14 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None):
     ones = np.ones((npair, n, 1))
     Aaug = np.concatenate([PT, ga[:, :, None], ones], axis=2)
     Baug = np.concatenate([P[pb], ones, gb[:, :, None]], axis=2)
-    Q = np.matmul(Aaug, np.swapaxes(Baug, 1, 2))
-    np.exp(Q, out=Q)                                  # (npair, n, n)
+    Q = np.empty((npair, n, n))
+    Bt = np.swapaxes(Baug, 1, 2)
+
+    def fill(sl):                                     # the n x n work of a slice of pairs
+        np.matmul(Aaug[sl], Bt[sl], out=Q[sl])
+        np.exp(Q[sl], out=Q[sl])
+
+    _over_pairs(fill, npair, n)
     Qb = np.einsum("pij,jp->pi", Q, beta[:, pb])      # Q_ab beta_b
     raw = np.einsum("ip,pi->p", beta[:, pa], Qb)
     diag_pairs = [p for p in range(npair) if pa[p] == pb[p]]
@@ -139,8 +175,15 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None):
         Pa, Pb = P[pa], P[pb]
         Za = np.concatenate([beta[:, pa].T[:, :, None], beta[:, pa].T[:, :, None] * Pa], axis=2)
         Zb = np.concatenate([beta[:, pb].T[:, :, None], beta[:, pb].T[:, :, None] * Pb], axis=2)
-        QZb = np.matmul(Q, Zb)                        # (npair, n, D+1)
-        QtZa = np.matmul(np.swapaxes(Q, 1, 2), Za)
+        QZb = np.empty((npair, n, D + 1))
+        QtZa = np.empty((npair, n, D + 1))
+        Qt = np.swapaxes(Q, 1, 2)
+
+        def products(sl):
+            np.matmul(Q[sl], Zb[sl], out=QZb[sl])
+            np.matmul(Qt[sl], Za[sl], out=QtZa[sl])
+
+        _over_pairs(products, npair, n)
         wa = wgt[:, None] * beta[:, pa].T             # (npair, n)
         wb = wgt[:, None] * beta[:, pb].T
         ra = wa * QZb[:, :, 0]                        # row sums of L_bar
@@ -211,5 +254,100 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None):
         g_log_l = 2.0 * ell2 * g_ell2
         return GPMomentGrads(X=g_zeta, beta=g_beta, log_l=g_log_l, log_sf2=g_logsf2,
                              m=-g_zeta.sum(axis=0), s=sym(g_s))
+
+    return M, S, V, vjp
+
+
+def gp_moments_sets(Xs, betas, log_l, log_sf2, m, s, iKs):
+    """:func:`gp_moments` for outputs with their *own* training sets (a list per output).
+
+    ``Xs[a] (n_a, D)``, ``betas[a] (n_a,)``, ``iKs[a] (n_a, n_a)`` or ``None`` (no latent-variance
+    term for that output). The cross matrices ``Q_ab`` are ``n_a x n_b``; nothing is padded. Used
+    by the forward-transfer GP, whose outputs sum a simulator expansion and a residual expansion
+    on different data. Returns ``(M, S, V, vjp)``; ``vjp -> (m_bar, s_bar)``.
+    """
+    m, s = check_gaussian(m, s, "GP input", psd=False)
+    E = len(Xs)
+    D = len(m)
+    ell2 = np.exp(2.0 * log_l)
+    iL = 1.0 / ell2
+    sf2 = np.exp(log_sf2)
+    eye = np.eye(D)
+    zetas = [X - m for X in Xs]
+    # mean and V, per output (as gp_moments)
+    A, q, zA = [], [], []
+    M = np.empty(E)
+    V = np.empty((D, E))
+    for a in range(E):
+        B = s + np.diag(ell2[:, a])
+        Aa = np.linalg.inv(B)
+        Aa = 0.5 * (Aa + Aa.T)
+        logc = log_sf2[a] - 0.5 * (np.linalg.slogdet(B)[1] - np.sum(np.log(ell2[:, a])))
+        za = zetas[a] @ Aa
+        qa = np.exp(logc - 0.5 * np.einsum("nd,nd->n", za, zetas[a]))
+        A.append(Aa)
+        q.append(qa)
+        zA.append(za)
+        M[a] = betas[a] @ qa
+        V[:, a] = za.T @ (betas[a] * qa)
+    P = [zetas[a] * iL[:, a] for a in range(E)]
+    kq = [log_sf2[a] - 0.5 * np.einsum("nd,nd->n", P[a], zetas[a]) for a in range(E)]
+    S = np.empty((E, E))
+    pairs = []
+    for a in range(E):
+        for b in range(a + 1):
+            Sig = iL[:, a] + iL[:, b]
+            R = s * Sig[None, :] + eye
+            Rinv = np.linalg.inv(R)
+            T = Rinv @ s
+            T = 0.5 * (T + T.T)
+            logdetR = np.linalg.slogdet(R)[1]
+            PT, PbT = P[a] @ T, P[b] @ T
+            ga = kq[a] + 0.5 * np.einsum("nd,nd->n", PT, P[a]) - 0.5 * logdetR
+            gb = kq[b] + 0.5 * np.einsum("nd,nd->n", PbT, P[b])
+            Q = np.exp(ga[:, None] + gb[None, :] + PT @ P[b].T)
+            val = betas[a] @ (Q @ betas[b])
+            if a == b and iKs[a] is not None:
+                val += sf2[a] - np.einsum("ij,ij->", iKs[a], Q)
+            S[a, b] = S[b, a] = val
+            pairs.append((a, b, Sig, Rinv, T, PT, PbT, Q))
+    S = S - np.outer(M, M)
+    S = 0.5 * (S + S.T)
+
+    def vjp(M_bar, S_bar, V_bar):
+        M_bar = np.asarray(M_bar, dtype=float) - (S_bar + S_bar.T) @ M
+        g_zeta = [np.zeros_like(z) for z in zetas]
+        g_s = np.zeros((D, D))
+        for (a, b, Sig, Rinv, T, PT, PbT, Q) in pairs:
+            w = S_bar[a, a] if a == b else S_bar[a, b] + S_bar[b, a]
+            if w == 0.0:
+                continue
+            # L_bar = w diag(beta_a) Q diag(beta_b) [- w iK * Q]  (see gp_moments)
+            Zb = np.column_stack([betas[b], betas[b][:, None] * P[b]])
+            Za = np.column_stack([betas[a], betas[a][:, None] * P[a]])
+            QZb, QtZa = Q @ Zb, Q.T @ Za
+            wa, wb = w * betas[a], w * betas[b]
+            ra, rb = wa * QZb[:, 0], wb * QtZa[:, 0]
+            LPb, LtPa = wa[:, None] * QZb[:, 1:], wb[:, None] * QtZa[:, 1:]
+            if a == b and iKs[a] is not None:
+                L2 = -w * (iKs[a] * Q)
+                r2 = L2.sum(axis=1)
+                ra, rb = ra + r2, rb + r2
+                LPb, LtPa = LPb + L2 @ P[b], LtPa + L2.T @ P[a]
+            g_Pa = LPb @ T + ra[:, None] * PT
+            g_Pb = LtPa @ T + rb[:, None] * PbT
+            g_T = P[a].T @ LPb + 0.5 * ((P[a] * ra[:, None]).T @ P[a] + (P[b] * rb[:, None]).T @ P[b])
+            g_zeta[a] += -(ra[:, None] * P[a]) + g_Pa * iL[:, a]
+            g_zeta[b] += -(rb[:, None] * P[b]) + g_Pb * iL[:, b]
+            g_s += Rinv.T @ g_T @ Rinv - 0.5 * ra.sum() * (Rinv.T * Sig[None, :])
+        for a in range(E):
+            AVb = A[a] @ V_bar[:, a]
+            w_a = betas[a] * q[a]
+            wbar = M_bar[a] + zetas[a] @ AVb
+            rho = wbar * w_a
+            g_zeta[a] += np.outer(w_a, AVb) - rho[:, None] * zA[a]
+            g_A = np.outer(V_bar[:, a], zetas[a].T @ w_a) - 0.5 * (zetas[a] * rho[:, None]).T @ zetas[a]
+            g_s += -0.5 * rho.sum() * A[a] - A[a] @ g_A @ A[a]
+        return -sum(g.sum(axis=0) for g in g_zeta), sym(g_s)
 
     return M, S, V, vjp

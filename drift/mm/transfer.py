@@ -16,9 +16,9 @@ Its posterior variance is the residual GP's, ``var_rw(x) = sf_rw^2 - k_rw(x)^T i
   ``R = s (Lambda_a^-1 + Lambda_b^-1) + I``, ``z = Lambda_a^-1 (X_i - m) + Lambda_b^-1 (X'_j - m)``;
 * ``V_a = inv(s) Cov[x, f_a]`` = sum of the two gp0 ``V``.
 
-This is computed exactly by one gp0 call on the stacked training set ``[X_sim; X_rw]`` with 2E
-outputs (the simulator outputs carry zero weights on the real rows and vice versa, and only the
-residual outputs carry the latent-variance term), followed by the linear map ``f = [I I] out``.
+This is computed exactly by :func:`drift.mm.gpmm.gp_moments_sets` on 2E outputs (E simulator
+expansions on ``X_sim``, E residual expansions on ``X_rw``, only the latter with the latent-variance
+term), followed by the linear map ``f = [I I] out``.
 
 **Reverse transfer** (paper eqs 1-5). For each predicted state-action distribution, a scalar
 ``p_rw = f(||Sigma*_rw||_F / ||sigma_n^2||)`` with the generalised logistic
@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drift.mm.checks import MomentMatchingError, check_gaussian, sym
-from drift.mm.gpmm import gp_moments
+from drift.mm.gpmm import gp_moments, gp_moments_sets
 
 TABLE_I = {"Q": 1.5, "B": 400.0, "x0": 0.02}
 
@@ -63,33 +63,25 @@ class TransferDynamics:
     ``rw``); both predict the same E outputs. Build from trained models with :meth:`from_models`.
     """
 
-    X: np.ndarray          # (n_sim + n_rw, D) stacked inputs
-    beta: np.ndarray       # (n, 2E) stacked weights (zeros off-block)
-    log_l: np.ndarray      # (D, 2E)
+    X_sim: np.ndarray      # (n_sim, D)
+    beta_sim: np.ndarray   # (n_sim, E)
+    X_rw: np.ndarray       # (n_rw, D)
+    beta_rw: np.ndarray    # (n_rw, E) residual weights
+    log_l: np.ndarray      # (D, 2E): simulator outputs, then residual outputs
     log_sf2: np.ndarray    # (2E,)
-    iK: np.ndarray         # (2E, n, n), zeros for the simulator outputs
+    iK_rw: np.ndarray      # (E, n_rw, n_rw)
     noise_var: np.ndarray  # (E,) learned noise variances of the real-world GP
-    n_sim: int
 
     @classmethod
     def from_components(cls, sim: dict, rw: dict, noise_var) -> "TransferDynamics":
         n1, D = sim["X"].shape
-        n2 = rw["X"].shape[0]
         E = sim["beta"].shape[1]
         if rw["beta"].shape[1] != E or rw["X"].shape[1] != D:
             raise MomentMatchingError("simulator and real-world GPs must share inputs and outputs")
-        n = n1 + n2
-        X = np.vstack([sim["X"], rw["X"]])
-        beta = np.zeros((n, 2 * E))
-        beta[:n1, :E] = sim["beta"]
-        beta[n1:, E:] = rw["beta"]
-        iK = np.zeros((2 * E, n, n))
-        iK[E:, n1:, n1:] = rw["iK"]
-        # the simulator outputs have no latent term: the zero iK block removes tr(iK Q), and their
-        # sf^2 is cancelled in moments() below.
-        return cls(X=X, beta=beta, log_l=np.hstack([sim["log_l"], rw["log_l"]]),
-                   log_sf2=np.concatenate([sim["log_sf2"], rw["log_sf2"]]), iK=iK,
-                   noise_var=np.asarray(noise_var, dtype=float), n_sim=n1)
+        return cls(X_sim=sim["X"], beta_sim=sim["beta"], X_rw=rw["X"], beta_rw=rw["beta"],
+                   log_l=np.hstack([sim["log_l"], rw["log_l"]]),
+                   log_sf2=np.concatenate([sim["log_sf2"], rw["log_sf2"]]), iK_rw=rw["iK"],
+                   noise_var=np.asarray(noise_var, dtype=float))
 
     @classmethod
     def from_models(cls, rw_model) -> "TransferDynamics":
@@ -106,37 +98,35 @@ class TransferDynamics:
 
     @property
     def E(self) -> int:
-        return self.beta.shape[1] // 2
+        return self.beta_sim.shape[1]
 
     @property
     def input_dim(self) -> int:
-        return self.X.shape[1]
+        return self.X_sim.shape[1]
 
     def moments(self, m, s):
         """``(M, S, V, vjp)`` of ``f_rw`` at ``x ~ N(m, s)``; ``vjp -> (m_bar, s_bar)``."""
         E = self.E
-        Mo, So, Vo, vjp_o = gp_moments(self.X, self.beta, self.log_l, self.log_sf2, m, s, self.iK)
-        sf2_sim = np.exp(self.log_sf2[:E])
-        So = So - np.diag(np.concatenate([sf2_sim, np.zeros(E)]))   # no latent term for mu_sim
-        A = np.hstack([np.eye(E), np.eye(E)])
+        Xs = [self.X_sim] * E + [self.X_rw] * E
+        betas = [self.beta_sim[:, a] for a in range(E)] + [self.beta_rw[:, a] for a in range(E)]
+        iKs = [None] * E + [self.iK_rw[a] for a in range(E)]
+        Mo, So, Vo, vjp_o = gp_moments_sets(Xs, betas, self.log_l, self.log_sf2, m, s, iKs)
+        A = np.hstack([np.eye(E), np.eye(E)])            # f_a = mu_sim,a + r_a
         M = A @ Mo
         S = sym(A @ So @ A.T)
         V = Vo @ A.T
 
         def vjp(M_bar, S_bar, V_bar):
-            g = vjp_o(A.T @ M_bar, A.T @ S_bar @ A, V_bar @ A)
-            return g.m, g.s
+            return vjp_o(A.T @ M_bar, A.T @ np.asarray(S_bar, float) @ A, np.asarray(V_bar, float) @ A)
 
         return M, S, V, vjp
 
     def latent_variance(self, m, s):
         """``E_x[var_rw,a(x)]`` (E,) and its vjp ``(lv_bar) -> (m_bar, s_bar)``."""
         E = self.E
-        n1 = self.n_sim
-        X = self.X[n1:]
+        X = self.X_rw
         zb = np.zeros((X.shape[0], E))
-        _, S, _, vjp_o = gp_moments(X, zb, self.log_l[:, E:], self.log_sf2[E:], m, s,
-                                    self.iK[E:, n1:, n1:])
+        _, S, _, vjp_o = gp_moments(X, zb, self.log_l[:, E:], self.log_sf2[E:], m, s, self.iK_rw)
         lv = np.diag(S).copy()                         # beta = 0: S_aa = sf2 - tr(iK Q_aa)
 
         def vjp(lv_bar):
@@ -148,8 +138,7 @@ class TransferDynamics:
     def latent_variance_at_mean(self, m):
         """``var_rw,a(m)`` (E,) at a deterministic input, and its vjp ``(lv_bar) -> m_bar``."""
         E = self.E
-        n1 = self.n_sim
-        X = self.X[n1:]
+        X = self.X_rw
         ell2 = np.exp(2 * self.log_l[:, E:])
         sf2 = np.exp(self.log_sf2[E:])
         lv = np.empty(E)
@@ -157,7 +146,7 @@ class TransferDynamics:
         for a in range(E):
             d = X - m
             k = sf2[a] * np.exp(-0.5 * np.sum(d**2 / ell2[:, a], axis=1))
-            iKk = self.iK[E + a, n1:, n1:] @ k
+            iKk = self.iK_rw[a] @ k
             lv[a] = sf2[a] - k @ iKk
             # d var / dm = -2 (iK k)^T dk/dm,  dk_i/dm = k_i (X_i - m) / l^2
             dk.append(-2.0 * ((iKk * k) @ (d / ell2[:, a])))

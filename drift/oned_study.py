@@ -1,0 +1,138 @@
+"""The 1-D domain study (paper §V-A, Fig 4): Algorithm 1 run, evaluated and summarized.
+
+Everything the Fig 4 notebook and the seed table need, so that the notebooks only present:
+a configuration from the notebook's parameters, a cached Algorithm 1 run per seed, the Σrw cost
+of a policy, the restart baseline (random restarts of the Σrw policy optimization on the
+forward-transfer model alone, no reverse transfer) and a one-line summary of the paper's claims.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import numpy as np
+
+from drift.algorithm1 import Alg1Config, Alg1Result, algorithm1
+from drift.cache import cached
+from drift.domains import oned
+from drift.mm.policy import LinearPolicy
+from drift.mm.propagate import value_and_grad
+from drift.parallel import map_runs
+from drift.pilco import PilcoConfig, moment_dynamics, optimize_policy
+
+X_START = np.array([oned.X0])
+
+
+def make_config(*, H=60, sim_iter=2, real_iter=3, replan_iter=1, opt_iter=20, gp_restarts=1,
+                n_sim_instances=6, n_replan_instances=4, eps=0.05, max_outer=4, Q=1.5, B=400.0,
+                x0=0.02, knownness="mean_input") -> Alg1Config:
+    mk = lambda n_iter: PilcoConfig(H=H, n_iter=n_iter, opt_iter=opt_iter, gp_restarts=gp_restarts)
+    return Alg1Config(sim=mk(sim_iter), real=mk(real_iter), replan=mk(replan_iter),
+                      n_sim_instances=n_sim_instances, n_replan_instances=n_replan_instances,
+                      eps=eps, max_outer=max_outer,
+                      mixing=dict(Q=Q, B=B, x0=x0, knownness=knownness))
+
+
+def _config_key(cfg: Alg1Config) -> dict:
+    d = asdict(cfg)
+    return d
+
+
+def run_seed(seed: int, cfg: Alg1Config, jobs: int = 1) -> Alg1Result:
+    """Algorithm 1 on the 1-D domain for one seed (cached by code version, config and seed)."""
+    return cached("oned_alg1", {"seed": seed, "cfg": _config_key(cfg)},
+                  lambda: algorithm1(oned.sim_world(), oned.real_world(),
+                                     oned.random_linear_policy, cfg, seed, jobs=jobs))
+
+
+def _run_seed_job(args):
+    seed, cfg = args
+    return run_seed(seed, cfg, jobs=1)
+
+
+def run_seeds(seeds, cfg: Alg1Config, jobs: int | None = None) -> list[Alg1Result]:
+    """One Algorithm 1 run per seed, seeds in parallel processes (each resumable via the cache)."""
+    return map_runs(_run_seed_job, [(int(s), cfg) for s in seeds], jobs=jobs)
+
+
+def u_start(policy) -> float:
+    """The policy's first action, at the initial state x0 = 3."""
+    return float(policy(X_START)[0])
+
+
+def real_cost(policy, H: int, n: int, seed: int) -> tuple[float, float]:
+    """Mean and standard deviation of the total Σrw cost over ``n`` episodes."""
+    rng = np.random.default_rng(seed)
+    world = oned.real_world()
+    c = [world.rollout(policy, H, rng).total_cost for _ in range(n)]
+    return float(np.mean(c)), float(np.std(c))
+
+
+def restart_baseline(rw_model, H: int, n_restarts: int, seed: int, opt_iter: int = 20):
+    """Random restarts of the Σrw policy optimization on the forward-transfer model alone
+    (no reverse transfer): the best of ``n_restarts`` random initial policies by predicted cost."""
+    rng = np.random.default_rng(seed)
+    world = oned.real_world()
+    dyn = moment_dynamics(rw_model)
+    best = None
+    for _ in range(n_restarts):
+        pol, J, _ = optimize_policy(oned.random_linear_policy(rng), dyn, world, H, max_iter=opt_iter)
+        if best is None or J < best[1]:
+            best = (pol, J)
+    return best
+
+
+def predicted_p_rw(policy, sim_model, rw_model, mixing: dict, H: int) -> np.ndarray:
+    """p_rw (eq 5) at each step's state-action distribution of ``policy`` under the mixed model."""
+    world = oned.sim_world()
+    dyn = moment_dynamics(sim_model, rw_model=rw_model, **mixing)
+    _, _, roll = value_and_grad(policy, world.m0, world.S0, world.plant, dyn, world.cost, H,
+                                grad=False)
+    out = []
+    for m, S in zip(roll.M[:-1], roll.S[:-1]):
+        Mu, Su, Cu, _ = policy.moments(m, S)
+        c = S @ Cu
+        mm = np.concatenate([m, Mu])
+        ss = np.block([[S, c], [c.T, Su]])
+        out.append(dyn.p_rw(mm, ss))
+    return np.array(out)
+
+
+def summarize(result: Alg1Result, cfg: Alg1Config, seed: int, n_eval: int = 5,
+              n_restarts: int = 5) -> dict:
+    """The paper's claims for one run, as numbers (see the Fig 4 notebook)."""
+    H = cfg.real.H
+    s4 = result.stage(4)
+    s6 = result.stage(6, 0)
+    s7 = [s for s in result.stages if s.line == 7][-1]      # the last (converged) re-planning
+    final_rw = [s for s in result.stages if s.line == 6][-1]
+    fwd_cost, _ = real_cost(s6.run.policy, H, n_eval, seed + 1000)
+    fin_cost, _ = real_cost(final_rw.run.policy, H, n_eval, seed + 1000)
+    base_pol, _ = restart_baseline(s6.run.model, H, n_restarts, seed + 2000, cfg.real.opt_iter)
+    base_cost, _ = real_cost(base_pol, H, n_eval, seed + 1000)
+    first7 = result.stage(7, 0)
+    p_path = predicted_p_rw(s6.run.policy, first7.run.model, first7.rw_model, cfg.mixing, H)
+    n_real = len(final_rw.run.episodes)           # cumulative: each visit continues the data
+    out = {
+        "seed": seed,
+        "u0_sim": u_start(s4.run.policy),
+        "u0_forward": u_start(s6.run.policy),
+        "u0_first_replan": u_start(first7.run.policy),
+        "u0_replanned": u_start(s7.run.policy),
+        "u0_final": u_start(final_rw.run.policy),
+        "cost_forward": fwd_cost,
+        "cost_final": fin_cost,
+        "u0_restart_baseline": u_start(base_pol),
+        "cost_restart_baseline": base_cost,
+        "p_rw_mean_pi_c": float(np.mean(p_path)),
+        "converged": bool(result.converged),
+        "outer_iterations": len(result.policy_steps),
+        "rw_episodes": int(n_real),
+    }
+    out["claim_sim_negative"] = out["u0_sim"] < 0
+    out["claim_forward_negative"] = out["u0_forward"] < 0
+    out["claim_replanned_positive"] = out["u0_replanned"] > 0
+    out["claim_final_cheaper"] = out["cost_final"] < out["cost_forward"]
+    out["claim_converged"] = out["converged"]
+    out["all_claims"] = all(out[k] for k in out if k.startswith("claim_"))
+    return out

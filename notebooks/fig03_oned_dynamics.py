@@ -1,0 +1,70 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Fig 3 — dynamics of the 1-D domain in the simulator and the "real world"
+#
+# **Paper claim (§V-A, eq 6, Fig 3).** $\dot x = -a u^2$ for $u \ge 0$ and $-b u^2$ for $u < 0$,
+# $|u| \le 1$, $a = 3$; $b = 5$ in $\Sigma_c$ and $1.25$ in $\Sigma_{rw}$. "In the simulator, the
+# optimal solution involves negative $u$ while in the real world the optimal solution uses positive
+# $u$." Checked below: the fastest descent is at $u = -1$ in $\Sigma_c$ and at $u = +1$ in
+# $\Sigma_{rw}$, and the cost of the two bang-bang strategies (full action until $x \le 0$, then
+# stop) ranks them the same way in each world. Here $\Sigma_{rw}$ is a second simulator, as in the
+# paper's §V-A.
+
+# %% tags=["parameters"]
+figures_dir = "../figures"
+horizon_s = 3.0
+
+# %%
+import numpy as np
+import matplotlib.pyplot as plt
+
+from drift.domains import oned
+from drift.plotting import REAL_COLOR, SIM_COLOR, save_figure, use_style
+
+use_style()
+sim, real = oned.sim_world(), oned.real_world()
+u = np.linspace(-1, 1, 401)
+fig, ax = plt.subplots(figsize=(4.2, 2.8))
+ax.plot(u, oned.velocity(u, sim.a, sim.b), color=SIM_COLOR, label=r"$\Sigma_c$ (b = 5)")
+ax.plot(u, oned.velocity(u, real.a, real.b), color=REAL_COLOR, label=r"$\Sigma_{rw}$ (b = 1.25)")
+ax.set_xlabel("action u")
+ax.set_ylabel(r"$\dot x$ (m/s)")
+ax.legend()
+ax.set_title("1-D domain dynamics (eq 6)")
+save_figure(fig, figures_dir, "fig03_oned_dynamics")
+
+
+# %%
+def bang_bang_cost(world, u_sign, H):
+    """Noise-free cost of: full action u_sign until x reaches 0, then u = 0."""
+    x, total = world.x0, 0.0
+    for _ in range(H):
+        step = world.dt * float(oned.velocity(u_sign, world.a, world.b))
+        x = max(x + step, 0.0) if x > 0 else x
+        total += float(world.stage_cost(np.array([x])))
+    return total
+
+
+H = int(round(horizon_s / sim.dt))
+costs = {(w.name, s): bang_bang_cost(w, s, H) for w in (sim, real) for s in (-1.0, 1.0)}
+print({k: round(v, 2) for k, v in costs.items()})
+
+# %% [markdown]
+# ## The claim, checked
+
+# %%
+assert u[np.argmin(oned.velocity(u, sim.a, sim.b))] == -1.0
+assert u[np.argmin(oned.velocity(u, real.a, real.b))] == 1.0
+assert costs[("sim", -1.0)] < costs[("sim", 1.0)]
+assert costs[("real", 1.0)] < costs[("real", -1.0)]

@@ -1,0 +1,118 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Fig 4 — Algorithm 1 on the 1-D domain: forward transfer stays in the simulator's optimum, reverse transfer finds the real one
+#
+# **Paper claims (§V-A, Fig 4).** (a, b) PILCO in $\Sigma_c$ from a random policy converges to the
+# simulator's optimum, which starts with $u < 0$. (c, d) The policy and the GP are passed to
+# $\Sigma_{rw}$ (forward transfer: the $\Sigma_{rw}$ GP's prior mean is the $\Sigma_c$ GP); the
+# gradient-based update improves the policy but "stays on the negative side of $u$". (e, f) The
+# $\Sigma_{rw}$ data are passed back: $\Sigma_c$ re-plans with predictions mixed by $p_{(rw)}$
+# (eqs 1–5) and "converges to a policy that favors positive $u$ first". (g, h) That policy goes back
+# to $\Sigma_{rw}$, where it is "largely kept", and the algorithm terminates (line 8,
+# $\|\pi_{new} - \pi\| < \epsilon$). Asserted at the end: $u_0 < 0$ after (b) and after (d),
+# $u_0 > 0$ after (f), the final policy's $\Sigma_{rw}$ cost below the forward-only policy's, and
+# termination by the $\epsilon$ rule.
+#
+# **Our reading of what the paper leaves open** (justified in the text below and measured in the
+# sweep): $\Sigma_{*(rw)}$ in eq 5 is the real-world GP's *latent* variance (observation noise
+# excluded) **at the mean of the state-action distribution** (`knownness="mean_input"`), the
+# quantity §II defines for a test input $x_*$; and $\Sigma_{rw}$ gets one episode of $\pi_c$ plus
+# `real_iter` PILCO iterations before re-planning. Re-planning, as §IV prescribes, runs several
+# $\Sigma_c$ instances (one from $\pi_c$, the others from random policies) and keeps the best
+# under the mixed model. $\Sigma_{rw}$ here is a second simulator, as in the paper's §V-A.
+
+# %% tags=["parameters"]
+figures_dir = "../figures"
+summary_path = ""
+seed = 0
+H = 60
+sim_iter = 2
+real_iter = 3
+replan_iter = 1
+opt_iter = 20
+n_sim_instances = 6
+n_replan_instances = 4
+eps = 0.05
+Q = 1.5
+B = 400.0
+x0 = 0.02
+knownness = "mean_input"
+n_eval = 10
+n_restarts = 5
+jobs = 2
+check_claims = True
+
+# %%
+import json
+import time
+
+import numpy as np
+import matplotlib.pyplot as plt
+
+from drift import oned_study
+from drift.domains import oned
+from drift.figures_oned import draw_fig4
+from drift.paths import atomic_write_text
+from drift.plotting import save_figure, use_style
+
+use_style()
+cfg = oned_study.make_config(H=H, sim_iter=sim_iter, real_iter=real_iter, replan_iter=replan_iter,
+                             opt_iter=opt_iter, n_sim_instances=n_sim_instances,
+                             n_replan_instances=n_replan_instances, eps=eps, Q=Q, B=B, x0=x0,
+                             knownness=knownness)
+t0 = time.perf_counter()
+result = oned_study.run_seed(seed, cfg, jobs=jobs)
+summary = oned_study.summarize(result, cfg, seed, n_eval=n_eval, n_restarts=n_restarts)
+print(f"Algorithm 1 + evaluation: {time.perf_counter() - t0:.1f} s")
+{k: (round(v, 3) if isinstance(v, float) else v) for k, v in summary.items()}
+
+# %% [markdown]
+# ## Fig 4 a–h
+# Each panel: the GP's prediction of $\dot x$ (mean ± 2σ, latent) against $u$ at $x = 1.5$ m, the
+# data it was trained on, and the true dynamics of the world (dashed). Panels e and f show the
+# *mixed* prediction of the re-planning step, with $p_{(rw)}(u)$ in the inset.
+
+# %%
+fig = draw_fig4(result, cfg)
+save_figure(fig, figures_dir, "fig04_oned")
+
+# %% [markdown]
+# ## What reverse transfer adds beyond random restarts in Σrw
+# The obvious baseline needs no reverse transfer: restart the $\Sigma_{rw}$ policy optimization from
+# random policies on the forward-transfer model of (d). Its GP's prior mean is the simulator,
+# whose $u > 0$ dynamics are right in this domain ($a$ is the same in both worlds), so restarts can
+# also find $u > 0$. The numbers of this seed are below; the seed table compares the two over ten
+# seeds.
+
+# %%
+print({k: round(summary[k], 3) for k in ("u0_forward", "cost_forward", "u0_restart_baseline",
+                                           "cost_restart_baseline", "u0_final", "cost_final")})
+print("mean p_rw along pi_c's predicted trajectory after (d):", round(summary["p_rw_mean_pi_c"], 3))
+if summary_path:
+    atomic_write_text(summary_path, json.dumps({k: (float(v) if isinstance(v, (bool, np.bool_)) else v)
+                                                for k, v in summary.items()}))
+
+# %% [markdown]
+# ## The claims, checked
+# `check_claims` is False only for the smoke run of the test suite, whose tiny budget is not meant
+# to learn anything.
+
+# %%
+if check_claims:
+    assert summary["claim_sim_negative"], f"Σc policy starts with u = {summary['u0_sim']:.2f}"
+    assert summary["claim_forward_negative"], f"forward transfer gave u0 = {summary['u0_forward']:.2f}"
+    assert summary["claim_replanned_positive"], f"re-planned u0 = {summary['u0_replanned']:.2f}"
+    assert summary["claim_final_cheaper"], (summary["cost_final"], summary["cost_forward"])
+    assert summary["claim_converged"], "Algorithm 1 did not stop by the eps rule"
+assert np.isfinite(summary["cost_final"]) and np.isfinite(summary["cost_forward"])

@@ -1,0 +1,87 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Table (1-D domain over seeds) — do the Fig 4 claims hold beyond one seed?
+#
+# **Paper claims (§V-A, Fig 4)**, per seed: the $\Sigma_c$ policy starts with $u < 0$; forward
+# transfer alone keeps $u < 0$ in $\Sigma_{rw}$; after reverse transfer the policy starts with
+# $u > 0$; the final policy's $\Sigma_{rw}$ cost is below the forward-only policy's; Algorithm 1
+# stops by the $\epsilon$ rule. Asserted: all claims hold on at least 9 of the 10 seeds.
+# The table also reports the honest baseline — random restarts of the $\Sigma_{rw}$ policy
+# optimization on the forward-transfer model, without reverse transfer — and the number of
+# $\Sigma_{rw}$ episodes used. Configuration: as the Fig 4 notebook (`drift.oned_study`).
+# $\Sigma_{rw}$ is the second 1-D simulator of the paper's §V-A. Runs are cached per seed under
+# `data/cache/` and run two at a time; an interrupted run resumes with the seeds it lacks.
+
+# %% tags=["parameters"]
+figures_dir = "../figures"
+seeds = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
+H = 60
+sim_iter = 2
+real_iter = 3
+replan_iter = 1
+opt_iter = 20
+n_sim_instances = 6
+n_replan_instances = 4
+max_outer = 4
+knownness = "mean_input"
+n_eval = 10
+n_restarts = 5
+jobs = 2
+min_fraction = 0.9
+
+# %%
+import time
+
+import numpy as np
+import pandas as pd
+
+from drift import oned_study
+from drift.plotting import save_table
+
+cfg = oned_study.make_config(H=H, sim_iter=sim_iter, real_iter=real_iter, replan_iter=replan_iter,
+                             opt_iter=opt_iter, n_sim_instances=n_sim_instances,
+                             n_replan_instances=n_replan_instances, max_outer=max_outer,
+                             knownness=knownness)
+t0 = time.perf_counter()
+results = oned_study.run_seeds(seeds, cfg, jobs=jobs)
+rows = [oned_study.summarize(r, cfg, s, n_eval=n_eval, n_restarts=n_restarts) for s, r in zip(seeds, results)]
+print(f"{len(seeds)} seeds: {time.perf_counter() - t0:.0f} s")
+table = pd.DataFrame(rows)
+cols = ["seed", "u0_sim", "u0_forward", "u0_first_replan", "u0_replanned", "u0_final", "cost_forward",
+        "cost_final", "u0_restart_baseline", "cost_restart_baseline", "p_rw_mean_pi_c", "outer_iterations",
+        "rw_episodes", "converged", "all_claims"]
+save_table(table[cols], figures_dir, "table_1d_seeds", floatfmt=".3g")
+table[cols]
+
+# %%
+summary = {
+    "all claims": int(table["all_claims"].sum()),
+    "Σc policy u0 < 0": int(table["claim_sim_negative"].sum()),
+    "forward-only u0 < 0": int(table["claim_forward_negative"].sum()),
+    "re-planned u0 > 0": int(table["claim_replanned_positive"].sum()),
+    "final Σrw cost < forward-only": int(table["claim_final_cheaper"].sum()),
+    "stopped by eps": int(table["claim_converged"].sum()),
+    "restart baseline finds u0 > 0": int((table["u0_restart_baseline"] > 0).sum()),
+    "first re-planning already u0 > 0": int((table["u0_first_replan"] > 0).sum()),
+}
+print(f"out of {len(table)} seeds:", summary)
+print("median Σrw cost: forward-only %.1f, Algorithm 1 %.1f, restart baseline %.1f" % (
+    table["cost_forward"].median(), table["cost_final"].median(), table["cost_restart_baseline"].median()))
+
+# %% [markdown]
+# ## The claim, checked
+
+# %%
+assert np.isfinite(table["cost_final"]).all() and len(table) == len(seeds)
+assert table["all_claims"].mean() >= min_fraction, table[["seed", "all_claims"]]

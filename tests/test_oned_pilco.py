@@ -1,0 +1,78 @@
+"""The 1-D domain, the PILCO loop, Algorithm 1 and the result cache, on tiny budgets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drift import cache, oned_study
+from drift.algorithm1 import algorithm1
+from drift.domains import oned
+from drift.mm.policy import LinearPolicy
+from drift.pilco import PilcoConfig, pilco, transitions
+
+
+def test_eq6_dynamics_exact():
+    w = oned.OneDWorld(noise_std=0.0, x0_std=0.0)
+    rng = np.random.default_rng(0)
+    for u, v in ((0.5, -3 * 0.25), (-0.5, -5 * 0.25), (1.0, -3.0), (-1.0, -5.0), (0.0, 0.0)):
+        assert w.step(np.array([1.0]), np.array([u]), rng)[0] == pytest.approx(1.0 + 0.05 * v, abs=1e-15)
+    assert oned.real_world().b == 1.25 and oned.sim_world().b == 5.0
+    assert w.step(np.array([1.0]), np.array([7.0]), rng)[0] == pytest.approx(1.0 - 0.05 * 3.0)  # clipped
+
+
+def test_transitions_are_state_differences():
+    w = oned.sim_world()
+    rng = np.random.default_rng(1)
+    ep = w.rollout(lambda x: np.array([-0.5]), 10, rng)
+    X, Y = transitions([ep])
+    np.testing.assert_array_equal(X[:, 0], ep.x[:-1, 0])
+    np.testing.assert_array_equal(Y[:, 0], np.diff(ep.x[:, 0]))
+    with pytest.raises(ValueError, match="no episodes"):
+        transitions([])
+
+
+def test_pilco_improves_a_bad_policy_in_the_simulator():
+    w = oned.sim_world()
+    rng = np.random.default_rng(5)
+    start = LinearPolicy(A=np.array([[-0.2]]), b=np.array([0.0]), max_u=np.ones(1))
+    cfg = PilcoConfig(H=40, n_iter=2, opt_iter=15, gp_restarts=1)
+    ep0 = w.rollout(lambda x: w.random_action(rng), 40, rng)
+    run = pilco(w, start, rng, cfg, episodes=[ep0])
+    before = np.mean([w.rollout(start, 40, np.random.default_rng(k)).total_cost for k in range(3)])
+    after = np.mean([w.rollout(run.policy, 40, np.random.default_rng(k)).total_cost for k in range(3)])
+    assert after < before - 3.0, (before, after)
+    assert len(run.episodes) == 3 and len(run.iterations) == 2
+    assert all(np.isfinite(it.predicted_J) for it in run.iterations)
+
+
+def test_algorithm1_runs_its_lines_in_order(tmp_path, monkeypatch):
+    monkeypatch.setenv("DRIFT_CACHE", str(tmp_path))
+    cfg = oned_study.make_config(H=15, sim_iter=1, real_iter=1, replan_iter=1, opt_iter=3,
+                                 n_sim_instances=2, n_replan_instances=2, max_outer=2, eps=1e9)
+    res = oned_study.run_seed(3, cfg, jobs=1)
+    assert [s.line for s in res.stages] == [4, 6, 7]        # eps huge: stops after one re-planning
+    assert res.converged and len(res.policy_steps) == 1
+    assert len(res.stage(4).candidates) == 2 and len(res.stage(7).scores) == 2
+    # the Σrw GP of line 6 has the Σc GP as its prior mean (forward transfer)
+    assert res.stage(6).run.model.prior_mean is not None
+    # cached: a second call reads the stored result (same object contents, no recomputation)
+    files = list(tmp_path.glob("oned_alg1-*.pkl"))
+    assert len(files) == 1
+    monkeypatch.setattr(oned_study, "algorithm1", lambda *a, **k: pytest.fail("recomputed"))
+    again = oned_study.run_seed(3, cfg, jobs=1)
+    np.testing.assert_array_equal(again.stage(4).run.policy.params, res.stage(4).run.policy.params)
+    summary = oned_study.summarize(res, cfg, 3, n_eval=1, n_restarts=1)
+    assert set(summary) >= {"u0_sim", "u0_forward", "u0_replanned", "cost_final", "all_claims"}
+
+
+def test_cache_key_depends_on_parameters_and_code(tmp_path, monkeypatch):
+    monkeypatch.setenv("DRIFT_CACHE", str(tmp_path))
+    calls = []
+    f = lambda: calls.append(1) or len(calls)
+    assert cache.cached("t", {"a": 1}, f) == 1
+    assert cache.cached("t", {"a": 1}, f) == 1          # read back
+    assert cache.cached("t", {"a": 2}, f) == 2          # new parameters
+    monkeypatch.setattr(cache, "code_version", lambda: "other")
+    assert cache.cached("t", {"a": 1}, f) == 3          # new code
+    assert not list(tmp_path.glob("*.tmp*"))
