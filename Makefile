@@ -7,6 +7,14 @@
 # setuptools, is in the lock too).
 
 PYTHON ?= python3
+
+# One BLAS thread per process: the linear algebra here is many small matrices, for which
+# OpenBLAS threads cost far more than they give on a shared 2-core machine (a 300-point GP fit
+# took 3.9 s with threads and 0.17 s without). Parallelism comes from processes (learning runs,
+# notebooks) and from drift's own threads over the covariance pairs (DRIFT_THREADS).
+export OMP_NUM_THREADS ?= 1
+export OPENBLAS_NUM_THREADS ?= 1
+export MKL_NUM_THREADS ?= 1
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
@@ -16,8 +24,8 @@ PYTEST_ARGS ?=
 # make sweep: the 1-D domain over the reverse-transfer logistic's B and x0
 SWEEP_NOTEBOOK ?= notebooks/fig04_oned.py
 SWEEP_GRID ?= B=100,400,1000 x0=0.01,0.02,0.05
-SWEEP_SET ?=
-SWEEP_METRIC ?= rw_episodes
+SWEEP_SET ?= jobs=1
+SWEEP_METRIC ?= u0_replanned
 SWEEP_OUT ?= out/sweep/$(basename $(notdir $(SWEEP_NOTEBOOK)))
 
 # make lock: extra arguments for uv, e.g. LOCK_ARGS=--upgrade

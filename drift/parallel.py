@@ -14,7 +14,7 @@ import os
 from concurrent.futures import Executor, ProcessPoolExecutor
 from typing import Callable, Iterable, Sequence
 
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "DRIFT_THREADS")
 
 
 def default_jobs() -> int:

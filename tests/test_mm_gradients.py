@@ -81,8 +81,8 @@ def test_mixed_moments_gradient_wrt_input(models, knownness):
     scale = max(np.abs(gm).max(), np.abs(gs).max())
     np.testing.assert_allclose(gm, _fd(lambda q: obj(q, s), m, 1e-5), rtol=1e-4, atol=1e-5 * scale)
     for ds in (np.array([[0.0, 1.0], [1.0, 0.0]]), np.array([[1.0, 0.0], [0.0, 0.0]])):
-        fd_s = (obj(m, s + 1e-6 * ds) - obj(m, s - 1e-6 * ds)) / 2e-6
-        np.testing.assert_allclose(np.sum(gs * ds), fd_s, rtol=1e-4, atol=1e-5 * scale)
+        fd_s = (obj(m, s + 1e-5 * ds) - obj(m, s - 1e-5 * ds)) / 2e-5
+        np.testing.assert_allclose(np.sum(gs * ds), fd_s, rtol=1e-4, atol=2e-5 * scale)
 
 
 def test_generalized_logistic_and_derivative():

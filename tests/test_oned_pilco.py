@@ -76,3 +76,19 @@ def test_cache_key_depends_on_parameters_and_code(tmp_path, monkeypatch):
     monkeypatch.setattr(cache, "code_version", lambda: "other")
     assert cache.cached("t", {"a": 1}, f) == 3          # new code
     assert not list(tmp_path.glob("*.tmp*"))
+
+
+def test_policy_optimizer_without_any_finite_cost_is_an_error():
+    from drift.mm.checks import MomentMatchingError
+    from drift.pilco import PolicyOptimizationError, optimize_policy
+
+    class Broken:
+        input_dim = 2
+
+        def moments(self, m, s):
+            raise MomentMatchingError("broken on purpose")
+
+    w = oned.sim_world()
+    pol = LinearPolicy(A=np.array([[-0.2]]), b=np.array([0.0]), max_u=np.ones(1))
+    with pytest.raises(PolicyOptimizationError, match="no finite expected cost"):
+        optimize_policy(pol, Broken(), w, 10, max_iter=3)

@@ -37,14 +37,12 @@ from drift.mm.checks import check_gaussian, sym
 
 
 def threads() -> int:
-    """Threads for the n x n work of the covariance pairs: env ``DRIFT_THREADS``, else 1 when
-    ``OMP_NUM_THREADS=1`` (one thread per process, as in parallel learning runs), else the number
-    of CPUs. numpy's exp and matmul release the GIL, so the threads run in parallel."""
+    """Threads for the n x n work of the covariance pairs: env ``DRIFT_THREADS``, else the number
+    of CPUs. Parallel learning runs and notebooks set ``DRIFT_THREADS=1`` in their worker
+    processes. numpy's exp and matmul release the GIL, so the threads run in parallel."""
     env = os.environ.get("DRIFT_THREADS")
     if env:
         return max(1, int(env))
-    if os.environ.get("OMP_NUM_THREADS") == "1":
-        return 1
     return os.cpu_count() or 1
 
 
@@ -77,12 +75,14 @@ class GPMomentGrads:
     s: np.ndarray
 
 
-def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None):
+def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None, biK=None):
     """Mean, covariance and ``inv(s) Cov[x, f]`` of E SE-GPs at ``x ~ N(m, s)`` (gp0.m / gp2.m).
 
     ``iK`` (E, n, n), the inverse of ``K_a + sn_a^2 I``, adds the expected latent variance
     (gp0, dynamics model); ``iK=None`` propagates the posterior mean only (gp2, RBF policy).
     Returns ``(M (E,), S (E, E), V (D, E), vjp)`` with ``vjp(M_bar, S_bar, V_bar) -> GPMomentGrads``.
+    ``biK (E, n, n) = beta_a beta_a^T - iK_a`` may be passed precomputed (it depends on the model
+    only); then ``S_aa = sum(biK_a * Q_aa) + sf_a^2 - M_a^2``.
     """
     m, s = check_gaussian(m, s, "GP input", psd=False)
     n, D = X.shape
@@ -144,10 +144,16 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None):
     Qb = np.einsum("pij,jp->pi", Q, beta[:, pb])      # Q_ab beta_b
     raw = np.einsum("ip,pi->p", beta[:, pa], Qb)
     diag_pairs = [p for p in range(npair) if pa[p] == pb[p]]
+    off_pairs = [p for p in range(npair) if pa[p] != pb[p]]
     if iK is not None:
+        # with the latent term, S_aa = sum((beta beta^T - iK) * Q) + sf2: keep G = biK * Q, the
+        # only n x n quantity the backward sweep needs for a diagonal pair (L_bar = w G)
+        if biK is None:
+            biK = np.einsum("ia,ja->aij", beta, beta) - iK
         for p in diag_pairs:
             a = pa[p]
-            raw[p] += sf2[a] - np.einsum("ij,ij->", iK[a], Q[p])
+            np.multiply(biK[a], Q[p], out=Q[p])
+            raw[p] = Q[p].sum() + sf2[a]
     S = np.empty((E, E))
     S[pa, pb] = raw
     S[pb, pa] = raw
@@ -173,37 +179,48 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None):
         # it is a product with Q, so no n x n temporary is formed except for the trace term.
         wgt = np.where(np.array(pa) == np.array(pb), S_bar[pa, pb], S_bar[pa, pb] + S_bar[pb, pa])
         Pa, Pb = P[pa], P[pb]
-        Za = np.concatenate([beta[:, pa].T[:, :, None], beta[:, pa].T[:, :, None] * Pa], axis=2)
-        Zb = np.concatenate([beta[:, pb].T[:, :, None], beta[:, pb].T[:, :, None] * Pb], axis=2)
-        QZb = np.empty((npair, n, D + 1))
-        QtZa = np.empty((npair, n, D + 1))
-        Qt = np.swapaxes(Q, 1, 2)
+        ra = np.empty((npair, n))                     # row sums of L_bar
+        rb = np.empty((npair, n))                     # column sums of L_bar
+        LPb = np.empty((npair, n, D))                 # L_bar P_b
+        LtPa = np.empty((npair, n, D))                # L_bar^T P_a
+        od, dg = off_pairs, diag_pairs
+        if od:
+            Za = np.concatenate([beta[:, [pa[p] for p in od]].T[:, :, None],
+                                 beta[:, [pa[p] for p in od]].T[:, :, None] * Pa[od]], axis=2)
+            Zb = np.concatenate([beta[:, [pb[p] for p in od]].T[:, :, None],
+                                 beta[:, [pb[p] for p in od]].T[:, :, None] * Pb[od]], axis=2)
+            QZb = np.empty((len(od), n, D + 1))
+            QtZa = np.empty((len(od), n, D + 1))
+            Qo = Q[od]
+            Qot = np.swapaxes(Qo, 1, 2)
 
-        def products(sl):
-            np.matmul(Q[sl], Zb[sl], out=QZb[sl])
-            np.matmul(Qt[sl], Za[sl], out=QtZa[sl])
+            def products(sl):
+                np.matmul(Qo[sl], Zb[sl], out=QZb[sl])
+                np.matmul(Qot[sl], Za[sl], out=QtZa[sl])
 
-        _over_pairs(products, npair, n)
-        wa = wgt[:, None] * beta[:, pa].T             # (npair, n)
-        wb = wgt[:, None] * beta[:, pb].T
-        ra = wa * QZb[:, :, 0]                        # row sums of L_bar
-        rb = wb * QtZa[:, :, 0]                       # column sums of L_bar
-        LPb = wa[:, :, None] * QZb[:, :, 1:]          # L_bar P_b
-        LtPa = wb[:, :, None] * QtZa[:, :, 1:]        # L_bar^T P_a
-        np.add.at(g_beta.T, pa, wgt[:, None] * QZb[:, :, 0])
-        np.add.at(g_beta.T, pb, wgt[:, None] * QtZa[:, :, 0])
-        if iK is not None:
-            for p in diag_pairs:
-                if wgt[p] == 0.0:
-                    continue
-                a = pa[p]
-                L2 = -wgt[p] * (iK[a] * Q[p])
-                g_logsf2[a] += wgt[p] * sf2[a]
-                r2 = L2.sum(axis=1)
-                ra[p] += r2
-                rb[p] += r2                           # L2 is symmetric
-                LPb[p] += L2 @ Pb[p]
-                LtPa[p] += L2.T @ Pa[p]
+            _over_pairs(products, len(od), n)
+            wa = wgt[od][:, None] * beta[:, [pa[p] for p in od]].T
+            wb = wgt[od][:, None] * beta[:, [pb[p] for p in od]].T
+            ra[od] = wa * QZb[:, :, 0]
+            rb[od] = wb * QtZa[:, :, 0]
+            LPb[od] = wa[:, :, None] * QZb[:, :, 1:]
+            LtPa[od] = wb[:, :, None] * QtZa[:, :, 1:]
+            np.add.at(g_beta.T, [pa[p] for p in od], wgt[od][:, None] * QZb[:, :, 0])
+            np.add.at(g_beta.T, [pb[p] for p in od], wgt[od][:, None] * QtZa[:, :, 0])
+        for p in dg:                                  # Q_aa (and L_bar) are symmetric
+            a = pa[p]
+            wp = wgt[p]
+            g_beta[:, a] += 2.0 * wp * Qb[p]           # d(beta^T Q beta) = 2 Q beta
+            if iK is not None:
+                G = Q[p]                              # (beta beta^T - iK) * Q_aa
+                ra[p] = wp * G.sum(axis=1)
+                LPb[p] = wp * (G @ P[a])
+                g_logsf2[a] += wp * sf2[a]
+            else:
+                ra[p] = wp * beta[:, a] * Qb[p]
+                LPb[p] = wp * beta[:, a][:, None] * (Q[p] @ (beta[:, a][:, None] * P[a]))
+            rb[p] = ra[p]
+            LtPa[p] = LPb[p]
         g_logdetR = -0.5 * ra.sum(axis=1)             # (npair,)
         g_Pa = LPb @ T                                # bilinear term (P_a T) P_b^T
         g_Pb = LtPa @ T

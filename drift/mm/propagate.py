@@ -77,6 +77,11 @@ class GPDynamics:
     log_l: np.ndarray
     log_sf2: np.ndarray
     iK: np.ndarray
+    biK: np.ndarray = field(default=None, repr=False)   # beta_a beta_a^T - iK_a, derived
+
+    def __post_init__(self):
+        if self.biK is None:
+            object.__setattr__(self, "biK", np.einsum("ia,ja->aij", self.beta, self.beta) - self.iK)
 
     @classmethod
     def from_data(cls, X, Y, hyp) -> "GPDynamics":
@@ -120,7 +125,7 @@ class GPDynamics:
 
     def moments(self, m, s):
         """gp0: ``(M, S, V, vjp)``; ``vjp(M_bar, S_bar, V_bar) -> (m_bar, s_bar)``."""
-        M, S, V, vjp = gp_moments(self.X, self.beta, self.log_l, self.log_sf2, m, s, self.iK)
+        M, S, V, vjp = gp_moments(self.X, self.beta, self.log_l, self.log_sf2, m, s, self.iK, self.biK)
 
         def vjp_ms(M_bar, S_bar, V_bar):
             g = vjp(M_bar, S_bar, V_bar)
