@@ -17,6 +17,7 @@ COMMANDS = {
     "notebooks": ("drift.notebooks", "execute the paper notebooks with papermill"),
     "sweep": ("drift.sweep", "run a notebook over a parameter grid"),
     "bench": ("drift.bench", "time the standard benchmark problems"),
+    "effects": ("drift.vehicle.cli", "list the vehicle model's physical effects and their parameters"),
 }
 
 

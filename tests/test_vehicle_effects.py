@@ -248,3 +248,16 @@ def test_user_defined_effects_plug_in_without_editing_the_library():
                                lagged.rhs_vector(x, np.array([-0.5, 0.5])), rtol=1e-12)
     with pytest.raises(ValueError, match="identifier"):
         base.with_effect(type("Nameless", (Effect,), {})())
+
+
+def test_effects_cli_lists_every_effect_parameter(capsys):
+    import argparse
+
+    from drift.vehicle import cli
+    from drift.vehicle.effects import EFFECTS
+
+    assert cli.main(argparse.Namespace(csv=True)) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "effect,parameter,unit,default,lower,upper,meaning"
+    names = {line.split(",")[0] for line in out[1:]}
+    assert names == set(EFFECTS)

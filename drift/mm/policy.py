@@ -34,6 +34,30 @@ def se_gram(X, log_l, log_sf2):
     return np.exp(log_sf2 - 0.5 * d2)
 
 
+def se_posterior(X, Y, hyp, what: str = "GP"):
+    """Gram matrices and posterior weights of E zero-mean SE-GPs with ``hyp (D+2, E)``.
+
+    Returns ``Kse (E, n, n)`` (without noise), ``iK (E, n, n) = (Kse + sn^2 I)^-1`` and
+    ``beta (n, E) = iK Y``; a failed Cholesky is an error naming ``what`` and the output.
+    """
+    n, D = X.shape
+    E = Y.shape[1]
+    Kse = np.empty((E, n, n))
+    iK = np.empty((E, n, n))
+    beta = np.empty((n, E))
+    for a in range(E):
+        Kse[a] = se_gram(X, hyp[:D, a], 2.0 * hyp[D, a])
+        try:
+            Lc = np.linalg.cholesky(Kse[a] + np.exp(2.0 * hyp[D + 1, a]) * np.eye(n))
+        except np.linalg.LinAlgError as exc:
+            raise MomentMatchingError(f"Cholesky of the {what} Gram matrix failed for output {a} "
+                                      f"(duplicated inputs with tiny noise?)") from exc
+        iL = np.linalg.inv(Lc)
+        iK[a] = iL.T @ iL
+        beta[:, a] = iK[a] @ Y[:, a]
+    return Kse, iK, beta
+
+
 def gp2_moments(X, Y, hyp, m, s, jitter=POLICY_JITTER):
     """Moments of a deterministic GP's posterior mean at ``x ~ N(m, s)``, as gp2.m.
 
@@ -50,20 +74,7 @@ def gp2_moments(X, Y, hyp, m, s, jitter=POLICY_JITTER):
     log_l = hyp[:D]
     log_sf2 = 2.0 * hyp[D]
     sn2 = np.exp(2.0 * hyp[D + 1])
-    Kse = np.empty((E, n, n))
-    iKn = np.empty((E, n, n))
-    beta = np.empty((n, E))
-    for a in range(E):
-        Kse[a] = se_gram(X, log_l[:, a], log_sf2[a])
-        Kn = Kse[a] + sn2[a] * np.eye(n)
-        try:
-            Lc = np.linalg.cholesky(Kn)
-        except np.linalg.LinAlgError as exc:
-            raise MomentMatchingError(f"Cholesky of the policy/GP Gram matrix failed for output "
-                                      f"{a} (duplicated inputs with tiny noise?)") from exc
-        iL = np.linalg.inv(Lc)
-        iKn[a] = iL.T @ iL
-        beta[:, a] = iKn[a] @ Y[:, a]
+    Kse, iKn, beta = se_posterior(X, Y, hyp, "policy/GP")
     M, S, V, vjp_mm = gp_moments(X, beta, log_l, log_sf2, m, s, iK=None)
     S = S + jitter * np.eye(E)
 

@@ -94,20 +94,9 @@ class GPDynamics:
         if Y.shape[0] != n or hyp.shape != (D + 2, E):
             raise MomentMatchingError(f"dynamics shapes inconsistent: X {X.shape}, Y {Y.shape}, "
                                       f"hyp {hyp.shape} (expected {(D + 2, E)})")
-        from drift.mm.policy import se_gram
+        from drift.mm.policy import se_posterior
 
-        iK = np.empty((E, n, n))
-        beta = np.empty((n, E))
-        for a in range(E):
-            K = se_gram(X, hyp[:D, a], 2 * hyp[D, a]) + np.exp(2 * hyp[D + 1, a]) * np.eye(n)
-            try:
-                Lc = np.linalg.cholesky(K)
-            except np.linalg.LinAlgError as exc:
-                raise MomentMatchingError(f"Cholesky of the dynamics Gram matrix failed for "
-                                          f"output {a}") from exc
-            iL = np.linalg.inv(Lc)
-            iK[a] = iL.T @ iL
-            beta[:, a] = iK[a] @ Y[:, a]
+        _, iK, beta = se_posterior(X, Y, hyp, "dynamics")
         return cls(X=X, beta=beta, log_l=hyp[:D].copy(), log_sf2=2 * hyp[D].copy(), iK=iK)
 
     @classmethod
