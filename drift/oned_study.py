@@ -116,6 +116,8 @@ def summarize(result: Alg1Result, cfg: Alg1Config, seed: int, n_eval: int = 5,
     out = {
         "seed": seed,
         "u0_sim": u_start(s4.run.policy),
+        "sim_instances_negative": int(sum(u_start(c.policy) < 0 for c in s4.candidates)),
+        "sim_instances": len(s4.candidates),
         "u0_forward": u_start(s6.run.policy),
         "u0_first_replan": u_start(first7.run.policy),
         "u0_replanned": u_start(s7.run.policy),

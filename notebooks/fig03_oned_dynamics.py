@@ -46,18 +46,8 @@ save_figure(fig, figures_dir, "fig03_oned_dynamics")
 
 
 # %%
-def bang_bang_cost(world, u_sign, H):
-    """Noise-free cost of: full action u_sign until x reaches 0, then u = 0."""
-    x, total = world.x0, 0.0
-    for _ in range(H):
-        step = world.dt * float(oned.velocity(u_sign, world.a, world.b))
-        x = max(x + step, 0.0) if x > 0 else x
-        total += float(world.stage_cost(np.array([x])))
-    return total
-
-
 H = int(round(horizon_s / sim.dt))
-costs = {(w.name, s): bang_bang_cost(w, s, H) for w in (sim, real) for s in (-1.0, 1.0)}
+costs = {(w.name, s): oned.bang_bang_cost(w, s, H) for w in (sim, real) for s in (-1.0, 1.0)}
 print({k: round(v, 2) for k, v in costs.items()})
 
 # %% [markdown]

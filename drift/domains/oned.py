@@ -104,6 +104,17 @@ class OneDWorld:
         return Episode(x=x, u=u, cost=self.stage_cost(x[1:]))
 
 
+def bang_bang_cost(world: OneDWorld, u_sign: float, H: int) -> float:
+    """Noise-free total cost of full action ``u_sign`` until ``x`` reaches 0, then ``u = 0``
+    (the two candidate strategies of Fig 3; starts at ``world.x0``)."""
+    x, total = world.x0, 0.0
+    for _ in range(H):
+        if x > 0:
+            x = max(x + world.dt * float(velocity(u_sign, world.a, world.b)), 0.0)
+        total += float(world.stage_cost(np.array([x])))
+    return total
+
+
 def sim_world() -> OneDWorld:
     """Σc of the 1-D domain (b = 5)."""
     return OneDWorld(b=B_SIM, name="sim")

@@ -58,15 +58,14 @@ def se_posterior(X, Y, hyp, what: str = "GP"):
     return Kse, iK, beta
 
 
-def gp2_moments(X, Y, hyp, m, s, jitter=POLICY_JITTER):
+def gp2_moments(X, Y, hyp, m, s, jitter=POLICY_JITTER, posterior=None):
     """Moments of a deterministic GP's posterior mean at ``x ~ N(m, s)``, as gp2.m.
 
     ``beta = (K + sn^2 I)^-1 Y``; ``S = Cov_x[mu(x)] + jitter I``. ``hyp (D+2, E)``.
+    ``posterior``: the ``(Kse, iK, beta)`` of :func:`se_posterior` for these X, Y, hyp, when the
+    caller has it (a policy evaluated at every step of a roll-out computes it once).
     Returns ``(M, S, V, vjp)``; ``vjp(M_bar, S_bar, V_bar) -> dict(m, s, X, Y, hyp)``.
     """
-    X = check_finite("policy/GP inputs X", X)
-    Y = check_finite("policy/GP targets Y", Y)
-    hyp = check_finite("hyperparameters hyp", hyp)
     n, D = X.shape
     E = Y.shape[1]
     if hyp.shape != (D + 2, E):
@@ -74,7 +73,12 @@ def gp2_moments(X, Y, hyp, m, s, jitter=POLICY_JITTER):
     log_l = hyp[:D]
     log_sf2 = 2.0 * hyp[D]
     sn2 = np.exp(2.0 * hyp[D + 1])
-    Kse, iKn, beta = se_posterior(X, Y, hyp, "policy/GP")
+    if posterior is None:
+        X = check_finite("policy/GP inputs X", X)
+        Y = check_finite("policy/GP targets Y", Y)
+        hyp = check_finite("hyperparameters hyp", hyp)
+        posterior = se_posterior(X, Y, hyp, "policy/GP")
+    Kse, iKn, beta = posterior
     M, S, V, vjp_mm = gp_moments(X, beta, log_l, log_sf2, m, s, iK=None)
     S = S + jitter * np.eye(E)
 
@@ -147,6 +151,7 @@ class RBFPolicy:
     hyp: np.ndarray
     max_u: np.ndarray
     squash: str = "gSin"
+    posterior: tuple = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         X = check_finite("policy inputs", self.inputs)
@@ -166,6 +171,8 @@ class RBFPolicy:
         object.__setattr__(self, "hyp", hyp)
         object.__setattr__(self, "max_u", np.broadcast_to(
             np.asarray(self.max_u, dtype=float).ravel(), (Y.shape[1],)).copy())
+        # derived from the parameters, like a GP's posterior: (Kse, iK, beta) of the network
+        object.__setattr__(self, "posterior", se_posterior(X, Y, hyp, "RBF policy"))
 
     @property
     def params(self) -> np.ndarray:
@@ -185,7 +192,8 @@ class RBFPolicy:
 
     def unsquashed_moments(self, m, s):
         """congp.m: the RBF network's output moments before squashing, with the vjp."""
-        Mv, Sv, Cv, vjp_gp = gp2_moments(self.inputs, self.targets, self.hyp, m, s)
+        Mv, Sv, Cv, vjp_gp = gp2_moments(self.inputs, self.targets, self.hyp, m, s,
+                                         posterior=self.posterior)
         d = self.inputs.shape[1]
 
         def vjp(M_bar, S_bar, C_bar):
