@@ -24,7 +24,7 @@ X_START = np.array([oned.X0])
 
 
 def make_config(*, H=60, sim_iter=2, real_iter=3, replan_iter=1, opt_iter=20, gp_restarts=1,
-                n_sim_instances=6, n_replan_instances=4, eps=0.05, max_outer=4, Q=1.5, B=400.0,
+                n_sim_instances=10, n_replan_instances=4, eps=0.05, max_outer=4, Q=1.5, B=400.0,
                 x0=0.02, knownness="mean_input") -> Alg1Config:
     mk = lambda n_iter: PilcoConfig(H=H, n_iter=n_iter, opt_iter=opt_iter, gp_restarts=gp_restarts)
     return Alg1Config(sim=mk(sim_iter), real=mk(real_iter), replan=mk(replan_iter),
