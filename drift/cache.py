@@ -21,12 +21,21 @@ from typing import Any, Callable
 from drift.paths import DATA_DIR, atomic_write_bytes
 
 
+# Modules that only present, run or key results: a change to them does not change a result.
+PRESENTATION = {"cache.py", "plotting.py", "figures_oned.py", "notebooks.py", "sweep.py",
+                "bench.py", "__main__.py"}
+
+
 @lru_cache(maxsize=1)
 def code_version() -> str:
-    """sha256 over the drift package's ``.py`` files (path and content)."""
+    """sha256 over the drift package's ``.py`` files (path and content), except the
+    presentation modules listed in ``PRESENTATION`` and the command-line front ends."""
     root = Path(__file__).resolve().parent
     h = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root)
+        if str(rel) in PRESENTATION or path.name == "cli.py":
+            continue
         h.update(str(path.relative_to(root)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:16]

@@ -46,11 +46,20 @@ def _panel(ax, title, mean, sd, color, world):
 
 
 def draw_fig4(result, cfg):
-    """Eight panels a-h: the GP (or mixed) prediction of x_dot against u at x = 1.5 m, with data."""
+    """Eight panels a-h: the GP (or mixed) prediction of x_dot against u at x = 1.5 m, with data.
+
+    (a, b) Σc before and after learning; (c, d) the first Σrw visit (forward transfer); (e, f) the
+    re-planning in Σc that first chose u0 > 0 (numbered when it was not the first), with the Σrw
+    data sent back so far and p_rw(u); (g, h) the Σrw visit that followed it."""
     sim, real = oned.sim_world(), oned.real_world()
     s4 = result.stage(4)
     rw_stages = [s for s in result.stages if s.line == 6]
-    rp = result.stage(7, 0)
+    replans = [s for s in result.stages if s.line == 7]
+    # the re-planning that first chose u0 > 0 (else the last one), and the Σrw visits around it:
+    # (c, d) the first visit (forward transfer), (g, h) the visit after that re-planning
+    k = next((i for i, s in enumerate(replans) if s.run.policy(np.array([oned.X0]))[0] > 0),
+             len(replans) - 1)
+    rp = replans[k]
     fig, axes = plt.subplots(2, 4, figsize=(11, 5), sharex=True, sharey=True)
     axes = axes.ravel()
     # a, b: Σc
@@ -72,18 +81,19 @@ def draw_fig4(result, cfg):
         model = run.model
         m, s, p = _mixed_slice(model, rp.rw_model, cfg.mixing)
         what = "mixed model" if label == "(e)" else "re-planned"
-        _panel(ax, f"{label} Σc + Σrw data, {what}", m, s, MIX_COLOR, real)
+        _panel(ax, f"{label} Σc + Σrw data, {what}" + (f" (#{k + 1})" if k else ""), m, s,
+               MIX_COLOR, real)
         _data(ax, list(rp.run.episodes), SIM_COLOR, "Σc data")
-        _data(ax, list(rw_stages[0].run.episodes), REAL_COLOR, "Σrw data")
+        _data(ax, list(rw_stages[k].run.episodes), REAL_COLOR, "Σrw data")
         ins = ax.inset_axes([0.08, 0.08, 0.4, 0.3])
         ins.plot(U_GRID, p, color="k", lw=1)
         ins.set_ylim(-0.05, 1.05)
         ins.set_title("p_rw(u)", fontsize=7)
         ins.tick_params(labelsize=6)
     # g, h: back to Σrw with the re-planned policy
-    if len(rw_stages) > 1:
-        st = rw_stages[1]
-        n_before = len(rw_stages[0].run.episodes) + 1    # earlier data + the re-planned policy's first
+    if len(rw_stages) > k + 1:
+        st = rw_stages[k + 1]
+        n_before = len(rw_stages[k].run.episodes) + 1    # earlier data + the re-planned policy's first
         for ax, first, label in ((axes[6], True, "(g)"), (axes[7], False, "(h)")):
             model = st.run.iterations[0].model if first else st.run.model
             m, s = _gp_slice(model)

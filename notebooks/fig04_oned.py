@@ -81,7 +81,10 @@ print(f"Algorithm 1 + evaluation: {time.perf_counter() - t0:.1f} s")
 # ## Fig 4 a–h
 # Each panel: the GP's prediction of $\dot x$ (mean ± 2σ, latent) against $u$ at $x = 1.5$ m, the
 # data it was trained on, and the true dynamics of the world (dashed). Panels e and f show the
-# *mixed* prediction of the re-planning step, with $p_{(rw)}(u)$ in the inset.
+# *mixed* prediction of the re-planning that first chose $u_0 > 0$ (numbered when an earlier
+# re-planning kept $u_0 < 0$: then the loop went back to $\Sigma_{rw}$ once more and sent more data),
+# with $p_{(rw)}(u)$ in the inset; g and h the $\Sigma_{rw}$ visit after it. How many re-plannings
+# were needed is `outer_iterations` / `u0_first_replan` in the summary above.
 
 # %%
 fig = draw_fig4(result, cfg)

@@ -58,7 +58,7 @@ results = oned_study.run_seeds(seeds, cfg, jobs=jobs)
 rows = [oned_study.summarize(r, cfg, s, n_eval=n_eval, n_restarts=n_restarts) for s, r in zip(seeds, results)]
 print(f"{len(seeds)} seeds: {time.perf_counter() - t0:.0f} s")
 table = pd.DataFrame(rows)
-cols = ["seed", "u0_sim", "u0_forward", "u0_first_replan", "u0_replanned", "u0_final", "cost_forward",
+cols = ["seed", "sim_instances_negative", "u0_sim", "u0_forward", "u0_first_replan", "u0_replanned", "u0_final", "cost_forward",
         "cost_final", "u0_restart_baseline", "cost_restart_baseline", "p_rw_mean_pi_c", "outer_iterations",
         "rw_episodes", "converged", "all_claims"]
 save_table(table[cols], figures_dir, "table_1d_seeds", floatfmt=".3g")
@@ -74,6 +74,8 @@ summary = {
     "stopped by eps": int(table["claim_converged"].sum()),
     "restart baseline finds u0 > 0": int((table["u0_restart_baseline"] > 0).sum()),
     "first re-planning already u0 > 0": int((table["u0_first_replan"] > 0).sum()),
+    "Σc instances (of %d) ending with u0 < 0, median" % n_sim_instances:
+        float(table["sim_instances_negative"].median()),
 }
 print(f"out of {len(table)} seeds:", summary)
 print("median Σrw cost: forward-only %.1f, Algorithm 1 %.1f, restart baseline %.1f" % (
