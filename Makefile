@@ -24,7 +24,7 @@ PYTEST_ARGS ?=
 # make sweep: the 1-D domain over the reverse-transfer logistic's B and x0
 SWEEP_NOTEBOOK ?= notebooks/fig04_oned.py
 SWEEP_GRID ?= B=100,400,1000 x0=0.01,0.02,0.05
-SWEEP_SET ?= jobs=1
+SWEEP_SET ?= jobs=1 check_claims=False
 SWEEP_METRIC ?= u0_replanned
 SWEEP_OUT ?= out/sweep/$(basename $(notdir $(SWEEP_NOTEBOOK)))
 

@@ -15,13 +15,13 @@ figures can show them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
 from drift.parallel import map_runs
-from drift.pilco import PilcoConfig, PilcoRun, moment_dynamics, optimize_policy, pilco
+from drift.pilco import PilcoConfig, PilcoRun, moment_dynamics, pilco
 from drift.mm.propagate import value_and_grad
 
 

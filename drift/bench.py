@@ -152,7 +152,9 @@ def _measure(name: str, target: str, repeats: int) -> Timing | str:
 def case_oned_notebook() -> Case:
     """The 1-D notebook ``notebooks/fig04_oned.py`` executed with its full (default) parameters.
 
-    Each run includes starting the kernel; figures go to a temporary directory.
+    Each run includes starting the kernel and computes everything (an empty result cache);
+    figures go to a temporary directory. Seven runs of a few minutes each: select it with
+    ``--only`` when wanted.
     """
     import shutil
     import tempfile
@@ -163,11 +165,20 @@ def case_oned_notebook() -> Case:
     if not path.is_file():
         raise CaseUnavailable(f"notebook {path.relative_to(NOTEBOOKS_DIR.parent)} does not exist")
 
+    import os
+    import uuid
+
     def setup() -> Path:
         return Path(tempfile.mkdtemp(prefix="drift-bench-"))
 
     def run(tmp: Path) -> Path:
-        return run_notebook(path, {FIGURES_PARAMETER: str(tmp / "figures")}, tmp / path.with_suffix(".ipynb").name)
+        # a fresh result cache for every run, so each run computes Algorithm 1 from scratch
+        os.environ["DRIFT_CACHE"] = str(tmp / f"cache-{uuid.uuid4().hex}")
+        try:
+            return run_notebook(path, {FIGURES_PARAMETER: str(tmp / "figures")},
+                                tmp / path.with_suffix(".ipynb").name)
+        finally:
+            os.environ.pop("DRIFT_CACHE", None)
 
     return Case("1-D notebook (full parameters)", setup, run, teardown=shutil.rmtree)
 

@@ -15,7 +15,6 @@ import numpy as np
 from drift.algorithm1 import Alg1Config, Alg1Result, algorithm1
 from drift.cache import cached
 from drift.domains import oned
-from drift.mm.policy import LinearPolicy
 from drift.mm.propagate import value_and_grad
 from drift.parallel import map_runs
 from drift.pilco import PilcoConfig, moment_dynamics, optimize_policy

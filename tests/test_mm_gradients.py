@@ -9,11 +9,10 @@ import pytest
 from mm_helpers import propagate_setup
 from drift.domains import oned
 from drift.mm.checks import MomentMatchingError
-from drift.mm.gpmm import gp_moments
 from drift.mm.loss import SaturatingCost, loss_sat
 from drift.mm.policy import LinearPolicy, RBFPolicy
-from drift.mm.propagate import GPDynamics, Plant, propagate, value_and_grad
-from drift.mm.transfer import MixedDynamics, TransferDynamics, generalized_logistic
+from drift.mm.propagate import GPDynamics, Plant, value_and_grad
+from drift.mm.transfer import TransferDynamics, generalized_logistic
 
 
 def _fd(f, p, h=1e-6, idx=None):

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from drift import cache, oned_study
-from drift.algorithm1 import algorithm1
 from drift.domains import oned
 from drift.mm.policy import LinearPolicy
 from drift.pilco import PilcoConfig, pilco, transitions
