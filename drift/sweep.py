@@ -241,7 +241,11 @@ def _enumerate2d(array):
 
 
 def parse_value(text: str) -> Any:
-    """A command-line value: JSON when it parses (``3``, ``0.02``, ``true``), else the string itself."""
+    """A command-line value: JSON when it parses (``3``, ``0.02``, ``true``), Python's ``True``,
+    ``False`` and ``None`` as themselves, else the string itself."""
+    python_literals = {"True": True, "False": False, "None": None}
+    if text.strip() in python_literals:
+        return python_literals[text.strip()]
     try:
         value = json.loads(text)
     except json.JSONDecodeError:

@@ -82,6 +82,23 @@ print("median Σrw cost: forward-only %.1f, Algorithm 1 %.1f, restart baseline %
     table["cost_forward"].median(), table["cost_final"].median(), table["cost_restart_baseline"].median()))
 
 # %% [markdown]
+# ## What the committed run found (the numbers above are recomputed on every run)
+#
+# **The claims hold on 7 of the 10 seeds, below the 9 of 10 asserted below: this claim of the
+# reproduction does not hold, and the notebook fails its assertion.** The per-claim counts were
+# Σc u0 < 0: 9, forward-only u0 < 0: 8, re-planned u0 > 0: 9, final Σrw cost below forward-only:
+# 8, stopped by ε: 9. The three failures are three different fragilities, not one:
+# seed 4 — the best of 10 Σc instances already starts with u0 > 0 (the three instances at u0 < 0
+# had not converged to the u0 < 0 optimum, so the claim "Σc starts with u < 0" fails and nothing is
+# left to flip); seed 8 — PILCO in Σrw moved the forward-transfer policy through the sine's period
+# to a poor u0 = +0.42 (Σrw cost 60), and the re-planning then returned a policy within ε of π_c, so
+# Algorithm 1 stopped; seed 2 — re-planning flipped to u0 > 0, but PILCO in Σrw then moved back to
+# u0 < 0 and the loop did not settle in 4 rounds. Where it works (7 seeds) the final Σrw cost is
+# 28.0–29.2 against 46.7–48.0 for forward transfer alone; the first re-planning flips in 4 seeds,
+# the others need one or two more Σrw visits (8–16 Σrw episodes in all). The restart baseline
+# (no reverse transfer) finds u0 > 0 in 7 seeds, but with a median Σrw cost of 40.8 against 28.9.
+
+# %% [markdown]
 # ## The claim, checked
 
 # %%

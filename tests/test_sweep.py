@@ -176,6 +176,7 @@ def test_command_line_values():
     assert parse_value("true") is True
     assert parse_value("moment_matching") == "moment_matching"
     assert parse_value("[1, 2]") == "[1, 2]"
+    assert parse_value("False") is False and parse_value("True") is True and parse_value("None") is None
 
 
 ONED = NOTEBOOKS_DIR / "fig04_oned.py"
