@@ -35,10 +35,14 @@ LOCK_ARGS ?=
 DATA_MIRROR ?=
 DATA_ARGS ?= --all
 
-.PHONY: help setup figures test test-full bench sweep lock data
+# make results: where the recomputed learning-run results go (a fresh, empty directory)
+RESULTS_OUT ?= out/results
+
+.PHONY: help setup figures results test test-full bench sweep lock data
 
 help:
 	@echo "make figures    execute every notebook (notebooks/*.py), write figures/"
+	@echo "make results    recompute every learning run from scratch (into RESULTS_OUT), then the figures"
 	@echo "make test       run the test suite (executes every notebook with smoke parameters)"
 	@echo "make test-full  the test suite including tests marked slow"
 	@echo "make bench      time the benchmark problems, print a Markdown table"
@@ -57,6 +61,12 @@ setup: $(STAMP)
 
 figures: $(STAMP)
 	$(PY) -m drift notebooks --jobs $(JOBS)
+
+# The committed results in data/results/ are ignored: every learning run is computed again.
+results: $(STAMP)
+	rm -rf $(RESULTS_OUT) && mkdir -p $(RESULTS_OUT)
+	DRIFT_RESULTS=$(RESULTS_OUT) $(PY) -m drift notebooks --jobs $(JOBS)
+	@echo "recomputed results in $(RESULTS_OUT)/; copy them into data/results/ to commit them"
 
 test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)

@@ -18,6 +18,9 @@ COMMANDS = {
     "sweep": ("drift.sweep", "run a notebook over a parameter grid"),
     "bench": ("drift.bench", "time the standard benchmark problems"),
     "effects": ("drift.vehicle.cli", "list the vehicle model's physical effects and their parameters"),
+    "simulate": ("drift.lab.simulate_cli",
+                 "simulate a car with chosen effects; write DART-format raw logs and the truth"),
+    "diagnose": ("drift.lab.cli", "compare a model with logs and rank the physical effect that is missing"),
 }
 
 

@@ -34,6 +34,9 @@ CASES: list[tuple[str, str]] = [
     ("bench-car J+dJ/dp", "drift.mm.bench_problem:case_bench_car"),
     ("bench-car-small J+dJ/dp", "drift.mm.bench_problem:case_bench_car_small"),
     ("GP training n=200 D=5 E=4", "drift.gp.regression:bench_case_training"),
+    ("OCP drift on Σs (LGR 30x4)", "drift.car_bench:bench_case_ocp_drift"),
+    ("OCP turning on Σs (LGR 20x3)", "drift.car_bench:bench_case_ocp_turn"),
+    ("car PILCO update (GP n=300, 25 L-BFGS its, H=60)", "drift.car_bench:bench_case_pilco_iteration"),
     ("1-D notebook (full parameters)", "drift.bench:case_oned_notebook"),
 ]
 

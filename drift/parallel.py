@@ -3,15 +3,18 @@
 Runs of different seeds are independent, so they are submitted to an ``Executor``: local
 processes by default (``jobs`` of them, each with one BLAS thread, started with the ``spawn``
 method so that the thread setting takes effect), or serially when ``jobs == 1``. Any
-``concurrent.futures.Executor`` may be passed instead (for example a ``dask.distributed``
-client's executor).
+``concurrent.futures.Executor`` may be passed instead; :func:`dask_executor` gives one for an
+existing Dask cluster (``dask.distributed``, the optional extra ``drift[dask]``), named by its
+scheduler address — or a throwaway local cluster with ``"local"``. A progress bar (tqdm) on
+standard error counts finished runs when ``progress`` names the loop.
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import os
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from typing import Callable, Sequence
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "DRIFT_THREADS")
@@ -22,28 +25,82 @@ def default_jobs() -> int:
     return int(os.environ.get("DRIFT_JOBS", os.cpu_count() or 1))
 
 
+def _progress(total: int, desc: str | None):
+    if desc is None:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="run", leave=True)
+
+
+def _collect(executor: Executor, fn: Callable, items: list, desc: str | None) -> list:
+    futures = [executor.submit(fn, item) for item in items]
+    bar = _progress(len(futures), desc)
+    try:
+        for _ in as_completed(futures):
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    return [f.result() for f in futures]
+
+
 def map_runs(fn: Callable, items: Sequence, *, jobs: int | None = None,
-             executor: Executor | None = None) -> list:
+             executor: Executor | None = None, progress: str | None = None) -> list:
     """``[fn(item) for item in items]``, in parallel; results in the order of ``items``.
 
     ``fn`` and the items must be picklable (module-level functions, plain data).
+    ``executor``: run on it instead of local processes; ``progress``: label of a progress bar.
+    The first failed run's exception is raised after all runs have finished (finished runs
+    that cache their results are not lost).
     """
     items = list(items)
     if executor is not None:
-        return list(executor.map(fn, items))
+        return _collect(executor, fn, items, progress)
     jobs = default_jobs() if jobs is None else jobs
     if jobs <= 1 or len(items) <= 1:
-        return [fn(item) for item in items]
+        bar = _progress(len(items), progress)
+        out = []
+        for item in items:
+            out.append(fn(item))
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+        return out
     saved = {k: os.environ.get(k) for k in _THREAD_VARS}
     try:
         for k in _THREAD_VARS:
             os.environ[k] = "1"          # inherited by the spawned workers before numpy loads
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=min(jobs, len(items)), mp_context=ctx) as pool:
-            return list(pool.map(fn, items))
+            return _collect(pool, fn, items, progress)
     finally:
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+@contextmanager
+def dask_executor(address: str):
+    """A ``concurrent.futures.Executor`` on a Dask cluster, for :func:`map_runs`.
+
+    ``address``: the scheduler of an existing cluster (``"tcp://host:8786"``), or ``"local"``
+    for a local cluster of processes (one BLAS thread each) that lives as long as the context.
+    Needs ``dask.distributed`` (``pip install drift[dask]``); without it, ``ImportError`` says so.
+    """
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError as exc:
+        raise ImportError("dask_executor needs dask.distributed: pip install 'drift[dask]'") from exc
+    if address == "local":
+        env = {k: "1" for k in _THREAD_VARS}
+        with LocalCluster(n_workers=default_jobs(), threads_per_worker=1, processes=True,
+                          dashboard_address=None, env=env) as cluster, Client(cluster) as client:
+            yield client.get_executor()
+    else:
+        with Client(address) as client:
+            yield client.get_executor()

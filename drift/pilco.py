@@ -19,6 +19,7 @@ import numpy as np
 import scipy.optimize
 
 from drift.gp.regression import GPModel, fit
+from drift.gp.subset import fit_subset
 from drift.mm.checks import MomentMatchingError
 from drift.mm.propagate import GPDynamics, value_and_grad
 from drift.mm.transfer import MixedDynamics, TransferDynamics
@@ -34,13 +35,15 @@ class PolicyOptimizationError(RuntimeError):
 class PilcoConfig:
     """Sizes of one PILCO run. ``H`` steps per episode (and prediction horizon), ``n_iter``
     policy updates (each followed by one episode in the world), ``opt_iter`` L-BFGS iterations
-    per update, ``gp_restarts`` restarts of the evidence maximization."""
+    per update, ``gp_restarts`` restarts of the evidence maximization, ``max_points`` the most
+    training points the dynamics GP keeps (:func:`drift.gp.fit_subset`; ``None``: all)."""
 
     H: int = 60
     n_iter: int = 4
     opt_iter: int = 60
     gp_restarts: int = 2
     gamma: float = 1.0
+    max_points: int | None = None
 
 
 @dataclass(frozen=True)
@@ -78,9 +81,14 @@ def transitions(episodes: Sequence) -> tuple[np.ndarray, np.ndarray]:
     return X, Y
 
 
-def learn_model(episodes, rng, *, prior_mean: GPModel | None = None, restarts: int = 2) -> GPModel:
-    """Evidence-maximized GP on the transitions of ``episodes`` (optionally with a prior mean)."""
+def learn_model(episodes, rng, *, prior_mean: GPModel | None = None, restarts: int = 2,
+                max_points: int | None = None) -> GPModel:
+    """Evidence-maximized GP on the transitions of ``episodes`` (optionally with a prior mean),
+    on at most ``max_points`` of them (:func:`drift.gp.fit_subset`) when that is given."""
     X, Y = transitions(episodes)
+    if max_points is not None:
+        return fit_subset(X, Y, rng=rng, n_max=max_points, prior_mean=prior_mean,
+                          restarts=restarts)
     return fit(X, Y, rng=rng, prior_mean=prior_mean, restarts=restarts)
 
 
@@ -144,7 +152,8 @@ def pilco(world, policy, rng: np.random.Generator, cfg: PilcoConfig, *,
     iterations = []
     model = None
     for _ in range(cfg.n_iter):
-        model = learn_model(episodes, rng, prior_mean=prior_mean, restarts=cfg.gp_restarts)
+        model = learn_model(episodes, rng, prior_mean=prior_mean, restarts=cfg.gp_restarts,
+                            max_points=cfg.max_points)
         dynamics = make_dynamics(model)
         policy, J, status = optimize_policy(policy, dynamics, world, cfg.H,
                                             max_iter=cfg.opt_iter, gamma=cfg.gamma)
@@ -153,6 +162,7 @@ def pilco(world, policy, rng: np.random.Generator, cfg: PilcoConfig, *,
         iterations.append(Iteration(policy=policy, predicted_J=J, model=model, episode=ep,
                                     optimizer_status=status))
     if model is None:
-        model = learn_model(episodes, rng, prior_mean=prior_mean, restarts=cfg.gp_restarts)
+        model = learn_model(episodes, rng, prior_mean=prior_mean, restarts=cfg.gp_restarts,
+                            max_points=cfg.max_points)
     return PilcoRun(episodes=tuple(episodes), iterations=tuple(iterations), policy=policy,
                     model=model)

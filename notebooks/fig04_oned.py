@@ -58,10 +58,8 @@ import json
 import time
 
 import numpy as np
-import matplotlib.pyplot as plt
 
 from drift import oned_study
-from drift.domains import oned
 from drift.figures_oned import draw_fig4
 from drift.paths import atomic_write_text
 from drift.plotting import save_figure, use_style

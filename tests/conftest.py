@@ -66,3 +66,19 @@ def load_reference(reference_dir):
 def bench_reference(reference_dir):
     """Parsed ``reference/bench/bench_car.json`` (shared by the session's tests: do not modify it)."""
     return _read_json(reference_dir / "bench" / "bench_car.json")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _isolated_result_stores(tmp_path_factory):
+    """Tests (and the notebooks they execute) never read or write the repository's result
+    stores: both point into a fresh temporary directory for the whole session."""
+    root = tmp_path_factory.mktemp("stores")
+    saved = {k: os.environ.get(k) for k in ("DRIFT_CACHE", "DRIFT_RESULTS")}
+    os.environ["DRIFT_CACHE"] = str(root / "cache")
+    os.environ["DRIFT_RESULTS"] = str(root / "results")
+    yield
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v

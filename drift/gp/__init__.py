@@ -9,6 +9,7 @@ from drift.gp.regression import (
     nlml_and_grad,
     se_kernel,
 )
+from drift.gp.subset import fit_subset, greedy_variance_subset, subset_accuracy
 
 __all__ = [
     "GPFitError",
@@ -18,4 +19,7 @@ __all__ = [
     "hypcurb_and_grad",
     "nlml_and_grad",
     "se_kernel",
+    "fit_subset",
+    "greedy_variance_subset",
+    "subset_accuracy",
 ]

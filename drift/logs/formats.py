@@ -194,6 +194,10 @@ class LogFormat:
             raise ValueError(f"LogFormat: unknown field(s) {unknown}; fields are {sorted(known)}")
         return cls(**data)
 
+    def __reduce__(self):
+        # the mapping fields are read-only proxies, which do not pickle: rebuild from the dict
+        return (LogFormat.from_dict, (self.to_dict(),))
+
     def to_json(self, path: str | os.PathLike[str]) -> Path:
         """Write the format as JSON (atomically)."""
         from drift.paths import atomic_write_text

@@ -1,0 +1,257 @@
+"""The car in the "real world" (paper §V-C, Figs 1, 8, 9 and the sample-efficiency table).
+
+No car is attached to this project: the "real world" is Σrw, a simulator (calibrated to the real
+DART logs where a calibration is given, :func:`drift.realworld.sigma_rw`) behind the live-car
+protocol, whose raw logs go through the lab's adapter like the real car's would
+(:class:`drift.domains.live_car.LiveCarWorld`). **No result of this module is a real-car result.**
+
+* :func:`alg1_run`: Algorithm 1 on the car for one seed — Σs optimal control → RBF → PILCO in Σc
+  (several instances) → PILCO in Σrw with forward transfer → re-planning in Σc with mixed
+  predictions (eqs 1–5) → back to Σrw, until the policy stops changing — then ``n_eval``
+  executions on Σrw of the Σc policy and of the final policy (Figs 8, 9).
+* :func:`forward_only_run`, :func:`scratch_run`: the baselines of the sample-efficiency table,
+  PILCO on Σrw from the Σc policy with the Σc GP as prior mean only, and PILCO on Σrw from
+  random actions.
+* :func:`seconds_to_reach`: Σrw seconds of data until an episode reaches a stated cost.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from drift.algorithm1 import Alg1Config, algorithm1
+from drift.cache import cached
+from drift.car_study import CarStudyConfig, ocp_policy, random_rbf_policy, sigma_c_world
+from drift.domains.car import DT, DriftTask
+from drift.domains.live_car import LiveCarWorld
+from drift.pilco import PilcoConfig, pilco
+
+#: the package files these runs depend on (their cache key; see :mod:`drift.cache`).
+DEPENDS = ("mm", "gp", "pilco.py", "algorithm1.py", "vehicle", "domains", "ocp", "car_study.py",
+           "car_realworld.py", "realworld/car.py", "realworld/sensors.py", "logs")
+
+
+@dataclass(frozen=True)
+class RealWorldConfig:
+    """Sizes of Algorithm 1 on the car. PILCO iterations per line (``sim_iter`` line 4,
+    ``real_iter`` line 6, ``replan_iter`` line 7), instances in parallel (§IV), the stop rule
+    ``||pi_new - pi|| < eps_rms sqrt(P)`` (P policy parameters: an RMS change per parameter),
+    the mixing logistic (Table I), the Σrw car (arena half-sizes in m, sensor preset,
+    calibration file or None for the uncalibrated placeholder), ``scratch_iter`` and
+    ``forward_iter`` for the baselines."""
+
+    H: int = 60
+    sim_iter: int = 3
+    real_iter: int = 2
+    replan_iter: int = 1
+    opt_iter: int = 25
+    max_points: int = 250
+    n_basis: int = 30
+    n_sim_instances: int = 1
+    n_replan_instances: int = 2
+    eps_rms: float = 0.02
+    max_outer: int = 2
+    Q: float = 1.5
+    B: float = 400.0
+    x0: float = 0.02
+    knownness: str = "mean_input"
+    n_eval: int = 5
+    radius: float = 0.8
+    throttle: float = 1.0
+    arena: tuple = (2.5, 2.5)
+    sensor: str = "low"
+    calibration: str | None = None
+    forward_iter: int = 4
+    scratch_iter: int = 5
+
+    def car_config(self) -> CarStudyConfig:
+        return CarStudyConfig(task="drift", H=self.H, opt_iter=self.opt_iter,
+                              max_points=self.max_points, n_basis=self.n_basis,
+                              radius=self.radius, throttle=self.throttle)
+
+    def pilco(self, n_iter: int) -> PilcoConfig:
+        return PilcoConfig(H=self.H, n_iter=n_iter, opt_iter=self.opt_iter, gp_restarts=1,
+                           max_points=self.max_points)
+
+
+def _key(seed: int, cfg: RealWorldConfig) -> dict:
+    """Cache parameters of a run: the configuration with the calibration file replaced by the
+    sha256 of its content (a path differs between machines, the content is what matters)."""
+    import hashlib
+    from pathlib import Path
+
+    d = asdict(cfg)
+    if cfg.calibration is not None:
+        d["calibration"] = hashlib.sha256(Path(cfg.calibration).read_bytes()).hexdigest()
+    return {"seed": int(seed), "cfg": d}
+
+
+def rw_world(cfg: RealWorldConfig, seed: int, stream: int = 0) -> LiveCarWorld:
+    """Σrw behind the live-car protocol: a simulated car with its own random stream."""
+    from drift.realworld import sigma_rw_car
+
+    car = sigma_rw_car(np.random.default_rng([seed, 1000 + stream]), cfg.calibration,
+                       sensor=cfg.sensor, arena=cfg.arena)
+    task = sigma_c_world(cfg.car_config()).task
+    return LiveCarWorld(car, task, wheel_radius=car.world.model.params.wheel_radius)
+
+
+@dataclass(frozen=True)
+class RealWorldRun:
+    """One run on Σrw: the Σrw episodes in the order they were collected (``episodes``; their
+    driven seconds in ``seconds``), the policies, and ``n_eval`` evaluation episodes of each
+    policy (``sim_policy`` = the Σc policy first applied to Σrw, ``final_policy``)."""
+
+    method: str
+    seed: int
+    episodes: tuple = field(repr=False)
+    sim_policy: object = field(repr=False)
+    final_policy: object = field(repr=False)
+    sim_eval: tuple = field(repr=False)
+    final_eval: tuple = field(repr=False)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def costs(self) -> np.ndarray:
+        return np.array([e.total_cost for e in self.episodes])
+
+    @property
+    def seconds(self) -> np.ndarray:
+        """Σrw seconds driven by each episode (short when the car left the arena)."""
+        return np.array([(len(e.x) - 1) * DT for e in self.episodes])
+
+
+def _evaluate(cfg, seed, policies):
+    world = rw_world(cfg, seed, stream=99)
+    rng = np.random.default_rng([seed, 99])
+    return [tuple(world.rollout(p, cfg.H, rng) for _ in range(cfg.n_eval)) for p in policies]
+
+
+def _alg1(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
+    car_cfg = cfg.car_config()
+    sim = sigma_c_world(car_cfg)
+    real = rw_world(cfg, seed)
+    prior = ocp_policy(car_cfg, np.random.default_rng(0))
+    eps = cfg.eps_rms * np.sqrt(prior.params.size)
+    acfg = Alg1Config(sim=cfg.pilco(cfg.sim_iter), real=cfg.pilco(cfg.real_iter),
+                      replan=cfg.pilco(cfg.replan_iter), n_sim_instances=cfg.n_sim_instances,
+                      n_replan_instances=cfg.n_replan_instances, eps=eps, max_outer=cfg.max_outer,
+                      mixing=dict(Q=cfg.Q, B=cfg.B, x0=cfg.x0, knownness=cfg.knownness))
+    result = algorithm1(sim, real, _RandomInit(sim.task, cfg.n_basis), acfg, seed, jobs=1,
+                        sim_start_policy=prior)
+    real_stages = [s for s in result.stages if s.line == 6]
+    sim_policy = result.stage(4).run.policy
+    final = real_stages[-1].run.policy
+    sim_eval, final_eval = _evaluate(cfg, seed, [sim_policy, final])
+    return RealWorldRun(method="algorithm1", seed=seed, episodes=tuple(real_stages[-1].run.episodes),
+                        sim_policy=sim_policy, final_policy=final, sim_eval=sim_eval,
+                        final_eval=final_eval,
+                        info={"converged": result.converged, "policy_steps": result.policy_steps,
+                              "eps": eps, "replans": len(result.policy_steps),
+                              "sim_iterations": cfg.sim_iter * cfg.n_sim_instances,
+                              "line4_scores": result.stage(4).scores,
+                              "mixed_scores": [s.scores for s in result.stages if s.line == 7]})
+
+
+@dataclass(frozen=True)
+class _RandomInit:
+    """Picklable ``init_policy_fn(rng)``: a random RBF policy for the task."""
+
+    task: DriftTask
+    n_basis: int
+
+    def __call__(self, rng):
+        return random_rbf_policy(self.task, self.n_basis, rng)
+
+
+def alg1_run(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
+    """Algorithm 1 on the car for one seed (cached in the committed results store)."""
+    return cached("car_alg1", _key(seed, cfg), lambda: _alg1(int(seed), cfg),
+                  depends=DEPENDS, store="results")
+
+
+def _forward_only(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
+    car_cfg = cfg.car_config()
+    sim = sigma_c_world(car_cfg)
+    rng = np.random.default_rng([seed, 4])
+    prior = ocp_policy(car_cfg, np.random.default_rng(0))
+    sim_run = pilco(sim, prior, rng, cfg.pilco(cfg.sim_iter), episodes=[sim.rollout(prior, cfg.H, rng)])
+    real = rw_world(cfg, seed)
+    first = real.rollout(sim_run.policy, cfg.H, rng)
+    run = pilco(real, sim_run.policy, rng, cfg.pilco(cfg.forward_iter), episodes=[first],
+                prior_mean=sim_run.model)
+    sim_eval, final_eval = _evaluate(cfg, seed, [sim_run.policy, run.policy])
+    return RealWorldRun(method="forward only", seed=seed, episodes=run.episodes,
+                        sim_policy=sim_run.policy, final_policy=run.policy, sim_eval=sim_eval,
+                        final_eval=final_eval)
+
+
+def forward_only_run(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
+    """PILCO on Σrw from the Σc policy with the Σc GP as prior mean, no re-planning (cached)."""
+    return cached("car_forward_only", _key(seed, cfg),
+                  lambda: _forward_only(int(seed), cfg), depends=DEPENDS, store="results")
+
+
+def _scratch(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
+    real = rw_world(cfg, seed)
+    rng = np.random.default_rng([seed, 5])
+    policy0 = random_rbf_policy(real.task, cfg.n_basis, rng)
+    first = real.rollout(lambda x: real.random_action(rng), cfg.H, rng)
+    run = pilco(real, policy0, rng, cfg.pilco(cfg.scratch_iter), episodes=[first])
+    (final_eval,) = _evaluate(cfg, seed, [run.policy])
+    return RealWorldRun(method="PILCO from scratch", seed=seed, episodes=run.episodes,
+                        sim_policy=None, final_policy=run.policy, sim_eval=(), final_eval=final_eval)
+
+
+def scratch_run(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
+    """PILCO on Σrw from random actions and a random policy, no simulator (cached)."""
+    return cached("car_scratch", _key(seed, cfg),
+                  lambda: _scratch(int(seed), cfg), depends=DEPENDS, store="results")
+
+
+METHODS = {"algorithm1": alg1_run, "forward only": forward_only_run,
+           "PILCO from scratch": scratch_run}
+
+
+def _job(args):
+    method, seed, cfg = args
+    return METHODS[method](seed, cfg)
+
+
+def runs(method: str, seeds, cfg: RealWorldConfig, *, jobs: int | None = None, executor=None,
+         progress: str | None = None) -> list[RealWorldRun]:
+    """Runs of one method for several seeds in parallel processes, each cached."""
+    from drift.parallel import map_runs
+
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
+    return map_runs(_job, [(method, int(s), cfg) for s in seeds], jobs=jobs, executor=executor,
+                    progress=progress)
+
+
+def seconds_to_reach(run: RealWorldRun, threshold: float) -> float:
+    """Σrw seconds driven up to and including the first episode whose total cost is at most
+    ``threshold``; ``inf`` when no episode reaches it."""
+    hit = np.flatnonzero(run.costs <= threshold)
+    if not len(hit):
+        return float("inf")
+    return float(np.sum(run.seconds[:hit[0] + 1]))
+
+
+def fit_circle(tidy, last_s: float = 1.0) -> tuple[float, tuple[float, float]]:
+    """``(radius, (xc, yc))`` (m) of the circle fitted (algebraic least squares, Kasa) to the
+    measured path of the last ``last_s`` seconds of a converted episode (columns ``t, x, y``)."""
+    tail = tidy[tidy.t >= tidy.t.iloc[-1] - last_s]
+    x, y = tail.x.to_numpy(), tail.y.to_numpy()
+    A = np.column_stack([x, y, np.ones_like(x)])
+    b = x ** 2 + y ** 2
+    (a, c, d), *_ = np.linalg.lstsq(A, b, rcond=None)
+    xc, yc = a / 2, c / 2
+    return float(np.sqrt(d + xc ** 2 + yc ** 2)), (float(xc), float(yc))
+
+
+def achieved_radius(tidy, last_s: float = 1.0) -> float:
+    """Radius (m) of :func:`fit_circle`."""
+    return fit_circle(tidy, last_s)[0]

@@ -1,0 +1,217 @@
+"""Drawing the car figures (paper Figs 6, 7, 8, 9) from learning runs; presentation only.
+
+Every function takes the computed episodes (:class:`drift.domains.car.Episode`, with their
+simulator trajectories) and draws; no number is made here.
+"""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.patches import Polygon
+
+LIGHT = "#9ecae1"      # the initial policy (the paper's light lines)
+DARK = "#08519c"       # the improved policy (dark lines)
+RANDOM = "#fdae6b"
+PRIOR = "#08519c"
+
+
+def car_outline(x: float, y: float, psi: float, length: float = 0.26, width: float = 0.18):
+    """Corners of the car's rectangle (m) at pose ``(x, y, psi)``; DART: 0.26 m x 0.18 m."""
+    c, s = np.cos(psi), np.sin(psi)
+    half = np.array([[length / 2, width / 2], [-length / 2, width / 2],
+                     [-length / 2, -width / 2], [length / 2, -width / 2]])
+    return np.column_stack([x + c * half[:, 0] - s * half[:, 1], y + s * half[:, 0] + c * half[:, 1]])
+
+
+def draw_topdown(ax, traj, color, label=None, cars_every: float | None = None, velocity=False):
+    """Top-down path of a trajectory; optional car outlines every ``cars_every`` seconds with the
+    velocity vector (m/s drawn as 0.25 m per m/s)."""
+    ax.plot(traj.x, traj.y, color=color, label=label, lw=1.5)
+    if cars_every:
+        step = max(1, int(round(cars_every / traj.dt)))
+        for k in range(0, len(traj.time), step):
+            ax.add_patch(Polygon(car_outline(traj.x[k], traj.y[k], traj.psi[k]), closed=True,
+                                 fill=False, ec=color, lw=0.8))
+            if velocity:
+                c, s = np.cos(traj.psi[k]), np.sin(traj.psi[k])
+                vX = traj.vx[k] * c - traj.vy[k] * s
+                vY = traj.vx[k] * s + traj.vy[k] * c
+                ax.arrow(traj.x[k], traj.y[k], 0.25 * vX, 0.25 * vY, color="k", width=0.004,
+                         head_width=0.03, length_includes_head=True)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+
+
+STATE_PANELS = (("vx", "$V_x$ (m/s)"), ("vy", "$V_y$ (m/s)"), ("r", r"$\dot\psi$ (rad/s)"),
+                ("steering", r"steering command $\delta$"))
+
+
+def _series(ep, name):
+    tr = ep.traj
+    if name == "steering":
+        return tr.time[:-1], tr.commands[:, 0]
+    return tr.time, getattr(tr, name)
+
+
+def draw_rollout_pair(initial_ep, learned_ep, target, *, labels=("initial policy", "learned policy"),
+                      title="(a)"):
+    """One roll-out of each policy: top-down path and the states against time (Figs 6a, 8a)."""
+    fig = plt.figure(figsize=(11, 4.8))
+    grid = fig.add_gridspec(2, 3, width_ratios=[1.3, 1, 1])
+    ax0 = fig.add_subplot(grid[:, 0])
+    draw_topdown(ax0, initial_ep.traj, LIGHT, labels[0])
+    draw_topdown(ax0, learned_ep.traj, DARK, labels[1])
+    ax0.legend(loc="best", fontsize=8)
+    ax0.set_title(f"{title} top-down path")
+    for i, (name, ylabel) in enumerate(STATE_PANELS):
+        ax = fig.add_subplot(grid[i // 2, 1 + i % 2])
+        for ep, color in ((initial_ep, LIGHT), (learned_ep, DARK)):
+            t, v = _series(ep, name)
+            ax.plot(t, v, color=color, lw=1.5)
+        ref = {"vx": target.vx, "vy": target.vy, "r": target.r, "steering": target.steering}[name]
+        ax.axhline(ref, color="k", ls=":", lw=0.8)
+        ax.set_ylabel(ylabel)
+        ax.set_xlabel("t (s)")
+    fig.tight_layout()
+    return fig
+
+
+def draw_mean_std(initial_eps, learned_eps, target, *, labels=("initial policy", "learned policy"),
+                  title="(b)"):
+    """Mean and one standard deviation of the states over all executions (Figs 6b, 8b)."""
+    fig, axes = plt.subplots(1, 4, figsize=(13, 3.2))
+    for ax, (name, ylabel) in zip(axes, STATE_PANELS):
+        for eps, color, label in ((initial_eps, LIGHT, labels[0]), (learned_eps, DARK, labels[1])):
+            t = _series(eps[0], name)[0]
+            V = np.array([_series(e, name)[1] for e in eps])
+            m, s = V.mean(axis=0), V.std(axis=0)
+            ax.fill_between(t, m - s, m + s, color=color, alpha=0.3, lw=0)
+            ax.plot(t, m, color=color, lw=1.5, label=label)
+        ref = {"vx": target.vx, "vy": target.vy, "r": target.r, "steering": target.steering}[name]
+        ax.axhline(ref, color="k", ls=":", lw=0.8)
+        ax.set_ylabel(ylabel)
+        ax.set_xlabel("t (s)")
+    axes[0].legend(fontsize=8)
+    axes[0].set_title(title, loc="left")
+    fig.tight_layout()
+    return fig
+
+
+def draw_turning(prior_runs, random_runs, final_prior, final_random, solved_cost: float):
+    """Fig 7: (a) representative paths of the learned policies with the prior and with random
+    initialization; (b) instantaneous and cumulative cost of every run, and the histogram of the
+    runs' final-window costs (``final_prior``, ``final_random``) with the "solved" threshold."""
+    fig, axes = plt.subplots(1, 4, figsize=(15, 3.8), gridspec_kw={"width_ratios": [1.2, 1, 1, 1]})
+    for runs, color, label in ((random_runs, RANDOM, "random init"), (prior_runs, PRIOR, "OC prior")):
+        for i, run in enumerate(runs[:3]):
+            draw_topdown(axes[0], run.learned[0].traj, color, label if i == 0 else None)
+        for run in runs:
+            ep = run.learned[0]
+            t = ep.traj.time[1:]
+            axes[1].plot(t, ep.cost, color=color, alpha=0.5, lw=1)
+            axes[2].plot(t, np.cumsum(ep.cost), color=color, alpha=0.5, lw=1)
+    axes[0].legend(fontsize=8)
+    axes[0].set_title("(a) learned policies", loc="left")
+    axes[1].set_ylabel("instantaneous cost")
+    axes[2].set_ylabel("cumulative cost")
+    for ax in axes[1:3]:
+        ax.set_xlabel("t (s)")
+    bins = np.linspace(0, 1, 21)
+    axes[3].hist(final_random, bins=bins, color=RANDOM, alpha=0.8, label="random init")
+    axes[3].hist(final_prior, bins=bins, color=PRIOR, alpha=0.8, label="OC prior")
+    axes[3].axvline(solved_cost, color="k", ls=":", lw=0.8, label="solved below")
+    axes[3].set_xlabel("final-window cost of the learned policy")
+    axes[3].set_ylabel("learning runs")
+    axes[3].legend(fontsize=8)
+    axes[1].set_title("(b)", loc="left")
+    fig.tight_layout()
+    return fig
+
+
+def draw_framework(numbers: dict | None = None):
+    """Fig 1: the framework Σs -> Σc -> Σrw with forward and reverse transfer, boxes labelled with
+    the modules that implement them, annotated with ``numbers`` of one run of Algorithm 1
+    (keys used when present: ``sim_iterations``, ``rw_episodes``, ``rw_seconds``,
+    ``replans``, ``converged``, ``rw_world``)."""
+    from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
+
+    numbers = numbers or {}
+    fig, ax = plt.subplots(figsize=(11, 4.2))
+    ax.set_xlim(0, 11)
+    ax.set_ylim(0, 4.2)
+    ax.axis("off")
+    boxes = {
+        "s": (0.3, 1.5, r"$\Sigma_s$  simple model" "\n" "drift.vehicle.sigma_s" "\n"
+              "optimal control: drift.ocp" "\n" "RBF fit (k-means): drift.ocp.rbf_from_samples"),
+        "c": (4.0, 1.5, r"$\Sigma_c$  complex simulator" "\n" "drift.vehicle.sigma_c" "\n"
+              "PILCO: drift.pilco" "\n" "moment matching: drift.mm"),
+        "rw": (7.7, 1.5, r"$\Sigma_{rw}$  " + numbers.get("rw_world", "real world") + "\n"
+               "drift.logs.LiveCar -> drift.logs.convert" "\n" "PILCO with prior-mean GP"),
+    }
+    for key, (x, y, text) in boxes.items():
+        ax.add_patch(FancyBboxPatch((x, y), 3.0, 1.3, boxstyle="round,pad=0.08",
+                                    fc="#eff3ff" if key != "rw" else "#fee6ce", ec="k"))
+        ax.text(x + 1.5, y + 0.65, text, ha="center", va="center", fontsize=8.5)
+
+    def arrow(x0, y0, x1, y1, text, ty, rad=0.0):
+        ax.add_patch(FancyArrowPatch((x0, y0), (x1, y1), arrowstyle="-|>", mutation_scale=14,
+                                     connectionstyle=f"arc3,rad={rad}", lw=1.2))
+        ax.text((x0 + x1) / 2, ty, text, ha="center", va="center", fontsize=8)
+
+    arrow(3.35, 2.15, 3.95, 2.15, r"$\pi_s^*$", 2.35)
+    arrow(7.05, 2.55, 7.65, 2.55, "forward: policy,\nGP as prior mean\n(drift.mm.transfer.\nTransferDynamics)",
+          3.45, rad=-0.3)
+    arrow(7.65, 1.75, 7.05, 1.75, "reverse: real data,\nmixed by p_rw, eqs 1-5\n(MixedDynamics)",
+          0.75, rad=-0.3)
+    parts = []
+    if "sim_iterations" in numbers:
+        parts.append(f"Σc PILCO updates: {numbers['sim_iterations']}")
+    if "replans" in numbers:
+        parts.append(f"re-plannings: {numbers['replans']}")
+    if "rw_episodes" in numbers:
+        parts.append(f"Σrw episodes: {numbers['rw_episodes']}")
+    if "rw_seconds" in numbers:
+        parts.append(f"Σrw data used: {numbers['rw_seconds']:.1f} s")
+    if "converged" in numbers:
+        parts.append("stopped by ||π_new − π|| < ε" if numbers["converged"] else "stopped at max iterations")
+    if parts:
+        ax.text(5.5, 0.12, "one run of Algorithm 1 (drift.algorithm1): " + "; ".join(parts),
+                ha="center", va="bottom", fontsize=8.5, style="italic")
+    return fig
+
+
+def draw_snapshots(tidy, every_s: float = 0.25, radius: float | None = None, center=None,
+                   target_radius: float | None = None, title: str = ""):
+    """Fig 9: the car every ``every_s`` seconds, top-down, from a converted episode (columns
+    ``t, x, y, psi, vx, vy``: the measured pose), as an oriented rectangle with its velocity
+    vector; the fitted circle of the achieved ``radius`` (m, centred at ``center``) and the
+    target radius are marked."""
+    fig, ax = plt.subplots(figsize=(6, 6))
+    ax.plot(tidy.x, tidy.y, color="0.7", lw=1)
+    step = max(1, int(round(every_s / float(tidy.t.iloc[1] - tidy.t.iloc[0]))))
+    rows = tidy.iloc[::step]
+    cmap = plt.get_cmap("viridis")
+    for i, (_, row) in enumerate(rows.iterrows()):
+        color = cmap(i / max(1, len(rows) - 1))
+        ax.add_patch(Polygon(car_outline(row.x, row.y, row.psi), closed=True, fill=False, ec=color, lw=1.2))
+        c, s = np.cos(row.psi), np.sin(row.psi)
+        vX, vY = row.vx * c - row.vy * s, row.vx * s + row.vy * c
+        ax.arrow(row.x, row.y, 0.2 * vX, 0.2 * vY, color=color, width=0.005, head_width=0.03,
+                 length_includes_head=True)
+        ax.annotate(f"{row.t:.2f}", (row.x, row.y), fontsize=6, xytext=(3, 3), textcoords="offset points")
+    th = np.linspace(0, 2 * np.pi, 200)
+    if radius is not None and center is not None:
+        ax.plot(center[0] + radius * np.cos(th), center[1] + radius * np.sin(th), "k--", lw=0.8,
+                label=f"achieved radius {radius:.2f} m")
+    if target_radius is not None and center is not None:
+        ax.plot(center[0] + target_radius * np.cos(th), center[1] + target_radius * np.sin(th), ":",
+                color="tab:red", lw=0.8, label=f"target {target_radius:.2f} m")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return fig

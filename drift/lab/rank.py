@@ -1,0 +1,438 @@
+"""Which physical effect is missing: rank candidate effects, adopt the best, loop.
+
+For a current model and training / held-out logs (split by whole log),
+:func:`rank_effects` does, in order:
+
+1. **Reference.** Re-fit the base parameters ``fit_params`` of the current
+   model on the training logs (:func:`drift.lab.fit.fit`): the "before" model,
+   so that an effect is credited only with what re-calibration cannot do.
+2. **Candidates.** For each candidate effect not in the model (default: every
+   effect of :data:`drift.vehicle.EFFECTS`; user :class:`~drift.vehicle.Effect`
+   objects too): add it to the reference model at its defaults and re-fit the
+   base parameters together with the effect's parameters, with the same
+   windows, residual scales and horizon for every candidate.
+3. **Held-out score.** k-step prediction (``horizon``, default the fitting
+   horizon) on the held-out logs. The normalized error is
+   ``E = sqrt(mean over rows and states of ((x_hat - y) / s)^2)`` with the
+   training scales ``s`` (:func:`drift.lab.fit.state_scale`); the error drop is
+   ``1 - E_after / E_before``. Bootstrap: the held-out rows are cut into
+   blocks of ``block_rows`` (a whole log when shorter) and resampled
+   ``n_boot`` times; each resample gives every model's ``E`` — hence the 95 %
+   interval of each drop and how often each candidate ranks first.
+4. **Information criterion** on the training residuals:
+   ``dBIC = BIC_candidate - BIC_before`` (and ``dAICc``).
+5. **Adoption rule** (:data:`ADOPTION`): a candidate is adopted when its fit
+   did not fail, its held-out error drop is at least ``drop_threshold``
+   (default 10 %) with the bootstrap interval's lower end above 0, **and**
+   ``dBIC < 0``. Both are required: BIC alone adopts spurious effects (with
+   nothing hidden, a candidate got dBIC = -58 while its held-out error got
+   worse), the held-out drop alone ignores the parameter cost. Among the
+   candidates that pass, the one with the lowest held-out error is adopted;
+   when none passes the verdict says "no candidate explains the error
+   significantly".
+6. **"None of the above"**: a ridge-regression residual model on top of the
+   best candidate (inputs: state and commands at the window start, the mean
+   commands over the window, their squares and pairwise products), fitted on
+   the training k-step residuals and scored on held-out. If it removes at least
+   ``drop_threshold`` of the remaining held-out error, the remaining error is
+   structured and the library is incomplete: the verdict says so.
+
+:func:`adopt` returns the adopted candidate's fitted model (a new object);
+:func:`greedy` loops rank -> adopt -> re-rank until the rule fails.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from drift.lab.fit import DEFAULT_BASE, K_FIT, FitResult, as_episodes, fit, state_scale
+from drift.lab.predict import BURN_IN, STATES, predict, stable_substeps
+from drift.vehicle import EFFECTS, Effect, Model, get_effect
+
+#: the adoption rule's thresholds (module docstring, step 5).
+ADOPTION = {"drop_threshold": 0.10, "drop_lower_above": 0.0, "delta_bic_below": 0.0}
+#: name of the reference row and of the residual-model row in the table.
+REFERENCE = "(re-fit only)"
+NONE_OF_THE_ABOVE = "(none of the above)"
+
+
+def combine(frames) -> pd.DataFrame:
+    """One tidy DataFrame from a DataFrame or a list of them; episodes renumbered 0, 1, ... in order."""
+    if isinstance(frames, pd.DataFrame):
+        frames = [frames]
+    frames = list(frames)
+    if not frames:
+        raise ValueError("no data: give a tidy DataFrame or a non-empty list of them")
+    out, number = [], 0
+    for f in frames:
+        if not isinstance(f, pd.DataFrame):
+            raise TypeError(f"expected tidy DataFrames, got {type(f).__name__}")
+        if "episode" not in f.columns:
+            raise ValueError("dataset lacks the column 'episode'")
+        ep = f["episode"].to_numpy()
+        block = np.concatenate([[0], np.cumsum(ep[1:] != ep[:-1])])
+        g = f.copy()
+        g["episode"] = block + number
+        number += int(block[-1]) + 1 if len(block) else 0
+        out.append(g)
+    return pd.concat(out, ignore_index=True)
+
+
+@dataclass(frozen=True)
+class Ranking:
+    """Result of :func:`rank_effects`.
+
+    ``table``: one row per candidate (sorted: adopted first, then by held-out
+    error), plus the reference row (:data:`REFERENCE`) and the residual-model
+    row (:data:`NONE_OF_THE_ABOVE`); ``adopted``: the adopted effect's name or
+    None; ``verdict``: the rule's reading in words; ``fits``: effect name ->
+    :class:`~drift.lab.fit.FitResult` (the reference under :data:`REFERENCE`);
+    ``model``: the model ranked from; ``errors``: model name -> held-out
+    normalized error ``E``; ``library_incomplete``: what the residual model says.
+    """
+
+    table: pd.DataFrame
+    adopted: str | None
+    verdict: str
+    fits: Mapping[str, FitResult]
+    model: Model
+    errors: Mapping[str, float]
+    nominal_error: float
+    library_incomplete: bool
+    horizon: int
+    seconds: float
+    effects: Mapping[str, Effect] = field(default_factory=dict)
+
+    def parameters_table(self) -> pd.DataFrame:
+        """Long table of every fit's parameters: ``effect, parameter, value, lower95, upper95,
+        std, health`` (one row per fitted parameter, the reference fit included)."""
+        rows = [{"effect": name, "parameter": p, "value": res.values[p], "lower95": res.lower[p],
+                 "upper95": res.upper[p], "std": res.std[p], "health": res.health}
+                for name, res in self.fits.items() for p in res.values]
+        return pd.DataFrame(rows)
+
+    @property
+    def best(self) -> str | None:
+        """The candidate with the lowest held-out error (adopted or not)."""
+        cands = self.table[~self.table["effect"].isin([REFERENCE, NONE_OF_THE_ABOVE])]
+        return None if cands.empty else str(cands.sort_values("heldout_error")["effect"].iloc[0])
+
+
+def _normalized_sq(pred: pd.DataFrame, data: pd.DataFrame, scale: pd.Series) -> np.ndarray:
+    """(N, 4) squared normalized errors (NaN where no prediction)."""
+    err = (pred[list(STATES)].to_numpy() - data[list(STATES)].to_numpy()) / scale.to_numpy()
+    return err ** 2
+
+
+def _blocks(data: pd.DataFrame, block_rows: int) -> np.ndarray:
+    """Block id of every row: consecutive ``block_rows`` rows inside each episode."""
+    ep = data["episode"].to_numpy()
+    ids = np.empty(len(ep), dtype=int)
+    current, count, last = -1, 0, None
+    for i, e in enumerate(ep):
+        if e != last or count >= block_rows:
+            current, count, last = current + 1, 0, e
+        ids[i] = current
+        count += 1
+    return ids
+
+
+def _residual_features(data: pd.DataFrame, k: int) -> np.ndarray:
+    """Features of the window predicting each row from ``k`` rows earlier (NaN if none)."""
+    cols = list(STATES) + ["delta_cmd", "throttle_cmd"]
+    X = data[cols].to_numpy(dtype=float)
+    ep = data["episode"].to_numpy()
+    n = len(X)
+    start = np.full((n, X.shape[1]), np.nan)
+    mean_u = np.full((n, 2), np.nan)
+    csum = np.vstack([np.zeros(2), np.cumsum(X[:, 4:6], axis=0)])
+    for i in range(k, n):
+        if ep[i - k] == ep[i]:
+            start[i] = X[i - k]
+            mean_u[i] = (csum[i] - csum[i - k]) / k
+    base = np.hstack([start, mean_u])
+    quad = [base[:, a] * base[:, b] for a in range(base.shape[1]) for b in range(a, base.shape[1])]
+    return np.hstack([base, np.column_stack(quad)])
+
+
+def _ridge_residual(train_df, train_pred, held_df, held_pred, scale, k, lam=1e-2):
+    """Held-out predictions corrected by a ridge model of the k-step residual (step 6)."""
+    Xt = _residual_features(train_df, k)
+    Rt = (train_df[list(STATES)].to_numpy() - train_pred[list(STATES)].to_numpy()) / scale.to_numpy()
+    ok = np.all(np.isfinite(Xt), axis=1) & np.all(np.isfinite(Rt), axis=1)
+    if ok.sum() < Xt.shape[1] + 5:
+        return None
+    mu, sd = Xt[ok].mean(axis=0), Xt[ok].std(axis=0) + 1e-12
+    A = np.hstack([np.ones((ok.sum(), 1)), (Xt[ok] - mu) / sd])
+    reg = lam * ok.sum() * np.eye(A.shape[1])
+    reg[0, 0] = 0.0
+    W = np.linalg.solve(A.T @ A + reg, A.T @ Rt[ok])
+    Xh = _residual_features(held_df, k)
+    Ah = np.hstack([np.ones((len(Xh), 1)), (Xh - mu) / sd])
+    corr = (Ah @ W) * scale.to_numpy()
+    out = held_pred.copy()
+    out[list(STATES)] = held_pred[list(STATES)].to_numpy() + corr
+    return out
+
+
+def _param_text(res: FitResult, names: Sequence[str]) -> str:
+    return "; ".join(f"{n}={res.values[n]:.4g} [{res.lower[n]:.4g}, {res.upper[n]:.4g}]"
+                     for n in names)
+
+
+def rank_effects(model: Model, train, heldout, candidates: Iterable | None = None, *,
+                 fit_params: Sequence[str] = DEFAULT_BASE, horizon: int = K_FIT,
+                 k_fit: int | None = None, burn_in: int = BURN_IN, substeps: int | None = None,
+                 drop_threshold: float = ADOPTION["drop_threshold"], n_boot: int = 200,
+                 block_rows: int = 100, rng: np.random.Generator | None = None,
+                 fit_options: Mapping | None = None) -> Ranking:
+    """Rank candidate effects for ``model`` on ``train`` / ``heldout`` logs (module docstring).
+
+    Parameters
+    ----------
+    model : the current drift.vehicle.Model (not changed).
+    train, heldout : tidy DataFrames or lists of them (whole logs; see
+        :func:`drift.lab.predict.predict` for the columns).
+    candidates : effect names or :class:`~drift.vehicle.Effect` objects (default:
+        every library effect not in ``model``).
+    fit_params : base parameters re-fitted with every hypothesis.
+    horizon : held-out scoring horizon (control steps); ``k_fit`` the fitting
+        horizon (default ``horizon``; a warning flag is set when shorter).
+    drop_threshold : the adoption rule's minimum held-out error drop.
+    n_boot, block_rows, rng : block bootstrap of the held-out rows (step 3).
+    fit_options : extra keyword arguments of :func:`drift.lab.fit.fit`.
+    """
+    t0 = time.perf_counter()
+    if not isinstance(model, Model):
+        raise TypeError(f"model must be a drift.vehicle.Model, got {type(model).__name__}")
+    if not (0.0 < drop_threshold < 1.0):
+        raise ValueError(f"drop_threshold must lie in (0, 1), got {drop_threshold}")
+    rng = np.random.default_rng(0) if rng is None else rng
+    k_fit = horizon if k_fit is None else k_fit
+    train_df, held_df = combine(train), combine(heldout)
+    scale = state_scale(as_episodes(train_df))
+    opts = dict(fit_options or {})
+    if substeps is None:
+        substeps = stable_substeps(model)
+    opts.update(k_fit=k_fit, burn_in=burn_in, substeps=substeps, scale=scale)
+    specs = model.parameter_specs()
+    unknown = [n for n in fit_params if n not in specs or "." in n]
+    if unknown:
+        raise KeyError(f"fit_params must be base parameters of the model; unknown: {unknown}")
+    if candidates is None:
+        candidates = [e for name, e in EFFECTS.items() if name not in model.effect_names]
+    effects = {}
+    for c in candidates:
+        e = get_effect(c)
+        if e.name in model.effect_names:
+            raise ValueError(f"candidate {e.name!r} is already in the model")
+        if e.name in effects or e.name in (REFERENCE, NONE_OF_THE_ABOVE):
+            raise ValueError(f"candidate {e.name!r} given twice")
+        effects[e.name] = e
+    if not effects:
+        raise ValueError("no candidate effect to rank")
+
+    # 1. reference: re-fit the base parameters
+    def fit_one(m, names):
+        # the same windows for every hypothesis; a stiffer start model integrates with more
+        # substeps (stable_substeps) instead of being refused
+        return fit(m, train_df, names, rng=np.random.default_rng(rng.integers(2**32)),
+                   **{**opts, "substeps": stable_substeps(m, substeps)})
+
+    reference = fit_one(model, tuple(fit_params))
+    fits: dict[str, FitResult] = {REFERENCE: reference}
+    # 2. candidates, from the re-fitted base values
+    for name, e in effects.items():
+        m = reference.model.with_effect(e)
+        fits[name] = fit_one(m, tuple(fit_params) + tuple(f"{name}.{p.name}" for p in e.params))
+
+    # 3. held-out k-step errors, per row
+    def heldout_pred(m):
+        # the fit's substeps, doubled where the fitted values need it
+        return predict(m, held_df, (horizon,), free=False, burn_in=burn_in,
+                       substeps=stable_substeps(m, substeps))[horizon]
+
+    preds = {name: heldout_pred(res.model) for name, res in fits.items()}
+    nominal_pred = heldout_pred(model)
+    sq = {name: _normalized_sq(p, held_df, scale) for name, p in preds.items()}
+    nominal_sq = _normalized_sq(nominal_pred, held_df, scale)
+    valid = np.all(np.isfinite(sq[REFERENCE]), axis=1)
+    if not valid.any():
+        raise ValueError(f"no held-out row can be scored at horizon {horizon} with burn-in "
+                         f"{burn_in}: the held-out logs are too short")
+
+    def total(v):
+        vv = np.where(np.isfinite(v), v, 100.0)       # a diverged window counts as 10 scales
+        return float(np.sqrt(np.mean(vv[valid]))), vv
+
+    errors = {name: total(v)[0] for name, v in sq.items()}
+    nominal_error = float(np.sqrt(np.mean(np.where(np.isfinite(nominal_sq), nominal_sq, 100.0)[valid])))
+
+    # 6. none of the above: residual model on top of the best candidate
+    cand_names = list(effects)
+    best = min(cand_names, key=lambda n: errors[n])
+    top = best if errors[best] < errors[REFERENCE] else REFERENCE
+    train_pred = predict(fits[top].model, train_df, (horizon,), free=False, burn_in=burn_in,
+                         substeps=stable_substeps(fits[top].model, substeps))[horizon]
+    resid_pred = _ridge_residual(train_df, train_pred, held_df, preds[top], scale, horizon)
+    if resid_pred is not None:
+        sq[NONE_OF_THE_ABOVE] = _normalized_sq(resid_pred, held_df, scale)
+        errors[NONE_OF_THE_ABOVE] = total(sq[NONE_OF_THE_ABOVE])[0]
+
+    # 3b. block bootstrap
+    blocks = _blocks(held_df, block_rows)[valid]
+    n_blocks = int(blocks.max()) + 1
+    names_all = list(sq)
+    sums = np.zeros((len(names_all), n_blocks))
+    counts = np.bincount(blocks, minlength=n_blocks).astype(float)
+    for j, name in enumerate(names_all):
+        per_row = total(sq[name])[1][valid].mean(axis=1)
+        sums[j] = np.bincount(blocks, weights=per_row, minlength=n_blocks)
+    draws = rng.integers(0, n_blocks, size=(n_boot, n_blocks))
+    w = np.stack([np.bincount(d, minlength=n_blocks) for d in draws]).astype(float)   # (B, blocks)
+    boot = np.sqrt((w @ sums.T) / (w @ counts)[:, None])                               # (B, models)
+    ref_j = names_all.index(REFERENCE)
+    cand_j = [names_all.index(n) for n in cand_names]
+    first = np.bincount(np.argmin(boot[:, cand_j], axis=1), minlength=len(cand_j)) / n_boot
+
+    # 4-5. table and adoption rule
+    rows = []
+    e_ref = errors[REFERENCE]
+    rmse_ref = np.sqrt(np.nanmean(_normalized_sq(preds[REFERENCE], held_df, scale)[valid], axis=0)) \
+        * scale.to_numpy()
+    for name in [REFERENCE] + cand_names + ([NONE_OF_THE_ABOVE] if NONE_OF_THE_ABOVE in sq else []):
+        res = fits.get(name)
+        j = names_all.index(name)
+        drops = 1.0 - boot[:, j] / boot[:, ref_j]
+        rmse = np.sqrt(np.nanmean(np.where(np.isfinite(sq[name]), sq[name], 100.0)[valid], axis=0)) \
+            * scale.to_numpy()
+        row = {"effect": name, "heldout_error": errors[name],
+               "error_drop": 1.0 - errors[name] / e_ref,
+               "drop_lower95": float(np.percentile(drops, 2.5)),
+               "drop_upper95": float(np.percentile(drops, 97.5)),
+               "error_factor": e_ref / errors[name]}
+        for s, before, after in zip(STATES, rmse_ref, rmse):
+            row[f"{s}_before"] = before
+            row[f"{s}_after"] = after
+        if res is not None and name != REFERENCE:
+            own = [n for n in res.values if n.startswith(name + ".")]
+            row.update(delta_bic=res.bic() - reference.bic(), delta_aicc=res.aicc() - reference.aicc(),
+                       parameters=_param_text(res, own), health=res.health,
+                       flags="; ".join(res.flags), fit_seconds=res.seconds)
+        elif res is not None:
+            row.update(delta_bic=0.0, delta_aicc=0.0,
+                       parameters=_param_text(res, list(res.values)), health=res.health,
+                       flags="; ".join(res.flags), fit_seconds=res.seconds)
+        else:
+            row.update(delta_bic=np.nan, delta_aicc=np.nan, parameters="ridge residual model",
+                       health="", flags="", fit_seconds=np.nan)
+        row["rank_first_freq"] = float(first[cand_names.index(name)]) if name in cand_names else np.nan
+        row["passes"] = bool(name in cand_names and res.health != "failed"
+                             and row["error_drop"] >= drop_threshold
+                             and row["drop_lower95"] > ADOPTION["drop_lower_above"]
+                             and row["delta_bic"] < ADOPTION["delta_bic_below"])
+        if name in cand_names and errors[name] > e_ref * 1.02:
+            row["flags"] = "; ".join(filter(None, [row["flags"],
+                                                    "held-out error above the re-fit reference"]))
+        if name in cand_names and res.cost > reference.cost * (1 + 1e-6):
+            # a candidate adds freedom: fitting worse than without it is an optimizer failure
+            # (or an effect that cannot be switched off, such as rear_drive), not evidence
+            row["flags"] = "; ".join(filter(None, [row["flags"],
+                                                    "training cost above the re-fit reference"]))
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    passing = table[table["passes"]]
+    adopted = None if passing.empty else str(passing.sort_values("heldout_error")["effect"].iloc[0])
+    table["adopted"] = table["effect"] == adopted
+    cand_tab = table[table["effect"].isin(cand_names)].sort_values(
+        ["adopted", "heldout_error"], ascending=[False, True])
+    cand_tab.insert(1, "rank", np.arange(1, len(cand_tab) + 1))
+    others = table[~table["effect"].isin(cand_names)].copy()
+    others.insert(1, "rank", 0)
+    table = pd.concat([cand_tab, others], ignore_index=True)
+
+    # verdict
+    incomplete = False
+    remaining = errors[adopted] if adopted else errors[top]
+    if NONE_OF_THE_ABOVE in errors:
+        incomplete = bool(1.0 - errors[NONE_OF_THE_ABOVE] / remaining >= drop_threshold)
+    if adopted:
+        r = table.set_index("effect").loc[adopted]
+        verdict = (f"adopt {adopted}: held-out error {e_ref:.4g} -> {errors[adopted]:.4g} "
+                   f"(drop {r['error_drop']:.1%}, 95% interval [{r['drop_lower95']:.1%}, "
+                   f"{r['drop_upper95']:.1%}]), dBIC {r['delta_bic']:.1f}")
+    else:
+        verdict = (f"no candidate explains the error significantly (rule: drop >= "
+                   f"{drop_threshold:.0%} with interval above 0 and dBIC < 0; best {best}: "
+                   f"drop {1 - errors[best] / e_ref:.1%})")
+    if incomplete:
+        verdict += (f"; a residual model removes {1 - errors[NONE_OF_THE_ABOVE] / remaining:.1%} "
+                    "of the remaining held-out error: the effect library is incomplete")
+    if k_fit < horizon:
+        verdict += f"; warning: fitted over {k_fit} steps, scored over {horizon}"
+    return Ranking(table=table, adopted=adopted, verdict=verdict, fits=fits, model=model,
+                   errors=errors, nominal_error=nominal_error, library_incomplete=incomplete,
+                   horizon=int(horizon), seconds=time.perf_counter() - t0, effects=effects)
+
+
+def adopt(model: Model, ranking: Ranking, effect: str | None = None) -> Model:
+    """The fitted model of the adopted candidate (or of ``effect``): a new model.
+
+    Raises ``ValueError`` when ``ranking`` was not made for ``model``, or no
+    candidate passed the adoption rule and no ``effect`` is named.
+    """
+    if ranking.model != model:
+        raise ValueError("this ranking was made for another model (effects "
+                         f"{list(ranking.model.effect_names)}); rank this model first")
+    name = ranking.adopted if effect is None else effect
+    if name is None:
+        raise ValueError(f"nothing to adopt: {ranking.verdict}")
+    if name not in ranking.fits or name == REFERENCE:
+        raise KeyError(f"{name!r} was not a candidate of this ranking; candidates: "
+                       f"{[n for n in ranking.fits if n != REFERENCE]}")
+    return ranking.fits[name].model
+
+
+@dataclass(frozen=True)
+class History:
+    """Result of :func:`greedy`: the rankings in order, the adopted effects and the final model."""
+
+    rankings: tuple[Ranking, ...]
+    adopted: tuple[str, ...]
+    model: Model
+
+    def summary(self) -> pd.DataFrame:
+        """One row per round: adopted effect, held-out error before / after, verdict."""
+        return pd.DataFrame([{"round": i + 1, "adopted": r.adopted or "",
+                              "error_before": r.errors[REFERENCE],
+                              "error_after": r.errors[r.adopted] if r.adopted else np.nan,
+                              "verdict": r.verdict} for i, r in enumerate(self.rankings)])
+
+
+def greedy(model: Model, train, heldout, candidates: Iterable | None = None, *,
+           max_rounds: int = 4, **options) -> History:
+    """rank -> adopt the best -> re-rank, until the adoption rule fails (or ``max_rounds``).
+
+    ``options`` go to :func:`rank_effects`. Returns a :class:`History`; its
+    ``model`` is the last adopted model (``model`` itself when nothing was adopted).
+    """
+    pool = None if candidates is None else [get_effect(c) for c in candidates]
+    rankings, adopted, current = [], [], model
+    for _ in range(max_rounds):
+        cands = None if pool is None else [e for e in pool if e.name not in current.effect_names]
+        if cands is not None and not cands:
+            break
+        r = rank_effects(current, train, heldout, cands, **options)
+        rankings.append(r)
+        if r.adopted is None:
+            break
+        current = adopt(current, r)
+        adopted.append(r.adopted)
+        if pool is None and all(n in current.effect_names for n in EFFECTS):
+            break
+    return History(tuple(rankings), tuple(adopted), current)

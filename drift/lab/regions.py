@@ -1,0 +1,344 @@
+"""Where a model fails: error by operating region, heat maps over pairs, the worst segments.
+
+Operating variables derived from the tidy data (:func:`operating_variables`):
+
+============  ======  ==========================================================
+variable      unit    definition
+============  ======  ==========================================================
+``beta``      deg     sideslip ``atan2(vy, vx)``
+``speed``     m/s     ``sqrt(vx^2 + vy^2)``
+``steering``  1       ``delta_cmd`` (normalized command, + = left)
+``throttle``  1       ``throttle_cmd``
+``slip``      1       wheel-slip ratio ``(omega R - vx) / max(|vx|, slip_eps)``, ``R`` the
+                      wheel radius (``VehicleParams.wheel_radius``, DART 0.0233 m)
+``yaw_rate``  rad/s   ``r``
+============  ======  ==========================================================
+
+Errors are those of one prediction table of the contract (:mod:`drift.lab.compare`), e.g.
+``predictions[10]``: row ``i``'s error is the measured state minus the prediction made ``k``
+rows earlier; the row's operating variables are those *measured at row i*.
+
+Bootstrap intervals resample blocks of ``block`` consecutive rows of a bin (a moving-block
+bootstrap): neighbouring 20 Hz errors are strongly correlated, and resampling single rows
+would make the intervals far too narrow. The generator is passed in (``rng``).
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from drift.lab.compare import (DT, STATE_UNITS, STATES, LabDataError, check_measured,
+                               check_prediction)
+
+VARIABLES: dict[str, str] = {"beta": "deg", "speed": "m/s", "steering": "1", "throttle": "1",
+                             "slip": "1", "yaw_rate": "rad/s"}
+#: Default heat-map pairs.
+PAIRS: tuple[tuple[str, str], ...] = (("slip", "throttle"), ("beta", "speed"))
+
+
+def operating_variables(data: pd.DataFrame, wheel_radius: float | None = None,
+                        slip_eps: float = 0.2) -> pd.DataFrame:
+    """The operating variables of the module table, same index as ``data``.
+
+    ``wheel_radius`` (m): default the vehicle parameters' ``wheel_radius``; ``slip_eps``
+    (m/s): floor of the speed in the slip ratio's denominator (near rest the ratio is
+    meaningless; 0.2 m/s keeps it finite).
+    """
+    check_measured(data, ("vx", "vy", "r", "omega", "delta_cmd", "throttle_cmd"), "data")
+    if wheel_radius is None:
+        from drift.vehicle import VehicleParams
+
+        wheel_radius = VehicleParams().wheel_radius
+    if not (np.isfinite(wheel_radius) and wheel_radius > 0 and np.isfinite(slip_eps) and slip_eps > 0):
+        raise LabDataError(f"wheel_radius ({wheel_radius}) and slip_eps ({slip_eps}) must be positive")
+    vx, vy = data.vx.to_numpy(dtype=float), data.vy.to_numpy(dtype=float)
+    out = pd.DataFrame(index=data.index)
+    out["beta"] = np.degrees(np.arctan2(vy, vx))
+    out["speed"] = np.hypot(vx, vy)
+    out["steering"] = data.delta_cmd.to_numpy(dtype=float)
+    out["throttle"] = data.throttle_cmd.to_numpy(dtype=float)
+    out["slip"] = (data.omega.to_numpy(dtype=float) * wheel_radius - vx) / np.maximum(np.abs(vx), slip_eps)
+    out["yaw_rate"] = data.r.to_numpy(dtype=float)
+    return out
+
+
+def _edges(values: np.ndarray, bins) -> np.ndarray:
+    v = values[np.isfinite(values)]
+    if len(v) == 0:
+        raise LabDataError("no finite value to bin")
+    if isinstance(bins, (int, np.integer)) and not isinstance(bins, bool):
+        if bins < 1:
+            raise LabDataError(f"bins must be >= 1, got {bins}")
+        edges = np.unique(np.quantile(v, np.linspace(0.0, 1.0, int(bins) + 1)))
+        if len(edges) == 1:
+            edges = np.array([edges[0], edges[0]])
+    else:
+        edges = np.asarray(bins, dtype=float)
+        if edges.ndim != 1 or len(edges) < 2 or not np.all(np.diff(edges) > 0):
+            raise LabDataError(f"bin edges must be increasing, got {bins!r}")
+    return edges
+
+
+def _bin_index(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Bin number 0..len(edges)-2 (last bin closed on the right), -1 outside or NaN."""
+    idx = np.searchsorted(edges, values, side="right") - 1
+    idx[values == edges[-1]] = len(edges) - 2
+    idx[(values < edges[0]) | (values > edges[-1]) | ~np.isfinite(values)] = -1
+    return idx
+
+
+def _errors(measured, predicted, states) -> np.ndarray:
+    check_measured(measured, states)
+    check_prediction(measured, predicted, "predicted", states)
+    return (measured[list(states)].to_numpy(dtype=float)
+            - predicted[list(states)].to_numpy(dtype=float))
+
+
+def _block_bootstrap_rmse(e: np.ndarray, rng: np.random.Generator, n_boot: int, block: int
+                          ) -> tuple[float, float]:
+    """95% interval of sqrt(mean(e^2)) by resampling blocks of ``block`` consecutive values."""
+    if len(e) < 2:
+        return np.nan, np.nan
+    sq = e ** 2
+    nb = int(np.ceil(len(sq) / block))
+    starts = np.arange(0, len(sq), block)
+    sums = np.add.reduceat(sq, starts)
+    counts = np.diff(np.r_[starts, len(sq)])
+    pick = rng.integers(0, len(starts), size=(n_boot, nb))
+    stats = np.sqrt(sums[pick].sum(axis=1) / counts[pick].sum(axis=1))
+    lo, hi = np.quantile(stats, [0.025, 0.975])
+    return float(lo), float(hi)
+
+
+def error_by_region(measured: pd.DataFrame, predicted: pd.DataFrame, variables: Sequence[str] | None
+                    = None, *, bins: int | Mapping[str, Sequence[float]] = 5,
+                    states: Sequence[str] = STATES, rng: np.random.Generator, n_boot: int = 200,
+                    block: int = 10, wheel_radius: float | None = None) -> pd.DataFrame:
+    """Error broken down by bins of each operating variable.
+
+    Parameters
+    ----------
+    measured, predicted : tidy data and one prediction table of the contract.
+    variables : names of :data:`VARIABLES` (default all).
+    bins : number of quantile bins (equal counts), or ``{variable: edges}`` in the variable's unit.
+    rng : generator of the bootstrap (explicit, no global seed).
+    n_boot, block : bootstrap resamples and block length (rows; 10 rows = 0.5 s).
+
+    Returns
+    -------
+    DataFrame, one row per (variable, bin, state): ``variable``, ``unit``, ``bin`` (label
+    ``[lo, hi)``), ``lo``, ``hi``, ``count`` (rows with a finite error of that state),
+    ``state``, ``rmse`` (state unit), ``ci_lo``, ``ci_hi`` (bootstrap 95% interval of the RMSE).
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise LabDataError("rng must be a numpy.random.Generator")
+    e = _errors(measured, predicted, states)
+    ops = operating_variables(measured, wheel_radius)
+    variables = list(VARIABLES) if variables is None else list(variables)
+    unknown = [v for v in variables if v not in VARIABLES]
+    if unknown:
+        raise LabDataError(f"unknown operating variable(s) {unknown}; known: {list(VARIABLES)}")
+    rows = []
+    for var in variables:
+        x = ops[var].to_numpy(dtype=float)
+        spec = bins.get(var, 5) if isinstance(bins, Mapping) else bins
+        edges = _edges(x, spec)
+        idx = _bin_index(x, edges)
+        for j in range(len(edges) - 1):
+            in_bin = idx == j
+            for si, s in enumerate(states):
+                ej = e[in_bin, si]
+                ej = ej[np.isfinite(ej)]
+                rmse = float(np.sqrt(np.mean(ej ** 2))) if len(ej) else np.nan
+                lo, hi = _block_bootstrap_rmse(ej, rng, n_boot, block) if len(ej) else (np.nan, np.nan)
+                rows.append({"variable": var, "unit": VARIABLES[var],
+                             "bin": f"[{edges[j]:.3g}, {edges[j + 1]:.3g}" +
+                                    ("]" if j == len(edges) - 2 else ")"),
+                             "lo": edges[j], "hi": edges[j + 1], "count": len(ej), "state": s,
+                             "rmse": rmse, "ci_lo": lo, "ci_hi": hi})
+    return pd.DataFrame(rows)
+
+
+def region_heatmap(measured: pd.DataFrame, predicted: pd.DataFrame, x: str, y: str, state: str, *,
+                   bins: tuple = (5, 5), min_count: int = 5, wheel_radius: float | None = None
+                   ) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """RMSE of ``state`` over a 2-D grid of two operating variables.
+
+    ``bins``: (bins of x, bins of y), each a count of quantile bins or edges. Cells with fewer
+    than ``min_count`` rows get NaN. Returns ``(rmse, count)``: DataFrames indexed by the
+    y-bin label, columns the x-bin labels.
+    """
+    for v in (x, y):
+        if v not in VARIABLES:
+            raise LabDataError(f"unknown operating variable {v!r}; known: {list(VARIABLES)}")
+    if state not in STATE_UNITS:
+        raise LabDataError(f"unknown state {state!r}; known: {list(STATE_UNITS)}")
+    e = _errors(measured, predicted, (state,))[:, 0]
+    ops = operating_variables(measured, wheel_radius)
+    xv, yv = ops[x].to_numpy(dtype=float), ops[y].to_numpy(dtype=float)
+    ex, ey = _edges(xv, bins[0]), _edges(yv, bins[1])
+    ix, iy = _bin_index(xv, ex), _bin_index(yv, ey)
+    ok = (ix >= 0) & (iy >= 0) & np.isfinite(e)
+    nx, ny = len(ex) - 1, len(ey) - 1
+    sse = np.zeros((ny, nx))
+    cnt = np.zeros((ny, nx), dtype=int)
+    np.add.at(sse, (iy[ok], ix[ok]), e[ok] ** 2)
+    np.add.at(cnt, (iy[ok], ix[ok]), 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rmse = np.where(cnt >= max(min_count, 1), np.sqrt(sse / np.maximum(cnt, 1)), np.nan)
+    xl = [f"[{ex[j]:.3g}, {ex[j + 1]:.3g})" for j in range(nx)]
+    yl = [f"[{ey[j]:.3g}, {ey[j + 1]:.3g})" for j in range(ny)]
+    r = pd.DataFrame(rmse, index=pd.Index(yl, name=y), columns=pd.Index(xl, name=x))
+    c = pd.DataFrame(cnt, index=pd.Index(yl, name=y), columns=pd.Index(xl, name=x))
+    return r, c
+
+
+def heatmap_figure(rmse: pd.DataFrame, count: pd.DataFrame, state: str, title: str = ""):
+    """Draw a :func:`region_heatmap` result (colour: RMSE; text: RMSE and count)."""
+    import matplotlib.pyplot as plt
+
+    from drift.plotting import use_style
+
+    use_style()
+    fig, ax = plt.subplots(figsize=(0.9 * rmse.shape[1] + 2.2, 0.5 * rmse.shape[0] + 1.6))
+    im = ax.imshow(rmse.to_numpy(dtype=float), origin="lower", aspect="auto", cmap="viridis")
+    ax.set_xticks(range(rmse.shape[1]))
+    ax.set_xticklabels(rmse.columns, rotation=40, ha="right")
+    ax.set_yticks(range(rmse.shape[0]))
+    ax.set_yticklabels(rmse.index)
+    ax.set_xlabel(f"{rmse.columns.name} ({VARIABLES[rmse.columns.name]})")
+    ax.set_ylabel(f"{rmse.index.name} ({VARIABLES[rmse.index.name]})")
+    ax.grid(False)
+    for i in range(rmse.shape[0]):
+        for j in range(rmse.shape[1]):
+            v, n = rmse.iat[i, j], count.iat[i, j]
+            if n:
+                ax.text(j, i, f"{v:.2g}\n(n={n})" if np.isfinite(v) else f"n={n}", ha="center",
+                        va="center", fontsize=6, color="w")
+    fig.colorbar(im, ax=ax, label=f"RMSE {state} ({STATE_UNITS[state]})")
+    ax.set_title(title or f"error of {state} by region")
+    fig.tight_layout()
+    return fig
+
+
+def _score(e: np.ndarray, measured: pd.DataFrame, states) -> np.ndarray:
+    """Per-row squared error summed over states, each normalized by its measured std [-]."""
+    scale = measured[list(states)].std(ddof=0).to_numpy(dtype=float)
+    scale = np.where(scale > 0, scale, 1.0)
+    return np.sum((e / scale) ** 2, axis=1)  # NaN when any state lacks a prediction
+
+
+def worst_segments(measured: pd.DataFrame, predicted: pd.DataFrame, *, window: int = 20,
+                   n: int = 5, states: Sequence[str] = STATES, wheel_radius: float | None = None
+                   ) -> pd.DataFrame:
+    """The ``n`` non-overlapping windows of ``window`` consecutive rows with the largest error.
+
+    The score of a window is the RMS over its rows and the states of the error divided by each
+    state's measured std (so states of different units weigh alike), windows inside one
+    episode, every row predicted. Picked greedily, largest first, no two overlapping.
+
+    Returns
+    -------
+    DataFrame: ``episode``, ``row_start``, ``row_end`` (positional rows, inclusive), ``t_start``,
+    ``t_end`` (s), ``score`` (normalized RMS, -), ``rmse_<state>`` (state units), the segment
+    medians of the operating variables, and ``region``: the variable most unusual for this
+    segment (its median's mid-rank percentile among all rows furthest from 50), e.g.
+    ``"beta 48 deg (p99)"``.
+    """
+    if not (isinstance(window, (int, np.integer)) and window >= 2):
+        raise LabDataError(f"window must be an integer >= 2 rows, got {window!r}")
+    e = _errors(measured, predicted, states)
+    if "t" not in measured.columns:
+        raise LabDataError("measured lacks column 't' (s)")
+    score = _score(e, measured, states)
+    ops = operating_variables(measured, wheel_radius)
+    t = measured.t.to_numpy(dtype=float)
+    ep = measured.episode.to_numpy()
+    candidates = []
+    starts = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]])
+    for b in np.split(np.arange(len(ep)), starts[1:]):
+        if len(b) < window:
+            continue
+        sc = score[b]
+        c = np.r_[0.0, np.cumsum(np.where(np.isfinite(sc), sc, 0.0))]
+        bad = np.r_[0, np.cumsum(~np.isfinite(sc))]
+        mean = (c[window:] - c[:-window]) / window
+        full = (bad[window:] - bad[:-window]) == 0
+        for j in np.flatnonzero(full):
+            candidates.append((mean[j], b[j]))
+    if not candidates:
+        raise LabDataError(f"no window of {window} fully predicted rows inside one episode")
+    candidates.sort(key=lambda c: -c[0])
+    taken = np.zeros(len(ep), dtype=bool)
+    rows = []
+    all_ops = {v: np.sort(ops[v].to_numpy(dtype=float)[np.isfinite(ops[v].to_numpy(dtype=float))])
+               for v in VARIABLES}
+    for value, start in candidates:
+        if len(rows) >= n:
+            break
+        sl = slice(start, start + window)
+        if taken[sl].any():
+            continue
+        taken[sl] = True
+        row = {"episode": ep[start], "row_start": int(start), "row_end": int(start + window - 1),
+               "t_start": float(t[start]), "t_end": float(t[start + window - 1]),
+               "score": float(np.sqrt(value / len(states)))}
+        for si, s in enumerate(states):
+            row[f"rmse_{s}"] = float(np.sqrt(np.mean(e[sl, si] ** 2)))
+        best, label = -1.0, ""
+        for v, unit in VARIABLES.items():
+            med = float(np.median(ops[v].to_numpy(dtype=float)[sl]))
+            row[v] = med
+            ranked = all_ops[v]  # mid-rank percentile: ties (a command at full lock) count half
+            pct = 50.0 * (np.searchsorted(ranked, med, "left") + np.searchsorted(ranked, med, "right")) \
+                / max(len(ranked), 1)
+            if abs(pct - 50.0) > best:
+                best, label = abs(pct - 50.0), f"{v} {med:.3g} {unit} (p{pct:.0f})"
+        row["region"] = label
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def segments_figure(measured: pd.DataFrame, predictions: Mapping[str, pd.DataFrame],
+                    segments: pd.DataFrame, *, margin_s: float = 1.0,
+                    states: Sequence[str] = STATES, max_segments: int = 4):
+    """The states around each worst segment (shaded): measured and each named prediction
+    (``{name: prediction table}``), ``margin_s`` seconds either side. Returns the figure."""
+    import matplotlib.pyplot as plt
+
+    from drift.plotting import use_style
+
+    check_measured(measured, states)
+    for name, p in predictions.items():
+        check_prediction(measured, p, f"prediction {name!r}", states)
+    segs = segments.head(max_segments)
+    if len(segs) == 0:
+        raise LabDataError("no segment to draw")
+    use_style()
+    fig, axes = plt.subplots(len(states), len(segs), figsize=(2.8 * len(segs), 1.4 * len(states) + 0.5),
+                             squeeze=False)
+    t = measured.t.to_numpy(dtype=float)
+    ep = measured.episode.to_numpy()
+    margin = int(round(margin_s / DT))
+    for j, seg in enumerate(segs.itertuples()):
+        lo = int(seg.row_start) - margin
+        hi = int(seg.row_end) + margin
+        rows = np.arange(max(lo, 0), min(hi, len(t) - 1) + 1)
+        rows = rows[ep[rows] == seg.episode]
+        for i, s in enumerate(states):
+            ax = axes[i, j]
+            ax.axvspan(seg.t_start, seg.t_end, color="0.88")
+            ax.plot(t[rows], measured[s].to_numpy(dtype=float)[rows], "k", lw=1.2, label="measured")
+            for c, (name, p) in enumerate(predictions.items()):
+                ax.plot(t[rows], p[s].to_numpy(dtype=float)[rows], color=f"C{c}", lw=0.9, label=name)
+            if j == 0:
+                ax.set_ylabel(f"{s} ({STATE_UNITS.get(s, '')})")
+        axes[0, j].set_title(f"ep {seg.episode}, {seg.t_start:.1f}-{seg.t_end:.1f} s\n{seg.region}",
+                             fontsize=7)
+        axes[-1, j].set_xlabel("t (s)")
+    axes[0, 0].legend(loc="best", fontsize=6)
+    fig.tight_layout()
+    return fig

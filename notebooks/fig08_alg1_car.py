@@ -1,0 +1,194 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Figs 1, 8, 9 and the sample-efficiency table — Algorithm 1 on the car, with Σrw standing in for the real car
+#
+# **Σrw is a simulator, not the real car.** No car is attached to this project. Σrw
+# (`drift.realworld.sigma_rw`) is a vehicle simulator with physical effects Σc lacks (`latency`,
+# `load_transfer`, `friction_change`, `motor_deadband`), calibrated to the real DART logs when
+# `data/calibration/sigma_rw.json` exists (else an uncalibrated placeholder — the notebook prints
+# which). It is driven through the live-car protocol and its raw logs go through the lab's adapter,
+# exactly as the real car's would. **No number here is a real-car result.**
+#
+# **Paper claims (§V-C).** Fig 8: the $\Sigma_c$ policy first applied to the real car is improved by
+# Algorithm 1 (mean ± std of 3 learning runs, 5 executions each); "the real car requires more counter
+# steering than the simulated car". Fig 9: from rest the car "quickly enters a controlled drifting
+# motion with a 0.8 m radius". Fig 1: the framework. The paper's point is sample efficiency.
+# **Asserted at the end:** the improved policy's mean cost on Σrw is below the Σc policy's; the
+# achieved radius is within 20 % of the target; Algorithm 1 needs fewer Σrw seconds than PILCO from
+# scratch to reach the stated cost (median over seeds).
+
+# %% tags=["parameters"]
+figures_dir = "../figures"
+seeds = [0, 1, 2]
+H = 60
+sim_iter = 3
+real_iter = 2
+replan_iter = 1
+opt_iter = 25
+max_points = 250
+n_basis = 30
+n_sim_instances = 1
+n_replan_instances = 2
+max_outer = 2
+forward_iter = 4
+scratch_iter = 5
+n_eval = 5
+threshold_cost = 35.0
+radius_tolerance = 0.2
+calibration = "default"
+write_dataset = True
+jobs = 2
+check_claims = True
+
+# %%
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from drift import car_realworld as crw
+from drift.figures_car import draw_framework, draw_mean_std, draw_rollout_pair, draw_snapshots
+from drift.paths import DATA_DIR
+from drift.plotting import save_figure, save_table, use_style
+
+use_style()
+if calibration == "default":
+    path = DATA_DIR / "calibration" / "sigma_rw.json"
+    calibration = str(path) if path.is_file() else None
+print("Σrw:", f"calibrated to the real DART logs ({Path(calibration).name})" if calibration
+      else "UNCALIBRATED placeholder (effect defaults): not fitted to the real logs")
+rw_label = "Σrw (simulator calibrated to real logs)" if calibration else "Σrw (uncalibrated simulator)"
+cfg = crw.RealWorldConfig(H=H, sim_iter=sim_iter, real_iter=real_iter, replan_iter=replan_iter,
+                          opt_iter=opt_iter, max_points=max_points, n_basis=n_basis,
+                          n_sim_instances=n_sim_instances, n_replan_instances=n_replan_instances,
+                          max_outer=max_outer, forward_iter=forward_iter, scratch_iter=scratch_iter,
+                          n_eval=n_eval, calibration=calibration)
+t0 = time.perf_counter()
+alg1 = crw.runs("algorithm1", seeds, cfg, jobs=jobs, progress="Algorithm 1")
+forward = crw.runs("forward only", seeds, cfg, jobs=jobs, progress="forward transfer only")
+scratch = crw.runs("PILCO from scratch", seeds, cfg, jobs=jobs, progress="PILCO from scratch")
+print(f"{3 * len(seeds)} runs (or their cached results): {time.perf_counter() - t0:.1f} s")
+target = crw.sigma_c_world(cfg.car_config()).task.target
+
+# %% [markdown]
+# ## Fig 1 — the framework, annotated with the first run of Algorithm 1
+
+# %%
+first = alg1[0]
+numbers = {"sim_iterations": first.info["sim_iterations"], "replans": first.info["replans"],
+           "rw_episodes": len(first.episodes), "rw_seconds": float(first.seconds.sum()),
+           "converged": first.info["converged"], "rw_world": "simulator calibrated to real logs"
+           if calibration else "uncalibrated simulator"}
+fig = draw_framework(numbers)
+save_figure(fig, figures_dir, "fig01_framework")
+numbers
+
+# %% [markdown]
+# ## Fig 8 — the Σc policy on Σrw and the policy Algorithm 1 ends with
+
+# %%
+costs = pd.DataFrame([{"run": r.seed, "Σc policy on Σrw": np.mean([e.total_cost for e in r.sim_eval]),
+                       "final policy on Σrw": np.mean([e.total_cost for e in r.final_eval]),
+                       "Σrw episodes": len(r.episodes), "Σrw seconds": r.seconds.sum(),
+                       "re-plannings": r.info["replans"], "stopped by ε": r.info["converged"]}
+                      for r in alg1])
+save_table(costs, figures_dir, "table_fig08_costs")
+costs
+
+# %%
+from types import SimpleNamespace
+
+
+def as_episode(ep):
+    """A measured Σrw episode in the shape the drawing functions read (``traj`` with time,
+    states and the commands as logged)."""
+    tidy = ep.traj
+    traj = SimpleNamespace(time=tidy.t.to_numpy(), x=tidy.x.to_numpy(), y=tidy.y.to_numpy(),
+                           psi=tidy.psi.to_numpy(), vx=tidy.vx.to_numpy(), vy=tidy.vy.to_numpy(),
+                           r=tidy.r.to_numpy(), dt=0.05,
+                           commands=np.column_stack([tidy.delta_cmd, tidy.throttle_cmd])[:-1])
+    return SimpleNamespace(traj=traj, total_cost=ep.total_cost)
+
+
+rep = alg1[int(np.argsort([np.mean([e.total_cost for e in r.final_eval]) for r in alg1])[len(alg1) // 2])]
+fig = draw_rollout_pair(as_episode(rep.sim_eval[0]), as_episode(rep.final_eval[0]), target,
+                        labels=(f"Σc policy on {rw_label}", f"after Algorithm 1, on {rw_label}"))
+save_figure(fig, figures_dir, "fig08a_alg1_sigma_rw")
+n = min(len(e.traj) for r in alg1 for e in r.sim_eval + r.final_eval)
+cut = lambda ep: as_episode(SimpleNamespace(traj=ep.traj.iloc[:n], total_cost=ep.total_cost))
+fig = draw_mean_std([cut(e) for r in alg1 for e in r.sim_eval], [cut(e) for r in alg1 for e in r.final_eval],
+                    target, labels=(f"Σc policy on {rw_label}", "after Algorithm 1"))
+save_figure(fig, figures_dir, "fig08b_alg1_sigma_rw")
+
+# %% [markdown]
+# ## Fig 9 — snapshots every 0.25 s of the final policy from rest (measured pose, converted log)
+
+# %%
+best = min(alg1, key=lambda r: np.mean([e.total_cost for e in r.final_eval]))
+ep9 = best.final_eval[0]
+radius, center = crw.fit_circle(ep9.traj, last_s=1.0)
+fig = draw_snapshots(ep9.traj, 0.25, radius, center, target.radius,
+                     title=f"{rw_label}: final policy of run {best.seed}")
+save_figure(fig, figures_dir, "fig09_snapshots")
+print(f"achieved radius (circle fit to the last 1 s): {radius:.3f} m, target {target.radius:.2f} m")
+if write_dataset:
+    from drift.logs import write_tidy
+    from drift.logs.adapter import TidyLog
+
+    logs = [TidyLog(data=e.traj.reset_index(drop=True), segments=(),
+                    provenance={**e.traj.attrs["provenance"],
+                                "note": f"generated: Σrw simulator, Algorithm 1 final policy of run {best.seed}"})
+            for e in best.final_eval]
+    out = write_tidy(logs, DATA_DIR / "generated" / "sigma_rw_alg1_final", name="sigma_rw_alg1_final")
+    print("wrote", out)
+
+# %% [markdown]
+# ## Sample efficiency: Σrw seconds to reach the stated drift cost
+# Seconds of Σrw driving (episodes in the order collected, short ones counted as driven) until an
+# episode's total cost is at most `threshold_cost`, per method and seed (∞: never within the run).
+# Arena: the car must stay inside the rectangle `cfg.arena` (half-sizes, m) around its start;
+# leaving it ends the episode, which is then charged the maximum cost for the rest.
+
+# %%
+rows = []
+for method, rs in (("Algorithm 1", alg1), ("forward transfer only", forward), ("PILCO from scratch", scratch)):
+    for r in rs:
+        rows.append({"method": method, "seed": r.seed,
+                     "seconds to reach": crw.seconds_to_reach(r, threshold_cost),
+                     "Σrw seconds used": float(r.seconds.sum()), "best episode cost": float(r.costs.min()),
+                     "final policy cost": float(np.mean([e.total_cost for e in r.final_eval])),
+                     "episodes that left the arena": int(sum(len(e.x) - 1 < H for e in r.episodes))})
+eff = pd.DataFrame(rows)
+save_table(eff, figures_dir, "table_sample_efficiency")
+summary = eff.groupby("method", sort=False).agg(
+    median_s=("seconds to reach", "median"), min_s=("seconds to reach", "min"),
+    max_s=("seconds to reach", "max"), reached=("seconds to reach", lambda s: int(np.isfinite(s).sum())))
+summary
+
+# %% [markdown]
+# ## The claims, numerically
+
+# %%
+sim_cost = float(costs["Σc policy on Σrw"].mean())
+final_cost = float(costs["final policy on Σrw"].mean())
+med = summary["median_s"]
+print(f"Fig 8: mean cost on {rw_label}: Σc policy {sim_cost:.2f}, after Algorithm 1 {final_cost:.2f}")
+print(f"Fig 9: achieved radius {radius:.3f} m vs target {target.radius:.2f} m "
+      f"({abs(radius / target.radius - 1):.0%} off)")
+print(f"Σrw seconds to cost <= {threshold_cost}: " + ", ".join(f"{k} {v:.1f}" for k, v in med.items()))
+if check_claims:
+    assert final_cost < sim_cost, f"Algorithm 1 did not improve on the Σc policy ({final_cost:.2f} vs {sim_cost:.2f})"
+    assert abs(radius / target.radius - 1) <= radius_tolerance, f"radius {radius:.3f} m"
+    assert med["Algorithm 1"] < med["PILCO from scratch"], "Algorithm 1 not more sample-efficient"

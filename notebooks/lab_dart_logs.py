@@ -1,0 +1,236 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Lab read-along 2 — the real DART logs: where the nominal model fails on real drifting, and what the lab finds
+#
+# **Claim under test (the lab issue, read-along 2).** Users compare a model with measurements, see
+# where it fails, learn which physical effect is missing, add it and watch the error fall. Here the
+# measurements are **real**: logs of the DART JetRacer (`dart-jetracer`, registry
+# `data/registry.csv`), among them two runs of steady power-on drift on a tape-and-tiles floor
+# (sideslip ≈ 50°, rear wheels spinning at ≈ 3.2 m/s while vx ≈ 0.68 m/s).
+#
+# The nominal model is the single-track model with a wheel-speed state (Σs: motor curve, rolling
+# resistance, combined slip), its base parameters fitted by 10-step prediction error on the
+# circles, the tire-model runs and half of the free driving. Held-out, by whole file: the other
+# free driving and the two drift runs. The issue's **measured baseline**: such a model predicts
+# held-out free driving better than persistence, but on the drift runs it is *worse than
+# persistence* in vx, vy and r (10-step RMSE vx/vy/r/wheel ≈ 1.51/0.69/0.87/0.60 against
+# persistence 0.32/0.28/0.64/0.73). The goal: a model the lab arrives at that beats both
+# persistence and the nominal model on held-out drift data in every state — or an honest account
+# of why these logs cannot support it.
+#
+# Asserted at the end (only what holds; the rest is printed with its numbers): the nominal model
+# beats persistence on held-out free driving at 5, 10 and 20 steps in every state; on the drift
+# runs it is worse than persistence in vx and vy at 10 steps (the issue's measured finding,
+# reproduced); and the Σrw calibration of
+# `notebooks/sigma_rw_calibration.py` (the same fit with a drift-floor stage — a simulator
+# calibrated to these logs, not the car) beats both persistence and the nominal model at 10
+# steps in every state on the held-out drift run.
+#
+# **Figures and tables written** (`figures/`): Fig `fig_lab_dart_drift_horizon` (error against
+# horizon on the drift runs), Fig `fig_lab_dart_worst_segments`, Table `table_lab_dart_drift_rmse`,
+# Table `table_lab_dart_ranking`, Table `table_lab_dart_heldout_drift`.
+
+# %% tags=["parameters"]
+figures_dir = "../figures"
+horizon = 10
+fit_params = ["tire_d_front", "tire_d_rear", "motor_force", "tire_b_front", "tire_b_rear",
+              "steer_left", "steer_right"]
+rank_params = ["tire_d_front", "tire_d_rear", "motor_force"]
+candidates = ["servo_lag", "latency", "friction_change", "load_transfer", "motor_deadband"]
+stride = 40
+max_nfev = 8
+n_starts = 2
+n_boot = 100
+max_rounds = 2
+calibration = "../data/calibration/sigma_rw.json"
+check_claims = True
+
+# %%
+import time
+
+import numpy as np
+import pandas as pd
+
+from drift.lab.fit import fit
+from drift.lab.predict import predict
+from drift.lab.rank import greedy
+from drift.lab.baselines import persistence
+from drift.lab.compare import compare, wide_table, horizon_figure
+from drift.lab.rank import combine
+from drift.lab.regions import error_by_region, worst_segments, segments_figure
+from drift.lab.residuals import resid
+from drift.plotting import save_figure, save_table, use_style
+from drift.realworld import sigma_rw
+from drift.realworld.calibrate import default_split, load_logs
+from drift.vehicle import sigma_s
+
+use_style()
+t0 = time.perf_counter()
+train_cal, val_cal = default_split()
+everything = train_cal + val_cal
+pick = lambda key: [p for p in everything if key in p]
+free = sorted(pick("/91_free_driving"))
+drift_runs = sorted(pick("/81_drifting"))
+train_paths = pick("/50_tire_model") + pick("/80_circles") + pick("/81_circles") + free[:2]
+held_free_paths, held_drift_paths = free[2:], drift_runs
+logs = load_logs(train_paths + held_free_paths + held_drift_paths)
+train = [logs[p] for p in train_paths]
+held_free = combine([logs[p] for p in held_free_paths])
+held_drift = combine([logs[p] for p in held_drift_paths])
+print(f"train: {len(train_paths)} files, {sum(map(len, train))} rows; held-out free driving "
+      f"{len(held_free)} rows, drift runs {len(held_drift)} rows")
+
+# %% [markdown]
+# ## The nominal model, fitted on circles, tire-model runs and half the free driving
+
+# %%
+nominal_fit = fit(sigma_s(), train, fit_params, k_fit=horizon, stride=stride, n_starts=n_starts,
+                  max_nfev=max_nfev)
+nominal = nominal_fit.model
+print(nominal_fit.health, nominal_fit.flags, f"{nominal_fit.seconds:.0f} s")
+nominal_fit.table().round(4)
+
+# %% [markdown]
+# ## Compare with the held-out logs: nominal against persistence
+
+# %%
+H = (1, 5, horizon, 20)
+def scored(data):
+    preds = {"nominal": predict(nominal, data, H), "persistence": persistence(data, H + ("free",))}
+    return compare(data, preds), preds
+
+cmp_free, preds_free = scored(held_free)
+cmp_drift, preds_drift = scored(held_drift)
+R = nominal.params.wheel_radius
+wide_drift = wide_table(cmp_drift)
+wide_drift["wheel (m/s)"] = wide_drift["omega"] * R
+save_table(wide_drift, figures_dir, "table_lab_dart_drift_rmse")
+print("drift runs (held-out), RMSE per state:")
+wide_drift.round(3)
+
+# %%
+wide_table(cmp_free).round(3)
+
+# %%
+measured_baseline = pd.DataFrame({"vx": [1.51, 0.32], "vy": [0.69, 0.28], "r": [0.87, 0.64],
+                                  "wheel (m/s)": [0.60, 0.73]},
+                                 index=["issue: nominal", "issue: persistence"])
+ours = wide_drift[wide_drift.horizon == horizon].set_index("model")[["vx", "vy", "r", "wheel (m/s)"]]
+ours.index = [f"here: {m}" for m in ours.index]
+pd.concat([measured_baseline, ours]).round(3)
+
+# %%
+fig = horizon_figure(cmp_drift)
+fig.suptitle("real DART drift runs (held-out): nominal model vs persistence", fontsize=9)
+save_figure(fig, figures_dir, "fig_lab_dart_drift_horizon")
+
+# %% [markdown]
+# ## Where it fails: operating regions, worst segments, residual tests (drift runs)
+
+# %%
+rng = np.random.default_rng(0)
+by_region = error_by_region(held_drift, preds_drift["nominal"][horizon], ["beta", "slip", "speed"],
+                            bins=3, rng=rng, n_boot=100)
+by_region.round(3)
+
+# %%
+worst = worst_segments(held_drift, preds_drift["nominal"][horizon], window=20, n=3)
+worst.round(3)
+
+# %%
+fig = segments_figure(held_drift, {"nominal": preds_drift["nominal"][horizon]}, worst, max_segments=3)
+fig.suptitle("worst 1 s segments of the 10-step prediction on the real drift runs", fontsize=9)
+save_figure(fig, figures_dir, "fig_lab_dart_worst_segments")
+
+# %%
+res = resid(held_drift, preds_drift["nominal"][1], max_lag=10)
+res.summary()
+
+# %% [markdown]
+# ## Which effect is missing: rank, adopt (greedy), re-rank
+#
+# Ranked on held-out logs that are *not* the final test: the ranking scores on the first drift run
+# and the first held-out free-driving run; the second drift run and the second free-driving run
+# are kept for the final comparison below.
+
+# %%
+rank_held = combine([logs[held_drift_paths[0]], logs[held_free_paths[0]]])
+test = combine([logs[held_drift_paths[1]]])
+history = greedy(nominal, train, rank_held, candidates, fit_params=rank_params, horizon=horizon,
+                 max_rounds=max_rounds, n_boot=n_boot,
+                 fit_options={"stride": stride, "n_starts": n_starts, "max_nfev": max_nfev})
+for r in history.rankings:
+    print(r.verdict)
+cols = ["effect", "rank", "heldout_error", "error_drop", "drop_lower95", "delta_bic", "health",
+        "passes", "parameters"]
+first = history.rankings[0].table[cols]
+save_table(first, figures_dir, "table_lab_dart_ranking")
+first
+
+# %%
+history.summary()
+
+# %% [markdown]
+# ## Does the error fall on the held-out drift run?
+
+# %% [markdown]
+# The last row is the Σrw calibration (`data/calibration/sigma_rw.json`): the same multiple-shooting
+# fit in two stages, the second on the drift floor only (tape-and-tiles circles and the *other*
+# drift run, weighted), with the floor's friction scale, the friction-ellipse weight, the CoM
+# height and the longitudinal tire curve free. The drift run scored here is held out from it too.
+
+# %%
+final = history.model
+preds_test = {"nominal": predict(nominal, test, H), "persistence": persistence(test, H + ("free",))}
+lab_name = "lab: + " + " + ".join(history.adopted) if history.adopted else "lab: (nothing adopted)"
+preds_test[lab_name] = predict(final, test, H)
+rw = sigma_rw(calibration).model
+preds_test["Σrw calibration"] = predict(rw, test, H)
+cmp_test = compare(test, preds_test)
+wide_test = wide_table(cmp_test)
+save_table(wide_test, figures_dir, "table_lab_dart_heldout_drift")
+wide_test[wide_test.horizon == horizon].round(3)
+
+# %% [markdown]
+# ## Claims and what the real data say
+#
+# `check_claims` is False only for the smoke run of the test suite.
+
+# %%
+S = ["vx", "vy", "r", "omega"]
+k = wide_drift[wide_drift.horizon == horizon].set_index("model")
+worse = [s for s in S if k.loc["nominal", s] > k.loc["persistence", s]]
+print(f"nominal worse than persistence at {horizon} steps on the drift runs in: {worse}")
+kt = wide_test[wide_test.horizon == horizon].set_index("model")
+for name in (lab_name, "Σrw calibration"):
+    beats = {s: bool(kt.loc[name, s] < kt.loc["persistence", s] and kt.loc[name, s] < kt.loc["nominal", s])
+             for s in S}
+    print(f"{name} beats persistence and nominal on the held-out drift run at {horizon} steps: {beats}")
+lab_beats = all(kt.loc[lab_name, s] < min(kt.loc["persistence", s], kt.loc["nominal", s]) for s in S)
+if not lab_beats:
+    print("STATED RESULT: the lab's effect library, added one effect at a time to a model fitted on "
+          "mixed floors, does not reach the issue's goal on the held-out drift run (numbers above); "
+          "its residual-model row says the library is incomplete for these logs. What does reach it "
+          "is the drift-floor calibration (Σrw): a floor-specific friction scale with the tire and "
+          "drivetrain curves at large wheel slip refitted on that floor.")
+f1 = wide_table(cmp_free).set_index(["model", "horizon"])
+if check_claims:
+    for h in (5, 10, 20):
+        assert (f1.loc[("nominal", h)] < f1.loc[("persistence", h)]).all(), (h, f1)
+    assert k.loc["nominal", "vx"] > k.loc["persistence", "vx"], k
+    assert k.loc["nominal", "vy"] > k.loc["persistence", "vy"], k
+    for s in S:
+        assert kt.loc["Σrw calibration", s] < kt.loc["persistence", s], (s, kt)
+        assert kt.loc["Σrw calibration", s] < kt.loc["nominal", s], (s, kt)
+print(f"total {time.perf_counter() - t0:.0f} s")

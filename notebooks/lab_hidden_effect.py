@@ -1,0 +1,206 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Lab read-along 1 — a hidden effect, found and added: the error falls
+#
+# **Claim (the lab issue, "tests on data with a hidden effect").** Users compare a model with
+# measurements, see where it fails, learn which physical effect is missing, add it and watch the
+# error fall. Here the "measurements" are generated: the truth is the project's simulator
+# (Σs) with one library effect switched on at a stated strength — by default a steering servo
+# lag of $\tau = 0.15$ s that Σs does not have — driven in closed loop, written in the DART raw
+# format and read back through the logging adapter, split by whole log. The nominal model is
+# Σs. Asserted at the end: the hidden effect ranks first and is adopted, its parameter is
+# recovered within 15 % with a 95 % interval containing the truth, and the adopted model's
+# held-out k-step error is within 10 % of the true model's and at least 3× below the nominal's.
+# A user-defined effect (written below in under 20 lines) is ranked like the built-in ones.
+
+# %% tags=["parameters"]
+figures_dir = "../figures"
+hidden = "servo_lag"
+hidden_values = {"tau": 0.15}
+seed = 0
+n_train = 3
+n_heldout = 2
+duration_s = 20.0
+horizon = 10
+fit_params = ["tire_d_front", "tire_d_rear", "motor_force"]
+n_boot = 200
+candidate_names = []          # library effects to rank; empty: every library effect not in the model
+check_claims = True
+
+# %%
+import time
+
+import numpy as np
+import matplotlib.pyplot as plt
+
+from drift.lab import greedy, signatures
+from drift.lab.predict import predict
+from drift.lab.compare import compare, wide_table
+from drift.lab.generate import hidden_effect_dataset
+from drift.lab.rank import REFERENCE, combine
+from drift.plotting import save_figure, save_table, use_style
+from drift.vehicle import Effect, Param, sigma_s
+
+use_style()
+t0 = time.perf_counter()
+data = hidden_effect_dataset({hidden: hidden_values}, seed=seed, noise="low", n_train=n_train,
+                             n_heldout=n_heldout, duration_s=duration_s)
+truth = data.oracle_model
+nominal = sigma_s().without_effect(hidden) if sigma_s().has_effect(hidden) else sigma_s()
+train, held = combine(data.train), combine(data.heldout)
+print(f"{len(data.train)} training and {len(data.heldout)} held-out logs, "
+      f"{len(train)} + {len(held)} rows at 20 Hz ({time.perf_counter() - t0:.1f} s)")
+print("truth:", truth.effect_names, " nominal:", nominal.effect_names)
+
+# %% [markdown]
+# ## 1. Compare: the nominal model against the held-out logs
+# k-step-ahead predictions (every model's hidden states initialized the same stated way:
+# `drift.lab.predict`) and free simulation from the logged inputs. The true model is shown as
+# the floor the noise sets (the oracle).
+
+# %%
+horizons = tuple(sorted({1, 5, horizon, 20}))
+preds = {"nominal": predict(nominal, held, horizons), "truth (oracle)": predict(truth, held, horizons)}
+table = compare(held, preds)
+wide_table(table, "rmse")
+
+# %% [markdown]
+# ## 2. Before fitting: can these logs tell the candidate effects apart?
+# Each effect's signature is the change in the k-step predictions it causes, after removing
+# what re-fitting the base parameters can absorb; `identifiable` is the part that remains.
+# Pairs whose signatures point the same way are flagged, with the manoeuvre that would
+# separate them.
+
+# %%
+sig = signatures(nominal, data.train, base_params=fit_params, horizon=horizon)
+display_sig = sig.table[["effect", "strength", "identifiable"]].round(3)
+display_sig
+
+# %%
+sig.inseparable
+
+# %% [markdown]
+# ## 3. A user-defined effect, ranked like the built-in ones
+# The extension point of `drift.vehicle.effects`: subclass `Effect`, declare the parameters
+# with units and bounds, override one hook. Here: Coulomb friction in the drivetrain.
+
+# %%
+class DrivetrainFriction(Effect):
+    """Coulomb friction torque in the drivetrain, T = T0 tanh(omega / omega0)."""
+
+    name = "drivetrain_friction"
+    params = (Param("torque", "N m", 0.005, 1e-5, 0.5, "Coulomb drivetrain torque"),
+              Param("omega0", "rad/s", 5.0, 0.1, 100.0, "smoothing wheel speed"))
+
+    def resistance(self, v, q, B):
+        return 0.0, 0.0, v.torque * B.tanh(q.x.omega / v.omega0)
+
+
+# %% [markdown]
+# ## 4. Rank, adopt, re-rank: the greedy loop
+# Every candidate (the library's effects not in the model, plus the user's) is added to the
+# model, fitted together with the base parameters on the training logs (multiple shooting over
+# `horizon` steps, the same windows for all), and scored on the held-out logs. Adoption needs
+# both a held-out error drop of at least 10 % with a bootstrap interval above zero and
+# ΔBIC < 0. The loop stops when no candidate passes.
+
+# %%
+from drift.vehicle import EFFECTS
+
+library = [n for n in EFFECTS if n not in nominal.effect_names]
+candidates = [EFFECTS[n] for n in (candidate_names or library)] + [DrivetrainFriction()]
+t0 = time.perf_counter()
+history = greedy(nominal, data.train, data.heldout, candidates, fit_params=fit_params,
+                 horizon=horizon, n_boot=n_boot, rng=np.random.default_rng(seed))
+print(f"greedy loop: {time.perf_counter() - t0:.1f} s")
+history.summary()
+
+# %%
+first = history.rankings[0]
+cols = ["effect", "rank", "heldout_error", "error_drop", "drop_lower95", "drop_upper95",
+        "delta_bic", "rank_first_freq", "health", "adopted", "parameters"]
+save_table(first.table[cols], figures_dir, "lab_hidden_effect_ranking")
+print(first.verdict)
+first.table[cols]
+
+# %% [markdown]
+# ## 5. The error falls where it should
+# Held-out k-step RMSE per state for the nominal model, the nominal model with its base
+# parameters re-fitted, the adopted model and the truth; and a held-out stretch of the
+# yaw rate and lateral velocity, measured and predicted.
+
+# %%
+adopted_model = history.model
+models = {"nominal": nominal, "re-fit only": first.fits[REFERENCE].model,
+          "adopted": adopted_model, "truth (oracle)": truth}
+k_preds = {name: predict(m, held, (horizon,), free=False) for name, m in models.items()}
+k_table = wide_table(compare(held, k_preds), "rmse")
+k_table
+
+# %%
+states = ["vx", "vy", "r", "omega"]
+rmse = compare(held, k_preds)
+rmse_train = compare(train, {name: predict(m, train, (horizon,), free=False)
+                             for name, m in models.items()})
+fig, axes = plt.subplots(1, 6, figsize=(16, 2.8))
+x = np.arange(len(models))
+for ax, s in zip(axes[:4], states):
+    for offset, tab, label in ((-0.2, rmse_train, "train"), (0.2, rmse, "held-out")):
+        vals = [tab[(tab.model == m) & (tab.state == s)]["rmse"].iloc[0] for m in models]
+        ax.bar(x + offset, vals, width=0.4, label=label)
+    ax.set_xticks(x, list(models), rotation=60, ha="right", fontsize=7)
+    ax.set_title(f"{s}: {horizon}-step RMSE")
+axes[0].legend(fontsize=7)
+ep = held["episode"].iloc[0]
+rows = (held["episode"] == ep).to_numpy()
+t = held.loc[rows, "t"].to_numpy()
+for ax, s in zip(axes[4:], ("r", "vy")):
+    ax.plot(t, held.loc[rows, s], color="0.6", lw=2.4, label="measured")
+    for name in ("nominal", "adopted"):
+        ax.plot(t, k_preds[name][horizon].loc[rows, s], lw=0.9, label=f"{name}, {horizon}-step")
+    ax.set_xlim(t[0] + 2.0, t[0] + 8.0)
+    ax.set_xlabel("t (s)")
+    ax.set_title(f"held-out {s}")
+axes[4].legend(fontsize=7)
+fig.tight_layout()
+save_figure(fig, figures_dir, "lab_hidden_effect")
+
+# %% [markdown]
+# ## 6. The claim, checked
+
+# %%
+adopted = first.adopted
+res = first.fits[hidden] if hidden in first.fits else None
+summary = {"adopted": list(history.adopted), "nominal_error": first.nominal_error,
+           "refit_error": first.errors[REFERENCE],
+           "adopted_error": first.errors[adopted] if adopted else np.nan}
+oracle_sq = ((k_preds["truth (oracle)"][horizon][states].to_numpy() - held[states].to_numpy())
+             / first.fits[REFERENCE].scale.to_numpy()) ** 2
+summary["oracle_error"] = float(np.sqrt(np.nanmean(oracle_sq)))
+for p, true in hidden_values.items():
+    flat = f"{hidden}.{p}"
+    summary[flat] = (res.values[flat], res.lower[flat], res.upper[flat], true)
+summary
+
+# %%
+assert np.isfinite(summary["nominal_error"]) and np.isfinite(summary["oracle_error"])
+if check_claims:
+    assert adopted == hidden, first.verdict
+    assert first.table.iloc[0]["effect"] == hidden
+    for p, true in hidden_values.items():
+        value, lo, hi, _ = summary[f"{hidden}.{p}"]
+        assert abs(value - true) <= 0.15 * true and lo <= true <= hi, (p, value, lo, hi, true)
+    assert summary["adopted_error"] <= 1.10 * summary["oracle_error"], summary
+    assert 3.0 * summary["adopted_error"] <= summary["nominal_error"], summary
+    assert history.adopted[0] == hidden and hidden not in nominal.effect_names

@@ -1,0 +1,221 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Σrw — a simulator calibrated to the real DART logs (it stands in for the real car)
+#
+# **Context (paper §IV, Algorithm 1; the real-car issue).** In the paper $\Sigma_{rw}$ is the real
+# car. No car is attached to this project, so $\Sigma_{rw}$ is **a simulator calibrated to measured
+# logs of a real small car** (the DART JetRacer, `dart-jetracer`, registered in
+# `data/registry.csv`): every "real-world" result downstream is on this simulator, not on a car.
+# It has physical effects $\Sigma_c$ lacks (latency, load transfer, a floor friction scale, a
+# motor deadband).
+#
+# **What is fitted** (`drift.realworld.calibrate`, multiple shooting with `drift.lab.fit.fit`):
+# stage 1 on the lab and rubbery floors (tire curves, motor, resistances, steering map, servo lag,
+# latency, wheel inertia), stage 2 on the tape-and-tiles floor of the drift runs (its friction
+# scale, friction-ellipse weight, CoM height, longitudinal tire curve), the drift run weighted
+# and fitted over 2 s windows. **Split by whole file**: train = 2 tire-model runs, 4 rubbery-floor
+# circles, free-driving runs 1–2 (stage 1), 2 tape-and-tiles circles and the drift run
+# `drifting_clockwise` (stage 2); validation = free-driving runs 3–4 and the drift run
+# `drifiting_some_more`.
+#
+# **Claims checked at the end.** (i) On the held-out drift run and free driving, Σrw's k-step
+# error per state is reported against persistence ("no change"); asserted: Σrw beats persistence
+# in every state at every horizon from 5 steps (0.25 s) on, free run included, on every held-out
+# file (at 1 step persistence is hard to beat and the numbers are printed, not claimed). (ii) The issue's target:
+# driven open loop by the logged commands of the two drift runs, Σrw settles into a steady drift
+# whose mean vx, |vy|, r, wheel surface speed and sideslip are within 15 % of the logged means
+# (≈ 0.68 m/s, 0.75–0.80 m/s, −3.7 rad/s, 3.2 m/s, 50°). What holds is asserted; what does not is
+# printed as a stated failure with its numbers.
+#
+# **Figures and tables written** (`figures/`): Fig `fig_sigma_rw_validation` (held-out k-step error
+# per state against persistence), Table `table_sigma_rw_validation`, Table
+# `table_sigma_rw_steady_drift`; and the calibration `data/calibration/sigma_rw.json` that
+# `drift.realworld.sigma_rw` reads.
+
+# %% tags=["parameters"]
+figures_dir = "../figures"
+calibration_out = "../data/calibration/sigma_rw.json"   # "" : do not write the calibration
+k_fit = 10
+stride = 40
+k_fit_drift = 40
+stride_drift = 10
+drift_weight = 12
+n_starts = 2
+max_nfev = 12
+check_claims = True
+
+# %%
+import time
+
+import numpy as np
+import pandas as pd
+import matplotlib.pyplot as plt
+
+from drift.lab import signatures
+from drift.realworld.calibrate import (STEADY_TOLERANCE, calibrate_sigma_rw, default_split,
+                                       load_logs)
+from drift.plotting import save_figure, save_table, use_style
+from drift.realworld import sigma_rw
+
+use_style()
+t0 = time.perf_counter()
+train_paths, validation_paths = default_split()
+logs = load_logs(train_paths + validation_paths)
+short = lambda rel: rel.split("/")[1][:2] + ":" + rel.rsplit("_", 1)[-1].replace(".csv", "")
+pd.DataFrame({"file": [short(p) for p in train_paths + validation_paths],
+              "role": ["train"] * len(train_paths) + ["validation"] * len(validation_paths),
+              "rows (20 Hz)": [len(logs[p]) for p in train_paths + validation_paths]})
+
+# %% [markdown]
+# ## Which of Σrw's extra effects these logs can identify
+#
+# The lab's identifiability check (`drift.lab.signatures`) on the stage-2 training logs: for each
+# effect Σrw has beyond Σs, the part of its signature that re-fitting the base parameters
+# (peak lateral friction, motor force) cannot absorb (1 = fully identifiable), and pairs that these
+# logs cannot separate.
+
+# %%
+from drift.vehicle import sigma_s
+
+floor_train = [logs[p] for p in train_paths if "tape" in p]
+sig = signatures(sigma_s(), floor_train, ["servo_lag", "latency", "load_transfer",
+                                          "friction_change", "motor_deadband"])
+sig.table.round(3)
+
+# %%
+sig.inseparable
+
+# %% [markdown]
+# ## The two-stage fit
+
+# %%
+cal = calibrate_sigma_rw({p: logs[p] for p in train_paths}, {p: logs[p] for p in validation_paths},
+                         k_fit=k_fit, stride=stride, k_fit_drift=k_fit_drift,
+                         stride_drift=stride_drift, drift_weight=drift_weight, n_starts=n_starts,
+                         max_nfev=max_nfev)
+print(f"calibration: {time.perf_counter() - t0:.0f} s")
+fitted = cal.fitted_table()
+fitted["rel_width95"] = (fitted.upper95 - fitted.lower95) / fitted.value.abs()
+fitted.round(4)
+
+# %% [markdown]
+# A 95 % interval wider than the value itself (`rel_width95 > 1`) marks a parameter these logs do
+# not pin down on its own (it trades with another one); such values are kept as fitted but not
+# read as measurements.
+
+# %%
+print("not identified individually:", list(fitted[fitted.rel_width95 > 1].parameter))
+print({s: (r.health, r.flags) for s, r in cal.fits.items()})
+print("process noise per 0.05 s step:", {k: round(v, 4) for k, v in cal.process_noise.items()})
+if calibration_out:
+    print("written:", cal.write(calibration_out))
+
+# %% [markdown]
+# ## Validation error per state and horizon (held-out files) against persistence
+
+# %%
+val = cal.validation.copy()
+val["file"] = val.file.map(short)
+table = val[["file", "surface", "horizon", "state", "unit", "rmse", "rmse_persistence", "ratio", "n"]]
+save_table(table, figures_dir, "table_sigma_rw_validation")
+table.pivot_table(index=["file", "horizon"], columns="state", values="ratio", sort=False).round(3)
+
+# %%
+files = list(dict.fromkeys(val.file))
+states = ["vx", "vy", "r", "omega"]
+fig, axes = plt.subplots(len(files), 4, figsize=(11, 2.4 * len(files)), squeeze=False)
+for i, f in enumerate(files):
+    for j, s in enumerate(states):
+        ax = axes[i, j]
+        part = val[(val.file == f) & (val.state == s)]
+        x = np.arange(len(part))
+        ax.plot(x, part.rmse, "o-", label="Σrw (calibrated simulator)")
+        ax.plot(x, part.rmse_persistence, "s--", label="persistence")
+        ax.set_xticks(x)
+        ax.set_xticklabels([str(h) for h in part.horizon])
+        ax.set_title(f"{f}: {s}", fontsize=8)
+        ax.set_ylabel(f"RMSE ({part.unit.iloc[0]})")
+        if i == len(files) - 1:
+            ax.set_xlabel("horizon (steps of 0.05 s)")
+axes[0, 0].legend(fontsize=7)
+fig.suptitle("Σrw is a simulator calibrated to real DART logs, not the real car: "
+             "held-out k-step error against persistence", fontsize=9)
+fig.tight_layout()
+save_figure(fig, figures_dir, "fig_sigma_rw_validation")
+
+# %% [markdown]
+# ## Steady drift: Σrw driven by the drift runs' logged commands
+
+# %%
+steady = cal.steady.copy()
+steady["file"] = steady.file.map(short)
+save_table(steady, figures_dir, "table_sigma_rw_steady_drift")
+steady.round(3)
+
+# %% [markdown]
+# ### Process noise against the logs' spread in steady drift
+#
+# The process noise is the one-step residual spread, measurement noise included: an upper bound.
+# Here the stochastic Σrw (two seeds) is driven by each drift run's commands; the standard
+# deviation of each state over the steady rows is set beside the log's (information, not a claim).
+
+# %%
+from drift.realworld.calibrate import steady_rows
+
+world = sigma_rw(cal.to_json())
+spread = []
+for rel in [p for p in train_paths + validation_paths if "/81_drifting" in p]:
+    d = logs[rel].reset_index(drop=True)
+    rows = steady_rows(d)
+    U = d[["delta_cmd", "throttle_cmd"]].to_numpy()
+    x0 = {n: float(d[n].iloc[0]) for n in ("vx", "vy", "r", "omega")}
+    spread.append({"file": short(rel), "source": "log",
+                   **{s: float(d[c][rows].std()) for s, c in
+                      (("vx", "vx"), ("vy", "vy"), ("r", "r"), ("wheel_speed", "wheel_speed"))}})
+    for seed in range(2):
+        tr = world.simulate(x0, U[:-1], np.random.default_rng(seed), substeps=20)
+        spread.append({"file": short(rel), "source": f"Σrw seed {seed}",
+                       "vx": float(np.std(tr.vx[rows])), "vy": float(np.std(tr.vy[rows])),
+                       "r": float(np.std(tr.r[rows])),
+                       "wheel_speed": float(np.std(np.abs(tr.omega[rows]) * world.model.params.wheel_radius))})
+pd.DataFrame(spread).round(3)
+
+# %% [markdown]
+# ## Claims
+#
+# `check_claims` is False only for the smoke run of the test suite (its tiny fit budget is not
+# meant to calibrate anything).
+
+# %%
+long = val[val.horizon.map(lambda h: h == "free" or h >= 5)]
+missed = steady[~steady.within]
+if len(missed):
+    print(f"STATED FAILURE: steady-drift quantities outside {STEADY_TOLERANCE:.0%}:")
+    print(missed.round(3).to_string(index=False))
+else:
+    print(f"every steady-drift quantity of both runs is within {STEADY_TOLERANCE:.0%} of the log")
+worse = val[(val.ratio >= 1) & (val.horizon != "free")]
+print("held-out (file, horizon, state) where Σrw is not better than persistence:")
+print(worse[["file", "horizon", "state", "rmse", "rmse_persistence"]].round(3).to_string(index=False))
+
+if check_claims:
+    assert (long.ratio < 1).all(), long[long.ratio >= 1]
+    # the steady-drift claim: exactly what drift.realworld.calibrate.STEADY_CLAIMS lists (the test
+    # recomputes the same from the committed calibration)
+    from drift.realworld.calibrate import STEADY_CLAIMS
+    claimed = steady[steady.quantity.isin(STEADY_CLAIMS)]
+    assert claimed.within.all(), claimed
+    # the calibrated file loads into Σrw
+    if calibration_out:
+        assert sigma_rw(calibration_out).model.parameters() == cal.model.parameters()

@@ -1,0 +1,41 @@
+"""Learning runs in parallel: local processes, any Executor, a local Dask cluster."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from drift.parallel import dask_executor, map_runs
+
+
+def square_with_threads(x):
+    """Module level (picklable): the value and the BLAS thread setting the worker saw."""
+    return x * x, os.environ.get("OPENBLAS_NUM_THREADS")
+
+
+def fails_on_three(x):
+    if x == 3:
+        raise ValueError("run 3 failed")
+    return x
+
+
+def test_processes_keep_order_and_one_blas_thread():
+    out = map_runs(square_with_threads, [3, 1, 2], jobs=2, progress="test runs")
+    assert [v for v, _ in out] == [9, 1, 4]
+    assert {t for _, t in out} == {"1"}
+
+
+def test_serial_and_failure_is_raised():
+    assert [v for v, _ in map_runs(square_with_threads, [2, 5], jobs=1)] == [4, 25]
+    with pytest.raises(ValueError, match="run 3 failed"):
+        map_runs(fails_on_three, [1, 3, 4], jobs=2)
+
+
+def test_tiny_sweep_on_a_local_dask_cluster(monkeypatch):
+    pytest.importorskip("dask.distributed")
+    monkeypatch.setenv("DRIFT_JOBS", "2")
+    with dask_executor("local") as ex:
+        out = map_runs(square_with_threads, list(range(5)), executor=ex, progress="dask")
+    assert [v for v, _ in out] == [0, 1, 4, 9, 16]
+    assert {t for _, t in out} == {"1"}
