@@ -13,6 +13,9 @@
 # %% [markdown]
 # # Lab read-along 1 — a hidden effect, found and added: the error falls
 #
+# (No paper figure: this is the lab's own. Writes the Fig `figures/lab_hidden_effect` and the
+# Table `figures/lab_hidden_effect_ranking`.)
+#
 # **Claim (the lab issue, "tests on data with a hidden effect").** Users compare a model with
 # measurements, see where it fails, learn which physical effect is missing, add it and watch the
 # error fall. Here the "measurements" are generated: the truth is the project's simulator

@@ -72,7 +72,7 @@ def test_cache_key_depends_on_parameters_and_code(tmp_path, monkeypatch):
     assert cache.cached("t", {"a": 1}, f) == 1
     assert cache.cached("t", {"a": 1}, f) == 1          # read back
     assert cache.cached("t", {"a": 2}, f) == 2          # new parameters
-    monkeypatch.setattr(cache, "code_version", lambda: "other")
+    monkeypatch.setattr(cache, "code_version", lambda *depends: "other")
     assert cache.cached("t", {"a": 1}, f) == 3          # new code
     assert not list(tmp_path.glob("*.tmp*"))
 
