@@ -9,24 +9,16 @@ import pytest
 
 from drift.lab.fit import FitResult, Transform, _window_sandwich, fit
 from drift.lab.identify import separating_manoeuvre, signatures
-from drift.lab.predict import STATES
 from drift.lab.rank import REFERENCE, adopt, combine, rank_effects
-from drift.vehicle import Effect, Param, Stepper, sigma_s, simulate
+from drift.vehicle import Effect, Param, sigma_s
+
+from lab_helpers import simulated_log
 
 NOISE = {"vx": 0.01, "vy": 0.01, "r": 0.02, "omega": 0.5}
 
 
 def _log(model, T, rng, episode=0, noise=NOISE):
-    n = -(-T // 20)
-    steer = np.repeat(rng.uniform(-0.9, 0.9, n), 20)[:T]
-    thr = np.repeat(rng.uniform(0.1, 0.7, n), 20)[:T]
-    tr = simulate(model, {"vx": 1.0, "vy": 0.0, "r": 0.0, "omega": 1.0 / 0.0233},
-                  np.c_[steer, thr], engine=Stepper(model), u_before=(steer[0], thr[0]))
-    df = pd.DataFrame({"t": tr.time[:-1], "episode": episode, "delta_cmd": steer,
-                       "throttle_cmd": thr})
-    for s in STATES:
-        df[s] = getattr(tr, s)[:-1] + noise[s] * rng.standard_normal(T)
-    return df
+    return simulated_log(model, T, rng, episode, noise)
 
 
 @pytest.fixture(scope="module")

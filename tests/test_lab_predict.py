@@ -9,24 +9,15 @@ import pytest
 
 from drift.lab.predict import (BURN_IN, STATES, episodes_of, free_run, predict, rmse,
                                rollout_windows, substep_weights, window_starts)
-from drift.vehicle import Stepper, sigma_s, simulate
+from drift.vehicle import sigma_s, simulate
+
+from lab_helpers import simulated_log
 
 
 def _log(model, T, seed, episode=0, noise=None):
     """Tidy episode simulated by ``model`` under piecewise-constant random commands."""
-    rng = np.random.default_rng(seed)
-    n = -(-T // 15)
-    steer = np.repeat(rng.uniform(-0.8, 0.8, n), 15)[:T]
-    thr = np.repeat(rng.uniform(0.15, 0.6, n), 15)[:T]
-    tr = simulate(model, {"vx": 1.0, "vy": 0.0, "r": 0.0, "omega": 1.0 / 0.0233},
-                  np.c_[steer, thr], engine=Stepper(model), u_before=(steer[0], thr[0]))
-    df = pd.DataFrame({"t": tr.time[:-1], "episode": episode, "delta_cmd": steer,
-                       "throttle_cmd": thr})
-    for s in STATES:
-        df[s] = getattr(tr, s)[:-1]
-        if noise:
-            df[s] += noise[s] * rng.standard_normal(T)
-    return df
+    return simulated_log(model, T, np.random.default_rng(seed), episode, noise, hold=15,
+                         steer_max=0.8, throttle=(0.15, 0.6))
 
 
 @pytest.fixture(scope="module")
