@@ -21,6 +21,10 @@ from drift.pilco import PilcoConfig, moment_dynamics, optimize_policy
 
 X_START = np.array([oned.X0])
 
+#: Package files an Algorithm 1 run on the 1-D domain depends on (the cache key hashes only these;
+#: the run's configuration is in the key's parameters, so this module's summaries are not).
+DEPENDS = ("mm", "gp", "pilco.py", "algorithm1.py", "domains/oned.py")
+
 
 def make_config(*, H=60, sim_iter=2, real_iter=3, replan_iter=1, opt_iter=20, gp_restarts=1,
                 n_sim_instances=10, n_replan_instances=4, eps=0.05, max_outer=4, Q=1.5, B=400.0,
@@ -41,7 +45,8 @@ def run_seed(seed: int, cfg: Alg1Config, jobs: int = 1) -> Alg1Result:
     """Algorithm 1 on the 1-D domain for one seed (cached by code version, config and seed)."""
     return cached("oned_alg1", {"seed": seed, "cfg": _config_key(cfg)},
                   lambda: algorithm1(oned.sim_world(), oned.real_world(),
-                                     oned.random_linear_policy, cfg, seed, jobs=jobs))
+                                     oned.random_linear_policy, cfg, seed, jobs=jobs),
+                  depends=DEPENDS)
 
 
 def _run_seed_job(args):
@@ -117,6 +122,8 @@ def summarize(result: Alg1Result, cfg: Alg1Config, seed: int, n_eval: int = 5,
         "u0_sim": u_start(s4.run.policy),
         "sim_instances_negative": int(sum(u_start(c.policy) < 0 for c in s4.candidates)),
         "sim_instances": len(s4.candidates),
+        # instances that reached the best instance's basin (Σc score within 10 % of the best)
+        "sim_instances_at_best": int(sum(sc <= 1.1 * min(s4.scores) for sc in s4.scores)),
         "u0_forward": u_start(s6.run.policy),
         "u0_first_replan": u_start(first7.run.policy),
         "u0_replanned": u_start(s7.run.policy),

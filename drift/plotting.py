@@ -13,9 +13,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from drift.paths import atomic_write_bytes, atomic_write_text  # noqa: E402
+from drift.paths import atomic_write_bytes, atomic_write_text
 
 STYLE = {
     "figure.dpi": 110,
@@ -40,13 +40,16 @@ def use_style() -> None:
 
 
 def save_figure(fig, figures_dir, name: str) -> list[Path]:
-    """Write ``fig`` as ``<name>.png`` and ``<name>.pdf`` into ``figures_dir`` (atomically)."""
+    """Write ``fig`` as ``<name>.png`` and ``<name>.pdf`` into ``figures_dir`` (atomically).
+    The PDF carries no creation date, so that re-running a notebook on the same results writes
+    the same bytes."""
     out = Path(figures_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for ext in ("png", "pdf"):
         buf = io.BytesIO()
-        fig.savefig(buf, format=ext, bbox_inches="tight")
+        meta = {"CreationDate": None} if ext == "pdf" else {}
+        fig.savefig(buf, format=ext, bbox_inches="tight", metadata=meta)
         paths.append(atomic_write_bytes(out / f"{name}.{ext}", buf.getvalue()))
     return paths
 

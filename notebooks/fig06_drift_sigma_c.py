@@ -101,6 +101,28 @@ fig = draw_mean_std(initial_eps, learned_eps, target,
 save_figure(fig, figures_dir, "fig06b_drift_sigma_c")
 
 # %% [markdown]
+# ## Counter-steering, as the paper describes it
+# The paper describes the learned policy in words: "turning into the drift, briefly counter
+# steering, and then settling on a near constant steering angle". `drift.car_metrics` measures it:
+# a step counter-steers when the steering command is more than 5 % of full lock *against* the
+# drift's turning direction (the sign of the target yaw rate). Per episode: counter-steering
+# seconds, how many separate intervals (one interval is the paper's description, many one-step
+# blips are chatter), the longest interval. This is reported, not asserted: it is the paper's
+# description, not a number it gives.
+
+# %%
+from drift.car_metrics import counter_steer_summary
+
+cs_summary = counter_steer_summary({"optimal-control policy": initial_eps, "learned policy": learned_eps},
+                                  np.sign(target.r))
+save_table(cs_summary, figures_dir, "table_fig06_counter_steer", floatfmt=".3g")
+for _, row in cs_summary.iterrows():
+    print(f"{row['group']}: counter-steers in {row['episodes_with_counter_steer']}/{row['episodes']} "
+          f"episodes, {row['counter_steer_s_mean']:.2f} s on average in "
+          f"{row['intervals_mean']:.1f} intervals (longest {row['longest_interval_s_mean']:.2f} s)")
+cs_summary
+
+# %% [markdown]
 # ## The claim, numerically
 
 # %%

@@ -26,14 +26,13 @@
 # when its learned policy's mean instantaneous cost over the last `final_window_s` seconds of the
 # episode is below `solved_cost` (0.118 = the world-frame velocity within 0.5 m/s of the target).
 # **Asserted at the end:** the prior solves at least `min_prior_solved` of the runs and random
-# initialization at most `max_random_solved`: the reading of the paper is 18 and 5 of 20;
-# the default here is 10 learning runs of each (compute: one run takes 2–4 minutes on this 2-core
-# machine), with the bars scaled to 9 and 2 of 10. Set `n_runs = 20`, `min_prior_solved = 18`,
-# `max_random_solved = 5` for the paper's count. All of this is in simulation ($\Sigma_c$).
+# initialization at most `max_random_solved`: the reading of the paper, 18 and 5 of 20
+# learning runs of each (compute: one run takes 2–4 minutes on this 2-core machine; the runs are
+# cached in `data/results/`). All of this is in simulation ($\Sigma_c$).
 
 # %% tags=["parameters"]
 figures_dir = "../figures"
-n_runs = 10
+n_runs = 20
 n_eval = 2
 H = 60
 n_iter = 3
@@ -42,8 +41,8 @@ max_points = 200
 n_basis = 30
 final_window_s = 0.5
 solved_cost = 0.118
-min_prior_solved = 9
-max_random_solved = 2
+min_prior_solved = 18
+max_random_solved = 5
 jobs = 2
 check_claims = True
 

@@ -133,6 +133,27 @@ fig = draw_mean_std([cut(e) for r in alg1 for e in r.sim_eval], [cut(e) for r in
 save_figure(fig, figures_dir, "fig08b_alg1_sigma_rw")
 
 # %% [markdown]
+# ## Counter-steering: does the policy learned on Σrw counter-steer longer?
+# The paper: "the real car requires more counter steering than the simulated car", the learned
+# policy having "a longer period of counter-steering (see δ in Figure 8 from 0.7-1.5 seconds)".
+# Measured with `drift.car_metrics` (a step counter-steers when the command is more than 5 % of full
+# lock against the drift's turning direction), on the Σrw evaluation episodes of the Σc policy and
+# of the final policy. Reported, not asserted (the paper gives no number).
+
+# %%
+from drift.car_metrics import counter_steer_summary
+
+cs_summary = counter_steer_summary({"Σc policy on Σrw": [e for r in alg1 for e in r.sim_eval],
+                                  "after Algorithm 1, on Σrw": [e for r in alg1 for e in r.final_eval]},
+                                  np.sign(target.r))
+save_table(cs_summary, figures_dir, "table_fig08_counter_steer", floatfmt=".3g")
+longer = cs_summary["counter_steer_s_mean"].iloc[1] > cs_summary["counter_steer_s_mean"].iloc[0]
+print(f"counter-steering on {rw_label}: Σc policy {cs_summary['counter_steer_s_mean'].iloc[0]:.2f} s, "
+      f"after Algorithm 1 {cs_summary['counter_steer_s_mean'].iloc[1]:.2f} s per episode (mean) -> "
+      f"the paper's 'longer counter-steering' {'holds' if longer else 'does NOT hold'} here")
+cs_summary
+
+# %% [markdown]
 # ## Fig 9 — snapshots every 0.25 s of the final policy from rest (measured pose, converted log)
 
 # %%

@@ -203,6 +203,31 @@ save_table(wide_test, figures_dir, "table_lab_dart_heldout_drift")
 wide_test[wide_test.horizon == horizon].round(3)
 
 # %% [markdown]
+# ## The same lab on the drift floor's own logs
+#
+# The drift runs are on tape and tiles, a low-friction floor; the model above is fitted on four
+# floors at once, so a floor-specific friction is out of its reach, and `friction_change` can only
+# scale every floor alike. Here the lab starts from the same nominal model but re-fits and ranks on
+# the drift floor's own circles only (`81_circles_tape_and_tiles`, 2 files: slow steering ramps,
+# no drift), ranking on the first drift run as above and testing on the second.
+
+# %%
+floor_paths = sorted(pick("/81_circles"))
+floor_history = greedy(nominal, [logs[p] for p in floor_paths], rank_held, candidates,
+                       fit_params=rank_params, horizon=horizon, max_rounds=max_rounds + 1,
+                       n_boot=n_boot,
+                       fit_options={"stride": stride, "n_starts": n_starts, "max_nfev": max_nfev})
+for r in floor_history.rankings:
+    print(r.verdict)
+floor_name = ("floor lab: + " + " + ".join(floor_history.adopted) if floor_history.adopted
+              else "floor lab: (nothing adopted)")
+preds_test[floor_name] = predict(floor_history.model, test, H)
+wide_floor = wide_table(compare(test, {k: preds_test[k] for k in
+                                       ("nominal", "persistence", lab_name, floor_name)}))
+save_table(wide_floor, figures_dir, "table_lab_dart_floor")
+wide_floor[wide_floor.horizon == horizon].round(3)
+
+# %% [markdown]
 # ## Claims and what the real data say
 #
 # `check_claims` is False only for the smoke run of the test suite.
@@ -213,11 +238,20 @@ k = wide_drift[wide_drift.horizon == horizon].set_index("model")
 worse = [s for s in S if k.loc["nominal", s] > k.loc["persistence", s]]
 print(f"nominal worse than persistence at {horizon} steps on the drift runs in: {worse}")
 kt = wide_test[wide_test.horizon == horizon].set_index("model")
-for name in (lab_name, "Σrw calibration"):
+kt = pd.concat([kt, wide_floor[wide_floor.horizon == horizon].set_index("model").loc[[floor_name]]])
+for name in (lab_name, floor_name, "Σrw calibration"):
     beats = {s: bool(kt.loc[name, s] < kt.loc["persistence", s] and kt.loc[name, s] < kt.loc["nominal", s])
              for s in S}
     print(f"{name} beats persistence and nominal on the held-out drift run at {horizon} steps: {beats}")
 lab_beats = all(kt.loc[lab_name, s] < min(kt.loc["persistence", s], kt.loc["nominal", s]) for s in S)
+floor_beats = {s: bool(kt.loc[floor_name, s] < kt.loc["persistence", s]) for s in S}
+if not all(floor_beats.values()):
+    print("STATED RESULT (drift floor): ranked and re-fitted on the drift floor's own circles, the "
+          f"lab adopts {' + '.join(floor_history.adopted) or 'nothing'}; on the held-out drift run "
+          f"it still loses to persistence in {[s for s, b in floor_beats.items() if not b]} at "
+          f"{horizon} steps: "
+          "those circles (steering ramps up to 0.3) never reach the drift's wheel slip and "
+          "sideslip, so no re-fit on them can learn the tire and drivetrain at large slip.")
 if not lab_beats:
     print("STATED RESULT: the lab's effect library, added one effect at a time to a model fitted on "
           "mixed floors, does not reach the issue's goal on the held-out drift run (numbers above); "

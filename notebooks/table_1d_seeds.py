@@ -19,7 +19,9 @@
 # stops by the $\epsilon$ rule. Asserted: all claims hold on at least 9 of the 10 seeds.
 # The table also reports the honest baseline — random restarts of the $\Sigma_{rw}$ policy
 # optimization on the forward-transfer model, without reverse transfer — and the number of
-# $\Sigma_{rw}$ episodes used. Configuration: as the Fig 4 notebook (`drift.oned_study`).
+# $\Sigma_{rw}$ episodes used. Configuration: as the Fig 4 notebook (`drift.oned_study`), but
+# with 30 $\Sigma_c$ instances at line 4 (§IV: several instances, keep the best) and up to 6
+# outer iterations.
 # $\Sigma_{rw}$ is the second 1-D simulator of the paper's §V-A. Runs are cached per seed under
 # `data/cache/` and run two at a time; an interrupted run resumes with the seeds it lacks.
 
@@ -31,9 +33,9 @@ sim_iter = 2
 real_iter = 3
 replan_iter = 1
 opt_iter = 20
-n_sim_instances = 10
+n_sim_instances = 30
 n_replan_instances = 4
-max_outer = 4
+max_outer = 6
 knownness = "mean_input"
 n_eval = 10
 n_restarts = 5
@@ -58,7 +60,7 @@ results = oned_study.run_seeds(seeds, cfg, jobs=jobs)
 rows = [oned_study.summarize(r, cfg, s, n_eval=n_eval, n_restarts=n_restarts) for s, r in zip(seeds, results)]
 print(f"{len(seeds)} seeds: {time.perf_counter() - t0:.0f} s")
 table = pd.DataFrame(rows)
-cols = ["seed", "sim_instances_negative", "u0_sim", "u0_forward", "u0_first_replan", "u0_replanned", "u0_final", "cost_forward",
+cols = ["seed", "sim_instances_negative", "sim_instances_at_best", "u0_sim", "u0_forward", "u0_first_replan", "u0_replanned", "u0_final", "cost_forward",
         "cost_final", "u0_restart_baseline", "cost_restart_baseline", "p_rw_mean_pi_c", "outer_iterations",
         "rw_episodes", "converged", "all_claims"]
 save_table(table[cols], figures_dir, "table_1d_seeds", floatfmt=".3g")
@@ -84,19 +86,22 @@ print("median Σrw cost: forward-only %.1f, Algorithm 1 %.1f, restart baseline %
 # %% [markdown]
 # ## What the committed run found (the numbers above are recomputed on every run)
 #
-# **The claims hold on 7 of the 10 seeds, below the 9 of 10 asserted below: this claim of the
-# reproduction does not hold, and the notebook fails its assertion.** The per-claim counts were
-# Σc u0 < 0: 9, forward-only u0 < 0: 8, re-planned u0 > 0: 9, final Σrw cost below forward-only:
-# 8, stopped by ε: 9. The three failures are three different fragilities, not one:
-# seed 4 — the best of 10 Σc instances already starts with u0 > 0 (the three instances at u0 < 0
-# had not converged to the u0 < 0 optimum, so the claim "Σc starts with u < 0" fails and nothing is
-# left to flip); seed 8 — PILCO in Σrw moved the forward-transfer policy through the sine's period
-# to a poor u0 = +0.42 (Σrw cost 60), and the re-planning then returned a policy within ε of π_c, so
-# Algorithm 1 stopped; seed 2 — re-planning flipped to u0 > 0, but PILCO in Σrw then moved back to
-# u0 < 0 and the loop did not settle in 4 rounds. Where it works (7 seeds) the final Σrw cost is
-# 28.0–29.2 against 46.7–48.0 for forward transfer alone; the first re-planning flips in 4 seeds,
-# the others need one or two more Σrw visits (8–16 Σrw episodes in all). The restart baseline
-# (no reverse transfer) finds u0 > 0 in 7 seeds, but with a median Σrw cost of 40.8 against 28.9.
+# **All claims hold on 10 of 10 seeds** (asserted: 9). Per claim: Σc u0 < 0 on 10, forward-only
+# u0 < 0 on 10, re-planned u0 > 0 on 10, final Σrw cost below forward-only on 10, stopped by ε on
+# 10; the first re-planning already flips to u0 > 0 on 6 seeds, the others need one or two more
+# Σrw visits (8–16 Σrw episodes in all). Median Σrw cost: forward transfer alone 47.3, Algorithm 1
+# 28.8. The restart baseline (no reverse transfer) finds u0 > 0 on 7 seeds, but its median Σrw
+# cost is 46.1 (one seed reaches 28.8).
+#
+# **How many Σc instances were needed (§IV).** Each of the 30 instances is cheap (≈ 0.4 s); the
+# best one's basin (Σc cost within 10 % of the best, the u0 < 0 optimum at ≈ 19–20 against ≈ 29
+# for u0 > 0) was reached by 3 to 14 of the 30 (median 10.5), about one instance in three. An
+# earlier run of this table with 10 instances and at most 4 outer iterations held on 7 of 10
+# seeds: on one seed none of the 10 instances reached the u0 < 0 optimum (all three u0 < 0
+# instances ended at Σc cost 60), on one the loop had not settled after 4 re-plannings, and on one
+# PILCO in Σrw moved the forward-transfer policy to a poor u0 = +0.42 and the re-planning then
+# stopped by ε. With 30 instances and up to 6 outer iterations none of these occurred; the
+# largest number of re-plannings used was 4.
 
 # %% [markdown]
 # ## The claim, checked

@@ -6,13 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from lab_helpers import simulated_log
 
 from drift.lab.fit import FitResult, Transform, _window_sandwich, fit
 from drift.lab.identify import separating_manoeuvre, signatures
 from drift.lab.rank import REFERENCE, adopt, combine, rank_effects
 from drift.vehicle import Effect, Param, sigma_s
-
-from lab_helpers import simulated_log
 
 NOISE = {"vx": 0.01, "vy": 0.01, "r": 0.02, "omega": 0.5}
 
@@ -146,3 +145,43 @@ def test_combine_renumbers_episodes():
     b = pd.DataFrame({"episode": [0, 0], "x": [4, 5]})
     out = combine([a, b])
     assert out["episode"].tolist() == [0, 0, 1, 2, 2]
+
+
+class _NeverValid(Effect):
+    """User effect whose cross-check rejects every value (a start the lab can never use)."""
+
+    name = "never_valid"
+    params = (Param("k", "-", 1.0, 0.1, 10.0, "a gain"),)
+
+    def check(self, v, params):
+        raise ValueError("never_valid: rejected")
+
+
+def test_an_invalid_default_start_moves_to_a_valid_one_or_is_skipped(servo_data):
+    from drift.lab.fit import feasible_start
+    from drift.vehicle import get_effect
+
+    lt = get_effect("load_transfer")
+    grippy = sigma_s().with_parameters({"tire_d_front": 2.2, "tire_d_rear": 2.2})
+    with pytest.raises(ValueError, match="too high"):        # the defaults are invalid here
+        grippy.with_effect(lt)
+    m, note = feasible_start(grippy, lt)
+    h = m.parameters()["load_transfer.cog_height"]
+    assert 0.0 < h < lt.params[0].default and "started at cog_height=" in note
+    same, none = feasible_start(sigma_s(), lt)               # valid defaults: used as they are
+    assert none == "" and same.parameters()["load_transfer.cog_height"] == lt.params[0].default
+    with pytest.raises(ValueError, match="never_valid"):
+        feasible_start(sigma_s(), _NeverValid())
+    # in a ranking: the moved start is flagged, the impossible candidate skipped and named
+    _, train, held = servo_data
+    r = rank_effects(grippy, train[:1], held, ["load_transfer", _NeverValid()],
+                     fit_params=("tire_d_rear",), n_boot=20)
+    assert "never_valid" in r.skipped and "never_valid" not in set(r.table["effect"])
+    assert "skipped (no valid start)" in r.verdict
+    flags = r.table.set_index("effect").loc["load_transfer", "flags"]
+    try:                                                     # the re-fitted base decides
+        r.fits[REFERENCE].model.with_effect(lt)
+        moved = False
+    except ValueError:
+        moved = True
+    assert ("started at cog_height=" in flags) == moved, (moved, flags)

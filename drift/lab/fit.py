@@ -32,8 +32,8 @@ Problem (the same windows and weights for every hypothesis, so fits compare):
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -41,7 +41,7 @@ from scipy.optimize import least_squares
 
 from drift.lab.predict import (BURN_IN, DT, STATES, Episodes, episodes_of, rollout_windows,
                                stable_substeps, window_starts)
-from drift.vehicle import Model
+from drift.vehicle import Effect, Model
 from drift.vehicle.simulate import check_inner_step
 
 #: base parameters re-fitted with every hypothesis by default: peak lateral friction of each
@@ -70,6 +70,29 @@ def as_episodes(data, dt: float = DT) -> Episodes:
                     bounds=tuple(bounds), index=index)
 
 
+def feasible_start(model: Model, effect: Effect) -> tuple[Model, str]:
+    """``model`` with ``effect`` added at its defaults, or, when the defaults are not valid for the
+    model's (re-fitted) base values — e.g. a centre-of-mass height too high for a re-fitted peak
+    friction — at the first valid point on the way from the defaults to the lower bounds
+    (halving the distance, up to 12 times). Returns ``(model, note)``; the note says which start
+    was used ("" for the defaults). Raises ``ValueError`` naming the effect when none is valid."""
+    try:
+        return model.with_effect(effect), ""
+    except ValueError as err:
+        first = str(err)
+    for k in range(1, 13):
+        f = 0.5 ** k
+        values = {p.name: p.lower + f * (p.default - p.lower) for p in effect.params}
+        try:
+            m = model.with_effect(effect, **values)
+        except ValueError:
+            continue
+        text = ", ".join(f"{n}={v:.4g}" for n, v in values.items())
+        return m, f"started at {text} (defaults invalid for the re-fitted base: {first})"
+    raise ValueError(f"candidate {effect.name!r}: no valid start for the re-fitted base "
+                     f"parameters ({first})")
+
+
 @dataclass(frozen=True)
 class Transform:
     """Well-scaled coordinates ``z`` of the free parameters (module docstring, step 3)."""
@@ -82,7 +105,7 @@ class Transform:
 
     @classmethod
     def build(cls, model: Model, names: Sequence[str],
-              bounds: Mapping[str, tuple[float, float]] | None = None) -> "Transform":
+              bounds: Mapping[str, tuple[float, float]] | None = None) -> Transform:
         specs, values = model.parameter_specs(), model.parameters()
         bounds = dict(bounds or {})
         unknown = sorted(set(names) - set(specs)) + sorted(set(bounds) - set(specs))

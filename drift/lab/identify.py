@@ -22,13 +22,14 @@ For a current model, logs and candidate effects (:func:`signatures`):
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Iterable, Sequence
 
 import numpy as np
 import pandas as pd
 
-from drift.lab.fit import DEFAULT_BASE, K_FIT, Transform, as_episodes, state_scale
+from drift.lab.fit import (DEFAULT_BASE, K_FIT, Transform, as_episodes, feasible_start,
+                           state_scale)
 from drift.lab.predict import BURN_IN, SUBSTEPS, rollout_windows, window_starts
 from drift.vehicle import EFFECTS, Model, get_effect
 
@@ -135,7 +136,7 @@ def signatures(model: Model, data, candidates: Iterable | None = None, *,
     base = rollout(model)[0]
     rows, projected = [], {}
     for e in effects:
-        m = model.with_effect(e)
+        m = feasible_start(model, e)[0]     # the defaults, or the nearest valid start
         own = tuple(f"{e.name}.{p.name}" for p in e.params)
         names = tuple(base_params) + own
         tf = Transform.build(m, names)

@@ -44,13 +44,14 @@ For a current model and training / held-out logs (split by whole log),
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
 
-from drift.lab.fit import DEFAULT_BASE, K_FIT, FitResult, as_episodes, fit, state_scale
+from drift.lab.fit import (DEFAULT_BASE, K_FIT, FitResult, as_episodes, feasible_start, fit,
+                           state_scale)
 from drift.lab.predict import BURN_IN, STATES, predict, stable_substeps
 from drift.vehicle import EFFECTS, Effect, Model, get_effect
 
@@ -93,7 +94,8 @@ class Ranking:
     None; ``verdict``: the rule's reading in words; ``fits``: effect name ->
     :class:`~drift.lab.fit.FitResult` (the reference under :data:`REFERENCE`);
     ``model``: the model ranked from; ``errors``: model name -> held-out
-    normalized error ``E``; ``library_incomplete``: what the residual model says.
+    normalized error ``E``; ``library_incomplete``: what the residual model says;
+    ``skipped``: candidates with no valid start for the re-fitted base (name -> reason).
     """
 
     table: pd.DataFrame
@@ -107,6 +109,7 @@ class Ranking:
     horizon: int
     seconds: float
     effects: Mapping[str, Effect] = field(default_factory=dict)
+    skipped: Mapping[str, str] = field(default_factory=dict)
 
     def parameters_table(self) -> pd.DataFrame:
         """Long table of every fit's parameters: ``effect, parameter, value, lower95, upper95,
@@ -246,10 +249,19 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
 
     reference = fit_one(model, tuple(fit_params))
     fits: dict[str, FitResult] = {REFERENCE: reference}
-    # 2. candidates, from the re-fitted base values
-    for name, e in effects.items():
-        m = reference.model.with_effect(e)
+    # 2. candidates, from the re-fitted base values (or the nearest valid start, see
+    # feasible_start); a candidate with no valid start is skipped and named in the verdict
+    start_notes, skipped = {}, {}
+    for name, e in list(effects.items()):
+        try:
+            m, start_notes[name] = feasible_start(reference.model, e)
+        except ValueError as err:
+            skipped[name] = str(err)
+            del effects[name]
+            continue
         fits[name] = fit_one(m, tuple(fit_params) + tuple(f"{name}.{p.name}" for p in e.params))
+    if not effects:
+        raise ValueError(f"no candidate effect can be fitted: {skipped}")
 
     # 3. held-out k-step errors, per row
     def heldout_pred(m):
@@ -339,6 +351,8 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
         if name in cand_names and errors[name] > e_ref * 1.02:
             row["flags"] = "; ".join(filter(None, [row["flags"],
                                                     "held-out error above the re-fit reference"]))
+        if start_notes.get(name):
+            row["flags"] = "; ".join(filter(None, [row["flags"], start_notes[name]]))
         if name in cand_names and res.cost > reference.cost * (1 + 1e-6):
             # a candidate adds freedom: fitting worse than without it is an optimizer failure
             # (or an effect that cannot be switched off, such as rear_drive), not evidence
@@ -375,9 +389,12 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
                     "of the remaining held-out error: the effect library is incomplete")
     if k_fit < horizon:
         verdict += f"; warning: fitted over {k_fit} steps, scored over {horizon}"
+    if skipped:
+        verdict += "; skipped (no valid start): " + "; ".join(skipped.values())
     return Ranking(table=table, adopted=adopted, verdict=verdict, fits=fits, model=model,
                    errors=errors, nominal_error=nominal_error, library_incomplete=incomplete,
-                   horizon=int(horizon), seconds=time.perf_counter() - t0, effects=effects)
+                   horizon=int(horizon), seconds=time.perf_counter() - t0, effects=effects,
+                   skipped=skipped)
 
 
 def adopt(model: Model, ranking: Ranking, effect: str | None = None) -> Model:

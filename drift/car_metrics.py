@@ -1,0 +1,88 @@
+"""Measurements of car roll-outs that the paper describes in words: counter-steering.
+
+The paper says of the learned drift policies that the car "quickly initiate[s] a drifting motion
+by turning into the drift, briefly counter steering, and then settling on a near constant steering
+angle" (Fig 6), and that the policy learned on the real car has "a longer period of
+counter-steering (see δ in Figure 8 from 0.7-1.5 seconds)" than the simulator's (Fig 8).
+
+Definition used here. The drift turns with the sign of the target yaw rate ``r_ss``. A steering
+command *turns into* the drift when it has that sign and *counter-steers* when it has the other
+one. A step counts as counter-steering when ``-sign(r_ss) * steering > threshold`` (a normalized
+command; default 0.05, i.e. 5 % of full lock, so that a policy hovering at zero does not count).
+:func:`counter_steer` reports, per episode, the counter-steering seconds, the first and last
+counter-steering time, and the number of separate counter-steering intervals (one long interval
+is the paper's description; many one-step blips are chatter).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Control period of the car tasks (s).
+DT = 0.05
+
+
+@dataclass(frozen=True)
+class CounterSteer:
+    """Counter-steering of one episode (see the module doc). Times in s from the episode start;
+    ``first``/``last`` are NaN when the episode never counter-steers."""
+
+    seconds: float
+    first: float
+    last: float
+    intervals: int
+    longest: float
+
+
+def counter_steer(steering, turn_sign: float, *, dt: float = DT, threshold: float = 0.05,
+                  window: tuple[float, float] | None = None) -> CounterSteer:
+    """Counter-steering of one sequence of normalized steering commands ``steering (H,)``.
+
+    ``turn_sign`` is the sign of the target yaw rate; ``window = (t0, t1)`` restricts the
+    measurement to ``t0 <= t < t1`` (the whole episode by default).
+    """
+    d = np.asarray(steering, dtype=float).ravel()
+    if d.size == 0:
+        raise ValueError("counter_steer: empty steering sequence")
+    if not np.all(np.isfinite(d)):
+        raise ValueError("counter_steer: steering contains NaN or inf")
+    if turn_sign == 0 or not np.isfinite(turn_sign):
+        raise ValueError(f"counter_steer: turn_sign must be a non-zero number, got {turn_sign}")
+    t = np.arange(d.size) * dt
+    keep = np.ones(d.size, bool) if window is None else (t >= window[0]) & (t < window[1])
+    cs = (-np.sign(turn_sign) * d > threshold) & keep
+    if not cs.any():
+        return CounterSteer(0.0, float("nan"), float("nan"), 0, 0.0)
+    # runs of consecutive counter-steering steps
+    edges = np.diff(np.concatenate([[0], cs.astype(int), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    return CounterSteer(seconds=float(cs.sum() * dt), first=float(t[cs][0]), last=float(t[cs][-1]),
+                        intervals=len(starts), longest=float((stops - starts).max() * dt))
+
+
+def counter_steer_table(groups: dict, turn_sign: float, **kw):
+    """One row per (group, episode): ``groups`` maps a label to episodes (with ``u (H, U)``,
+    steering in column 0). Returns a DataFrame ``group, episode, seconds, first, last,
+    intervals, longest``."""
+    import pandas as pd
+
+    rows = []
+    for label, episodes in groups.items():
+        for i, ep in enumerate(episodes):
+            c = counter_steer(np.asarray(ep.u)[:, 0], turn_sign, **kw)
+            rows.append({"group": label, "episode": i, **c.__dict__})
+    return pd.DataFrame(rows)
+
+
+def counter_steer_summary(groups: dict, turn_sign: float, **kw):
+    """Per group of :func:`counter_steer_table`: episodes, mean counter-steering seconds, how many
+    episodes counter-steer at all, mean number of intervals, mean longest interval, median first
+    and last counter-steering time."""
+    table = counter_steer_table(groups, turn_sign, **kw)
+    return table.groupby("group", sort=False).agg(
+        episodes=("seconds", "size"), counter_steer_s_mean=("seconds", "mean"),
+        episodes_with_counter_steer=("seconds", lambda s: int((s > 0).sum())),
+        intervals_mean=("intervals", "mean"), longest_interval_s_mean=("longest", "mean"),
+        first_s_median=("first", "median"), last_s_median=("last", "median")).reset_index()

@@ -1,0 +1,545 @@
+"""Which hidden effect is mistaken for which: the lab's acceptance cases, swept and tabulated.
+
+A **case** is the acceptance suite's experiment (``tests/test_lab_acceptance.py``): the truth is
+Σs with the effects of ``effects`` switched on at :data:`HIDDEN` strengths, the nominal model is
+Σs with them removed (:func:`truth_and_nominal`); logs come from
+:func:`drift.lab.generate.hidden_effect_dataset` at sensor noise ``"low"`` (motion-capture-like)
+or ``"high"``; :func:`drift.lab.rank.rank_effects` ranks every library candidate. Steps of
+:func:`run_case`:
+
+1. **Generate** training / held-out logs (:func:`dataset`) and **rank** (:func:`rank_case`),
+   with the sizes of ``size`` (:data:`CI` or :data:`FULL`, or smaller).
+2. **Score**: the held-out k-step error ``E`` of the adopted model, of the oracle (the truth on
+   the same data, same predictor, :func:`heldout_error`) and of the nominal model; the main
+   parameter (:data:`MAIN`) of the hidden effect's fit against the truth.
+3. **Acceptance checks** (the lab issue's, the suite's): the hidden effect ranks first or a
+   partner flagged inseparable by :func:`drift.lab.identify.signatures` does
+   (:func:`rank_problem`); the main parameter within 15 % (:func:`parameter_problem`); its
+   95 % interval contains the truth (:func:`interval_problem`); the adopted model's error within
+   10 % of the oracle's and at least 3 x below the nominal's (:func:`error_problem`). A problem
+   function returns ``None`` when the check passes, else the reason in words.
+4. **Why**: the signature similarity (cosine of the projected signatures) of the hidden effect
+   with every candidate and every candidate's identifiable fraction, on the training logs.
+
+:func:`run_case` returns a plain-data row (cached on disk: an interrupted sweep resumes);
+:func:`run_cases` sweeps effects x seeds x noise levels; :func:`confusion` tabulates hidden x
+top-ranked (or adopted) counts; :func:`mixups` lists the off-diagonal entries with the
+similarity of the pair and the manoeuvre that would separate them.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from drift.cache import cached
+from drift.lab.fit import DEFAULT_BASE
+from drift.lab.generate import hidden_effect_dataset
+from drift.lab.identify import separating_manoeuvre, signatures
+from drift.lab.predict import STATES, predict, stable_substeps
+from drift.lab.rank import REFERENCE, combine, rank_effects
+from drift.parallel import map_runs
+from drift.realworld.sensors import SENSOR_PRESETS
+from drift.vehicle import EFFECTS, sigma_s
+
+#: hidden-effect strengths of the truth (effect -> parameter values), away from the defaults so
+#: that recovery is not the starting value.
+HIDDEN = {
+    "servo_lag": {"tau": 0.15},
+    "latency": {"delay": 0.08},
+    "combined_slip": {"slip_weight": 1.5},
+    "load_transfer": {"cog_height": 0.06},
+    "motor_curve": {"v_free": 4.0},
+    "motor_deadband": {"threshold": 0.25},
+    "rolling_resistance": {"c_roll": 2.0},
+    "friction_change": {"mu_scale": 0.6},
+    "rear_drive": {},
+}
+#: parameter whose recovery is checked (None: the effect has none).
+MAIN = {"servo_lag": "tau", "latency": "delay", "combined_slip": "slip_weight",
+        "load_transfer": "cog_height", "motor_curve": "v_free", "motor_deadband": "threshold",
+        "rolling_resistance": "c_roll", "friction_change": "mu_scale", "rear_drive": None}
+
+#: CI size of the acceptance suite: one seed, short logs, a 5-step horizon, two re-fitted base
+#: parameters. FULL: three seeds, 10-step horizon, the default base parameters.
+CI = {"seeds": (0,), "n_train": 3, "n_held": 2, "duration_s": 20.0, "horizon": 5,
+      "fit_params": ("tire_d_rear", "motor_force")}
+FULL = {"seeds": (0, 1, 2), "n_train": 4, "n_held": 2, "duration_s": 30.0, "horizon": 10,
+        "fit_params": DEFAULT_BASE}
+SIZE_KEYS = ("n_train", "n_held", "duration_s", "horizon", "fit_params")
+
+#: Measured on the CI data (seed 0, low noise): the fitted value is within 15 % but the 95 %
+#: interval (cluster-robust Gauss-Newton, windows as clusters; larger clusters of up to 40
+#: windows give about the same width) is narrower than the bias of the fit against the truth.
+#: The data go through the logging chain (Savitzky-Golay velocities from the pose, encoder
+#: steps, clock alignment, closed loop), which the model does not contain, so the best-fitting
+#: parameter is not exactly the truth; the interval only reflects the noise.
+INTERVAL_MISSES_CI = {
+    "friction_change": "mu_scale 95% interval [0.5944, 0.5990] misses the truth 0.6 (fit -0.55%)",
+    "latency": "delay 95% interval [0.0836, 0.0851] s misses the truth 0.08 s (fit +5.4%)",
+    "load_transfer": "cog_height 95% interval [0.0586, 0.0590] m misses the truth 0.06 m (fit -2.1%)",
+    "rolling_resistance": "c_roll 95% interval [1.883, 1.996] N misses the truth 2.0 N (fit -3.0%)",
+}
+
+#: Measured misses of the full-size suite (low noise), check -> {(effect, seed): numbers}; see
+#: :data:`INTERVAL_MISSES_CI` for why the intervals miss.
+FULL_MISSES = {
+    "rank": {},
+    "parameter": {},
+    "interval": {
+        ("combined_slip", 0): "slip_weight 95% interval [1.507, 1.526] misses the truth 1.5",
+        ("combined_slip", 2): "slip_weight 95% interval [1.501, 1.544] misses the truth 1.5",
+        ("latency", 0): "delay 95% interval [0.0825, 0.0841] s misses the truth 0.08 s",
+        ("latency", 1): "delay 95% interval [0.0829, 0.0842] s misses the truth 0.08 s",
+        ("latency", 2): "delay 95% interval [0.0830, 0.0842] s misses the truth 0.08 s",
+        ("motor_deadband", 0): "threshold 95% interval [0.2461, 0.2496] misses the truth 0.25",
+        ("motor_deadband", 1): "threshold 95% interval [0.2475, 0.2497] misses the truth 0.25",
+        ("load_transfer", 1): "cog_height 95% interval [0.0578, 0.0594] m misses the truth 0.06 m",
+        ("load_transfer", 2): "cog_height 95% interval [0.0588, 0.0593] m misses the truth 0.06 m",
+    },
+    "error": {
+        ("friction_change", 0): "held-out error 0.02865, oracle 0.02061 (+39 %): the same optimum "
+                                "from the truth and from the default start; the re-fitted tire "
+                                "peaks (0.830, 0.844 vs 0.841, 0.855) do not transfer to the "
+                                "held-out manoeuvre mix",
+        ("load_transfer", 2): "held-out error 0.05981, oracle 0.05075 (+18 %)",
+    },
+}
+
+#: label of "no hidden effect" (rows) and "nothing adopted" (columns).
+NOTHING = "(none)"
+#: the checks of a row, in the order of the lab issue.
+CHECKS = ("ranks_first", "parameter_ok", "interval_ok", "error_ok")
+#: package files a case depends on (what generate and rank import), for the result cache.
+DEPENDS = ("lab/confusion.py", "lab/generate.py", "lab/excitation.py", "lab/rank.py",
+           "lab/fit.py", "lab/predict.py", "lab/identify.py", "vehicle", "logs", "realworld")
+
+
+# --- checking the inputs -----------------------------------------------------------------------
+
+def check_effects(effects) -> tuple[str, ...]:
+    """``effects`` as a tuple of hidden-effect names (a single name allowed; ``()``: null case).
+
+    Raises ``ValueError`` for an effect without a stated strength in :data:`HIDDEN`, a repeated
+    one, or more than one (a ranking looks for one missing effect; use
+    :func:`drift.lab.rank.greedy` for several).
+    """
+    if isinstance(effects, str):
+        effects = (effects,)
+    if not isinstance(effects, (tuple, list)):
+        raise TypeError(f"effects must be a tuple of effect names, got {effects!r}")
+    effects = tuple(effects)
+    unknown = [e for e in effects if e not in HIDDEN]
+    if unknown:
+        raise ValueError(f"unknown hidden effect(s) {unknown}; known: {sorted(HIDDEN)}")
+    if len(set(effects)) != len(effects):
+        raise ValueError(f"effect given twice in {effects}")
+    if len(effects) > 1:
+        raise ValueError(f"a case hides at most one effect, got {effects}")
+    return effects
+
+
+def check_noise(noise) -> str:
+    """``noise`` if it is a sensor preset name (``"low"``, ``"high"``), else ``ValueError``."""
+    if not isinstance(noise, str) or noise not in SENSOR_PRESETS:
+        raise ValueError(f"unknown noise level {noise!r}; known: {sorted(SENSOR_PRESETS)}")
+    return noise
+
+
+def check_size(size: Mapping) -> dict:
+    """The size keys of ``size`` (:data:`SIZE_KEYS`) as plain data; ``ValueError`` names a bad one."""
+    if not isinstance(size, Mapping):
+        raise TypeError(f"size must be a mapping like CI, got {type(size).__name__}")
+    missing = [k for k in SIZE_KEYS if k not in size]
+    if missing:
+        raise ValueError(f"size lacks {missing} (see drift.lab.confusion.CI)")
+    out = {"n_train": size["n_train"], "n_held": size["n_held"],
+           "duration_s": float(size["duration_s"]), "horizon": size["horizon"],
+           "fit_params": list(size["fit_params"])}
+    for k in ("n_train", "n_held", "horizon"):
+        v = out[k]
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"size[{k!r}] must be a positive integer, got {v!r}")
+        out[k] = int(v)
+    if not out["fit_params"]:
+        raise ValueError("size['fit_params'] is empty: name at least one base parameter")
+    return out
+
+
+# --- one case ----------------------------------------------------------------------------------
+
+def truth_and_nominal(hidden: Mapping[str, Mapping[str, float]]):
+    """(truth, nominal): Σs with ``hidden`` switched on, Σs with those effects removed."""
+    base = sigma_s()
+    truth, nominal = base, base
+    for name, values in hidden.items():
+        truth = truth.with_effect(name, **values)
+        if nominal.has_effect(name):
+            nominal = nominal.without_effect(name)
+    return truth, nominal
+
+
+def dataset(hidden: Mapping, seed: int, size: Mapping, noise: str = "low"):
+    """Generated logs (closed loop, DART raw format, through the adapter): train, held-out, oracle."""
+    g = hidden_effect_dataset(hidden, seed=seed, noise=check_noise(noise), n_train=size["n_train"],
+                              n_heldout=size["n_held"], duration_s=size["duration_s"])
+    return g.train, g.heldout, g.oracle_model
+
+
+def heldout_error(ranking, model, held, size: Mapping) -> float:
+    """Normalized held-out error ``E`` of ``model`` on the ranking's terms (same scale, horizon)."""
+    df = combine(held)
+    k = size["horizon"]
+    pred = predict(model, df, (k,), free=False, substeps=stable_substeps(model))[k]
+    scale = ranking.fits[REFERENCE].scale.to_numpy()
+    sq = ((pred[list(STATES)].to_numpy() - df[list(STATES)].to_numpy()) / scale) ** 2
+    return float(np.sqrt(np.nanmean(sq)))
+
+
+def rank_case(effects: tuple, seed: int, size: Mapping, noise: str = "low") -> dict:
+    """Ranking of the nominal model on data with ``effects`` hidden (the big objects).
+
+    Returns ``{"truth", "nominal", "train", "held", "ranking", "oracle", "size"}``; ``oracle`` is
+    the oracle's held-out error :func:`heldout_error`.
+    """
+    effects = check_effects(effects)
+    hidden = {e: HIDDEN[e] for e in effects}
+    truth, nominal = truth_and_nominal(hidden)
+    train, held, oracle = dataset(hidden, seed, size, noise)
+    if oracle.parameters() != truth.parameters():
+        raise RuntimeError("generator truth differs from the stated one")
+    ranking = rank_effects(nominal, train, held, fit_params=tuple(size["fit_params"]),
+                           horizon=size["horizon"], rng=np.random.default_rng(seed))
+    return {"truth": truth, "nominal": nominal, "train": train, "held": held,
+            "ranking": ranking, "oracle": heldout_error(ranking, oracle, held, size), "size": size}
+
+
+def case_signatures(c: Mapping):
+    """Signatures of every library candidate of the case on its training logs."""
+    cands = [n for n in EFFECTS if n not in c["nominal"].effect_names]
+    return signatures(c["nominal"], c["train"], cands, base_params=tuple(c["size"]["fit_params"]),
+                      horizon=c["size"]["horizon"])
+
+
+def partners(c: Mapping, effect: str) -> set[str]:
+    """Candidates flagged as not separable from ``effect`` on the case's training logs."""
+    return case_signatures(c).partners(effect)
+
+
+def top_ranked(ranking) -> str:
+    """The candidate ranked first (adopted first, then by held-out error)."""
+    return str(ranking.table.iloc[0]["effect"])
+
+
+def rank_problem(c: Mapping, effect: str, partner_set: set[str] | None = None) -> str | None:
+    """None if ``effect`` ranks first (or an inseparable partner does) and something is adopted."""
+    r = c["ranking"]
+    top = top_ranked(r)
+    if r.adopted is None:
+        return f"{effect}: nothing adopted: {r.verdict}"
+    if top != effect:
+        flagged = partners(c, effect) if partner_set is None else partner_set
+        if top not in flagged:
+            return (f"{effect} hidden, {top} ranked first and is not flagged inseparable:\n"
+                    f"{r.table[['effect', 'heldout_error', 'error_drop', 'delta_bic']]}")
+    return None
+
+
+def main_fit(c: Mapping, effect: str):
+    """(flat name, truth, fitted value, lower95, upper95) of ``effect``'s main parameter."""
+    name = MAIN[effect]
+    res = c["ranking"].fits[effect]
+    flat = f"{effect}.{name}"
+    return flat, HIDDEN[effect][name], res.values[flat], res.lower[flat], res.upper[flat]
+
+
+def parameter_problem(c: Mapping, effect: str) -> str | None:
+    """None if the main parameter is fitted within 15 % of the truth (or the effect has none)."""
+    if MAIN[effect] is None:
+        return None
+    flat, true, value, _, _ = main_fit(c, effect)
+    if not abs(value - true) <= 0.15 * true:
+        return f"{flat}: fitted {value:.4g}, truth {true}"
+    return None
+
+
+def interval_problem(c: Mapping, effect: str) -> str | None:
+    """None if the main parameter's 95 % interval contains the truth (or the effect has none)."""
+    if MAIN[effect] is None:
+        return None
+    flat, true, _, lo, hi = main_fit(c, effect)
+    if not lo <= true <= hi:
+        return f"{flat}: 95% interval [{lo:.4g}, {hi:.4g}] misses the truth {true}"
+    return None
+
+
+def error_problem(c: Mapping, effect: str) -> str | None:
+    """None if the adopted model's held-out error is within 10 % of the oracle's and 3 x below
+    the nominal's."""
+    r = c["ranking"]
+    adopted = r.adopted
+    if adopted is None:
+        return f"{effect}: nothing adopted: {r.verdict}"
+    e_adopted = r.errors[adopted]
+    if not e_adopted <= 1.10 * c["oracle"]:
+        return (f"{effect}: adopted {adopted} held-out error {e_adopted:.4g} vs oracle "
+                f"{c['oracle']:.4g}")
+    if not e_adopted * 3.0 <= r.nominal_error:
+        return f"{effect}: adopted error {e_adopted:.4g}, nominal {r.nominal_error:.4g}: under 3x"
+    return None
+
+
+def case_row(c: Mapping, effects: tuple, seed: int, noise: str) -> dict:
+    """The plain-data row of a case (module docstring, steps 2-4); see :func:`run_case`."""
+    effects = check_effects(effects)
+    r = c["ranking"]
+    table = r.table.set_index("effect")
+    hidden = effects[0] if effects else NOTHING
+    sig = case_signatures(c)
+    top = top_ranked(r)
+    e_adopted = r.errors[r.adopted] if r.adopted else math.nan
+    row: dict[str, Any] = {
+        "hidden": hidden, "seed": int(seed), "noise": noise, "top": top, "adopted": r.adopted,
+        "verdict": r.verdict, "library_incomplete": bool(r.library_incomplete),
+        "error_adopted": float(e_adopted), "error_oracle": float(c["oracle"]),
+        "error_nominal": float(r.nominal_error), "error_reference": float(r.errors[REFERENCE]),
+        "ratio_to_oracle": float(e_adopted / c["oracle"]),
+        "nominal_over_adopted": float(r.nominal_error / e_adopted),
+        "top_drop": float(table.loc[top, "error_drop"]),
+        "identifiable": {str(k): float(v) for k, v in zip(sig.table["effect"], sig.table["identifiable"])},
+        "main": None, "truth": math.nan, "value": math.nan, "lower": math.nan, "upper": math.nan,
+        "rel_error": math.nan, "covers": None, "partners": [], "similarity": {},
+        "hidden_rank": None, "hidden_drop": math.nan, "hidden_drop_lower95": math.nan,
+        "hidden_delta_bic": math.nan, "hidden_passes": None,
+        "ranks_first": None, "parameter_ok": None, "interval_ok": None, "error_ok": None,
+        "adopts_nothing": None, "problems": [],
+    }
+    if not effects:
+        row["adopts_nothing"] = r.adopted is None
+        if r.adopted is not None:
+            row["problems"] = [f"nothing hidden, adopted {r.adopted}: {r.verdict}"]
+        return row
+    flagged = sig.partners(hidden)
+    row["partners"] = sorted(flagged)
+    row["similarity"] = {str(b): float(sig.similarity.loc[hidden, b]) for b in sig.similarity.columns
+                         if b != hidden}
+    row["hidden_rank"] = int(table.loc[hidden, "rank"])
+    row["hidden_drop"] = float(table.loc[hidden, "error_drop"])
+    row["hidden_drop_lower95"] = float(table.loc[hidden, "drop_lower95"])
+    row["hidden_delta_bic"] = float(table.loc[hidden, "delta_bic"])
+    row["hidden_passes"] = bool(table.loc[hidden, "passes"])
+    if MAIN[hidden] is not None:
+        flat, true, value, lo, hi = main_fit(c, hidden)
+        row.update(main=flat, truth=float(true), value=float(value), lower=float(lo),
+                   upper=float(hi), rel_error=float((value - true) / true),
+                   covers=bool(lo <= true <= hi))
+    problems = {"ranks_first": rank_problem(c, hidden, flagged),
+                "parameter_ok": parameter_problem(c, hidden),
+                "interval_ok": interval_problem(c, hidden),
+                "error_ok": error_problem(c, hidden)}
+    for k, p in problems.items():
+        row[k] = p is None
+    row["problems"] = [p for p in problems.values() if p is not None]
+    return row
+
+
+def _compute_row(effects, seed, noise, size) -> dict:
+    t0 = time.perf_counter()
+    c = rank_case(effects, seed, size, noise)
+    row = case_row(c, effects, seed, noise)
+    row["seconds"] = time.perf_counter() - t0
+    return row
+
+
+def run_case(effects: tuple, seed: int, noise: str, size: dict) -> dict:
+    """One case: generate, rank, score; a plain-data row (cached on disk, store ``"cache"``).
+
+    Row keys: ``hidden`` (effect name or :data:`NOTHING`), ``seed``, ``noise``, ``top`` (ranked
+    first), ``adopted`` (or None), ``verdict``; the main parameter ``main`` (flat name or None),
+    ``truth``, ``value``, ``lower``, ``upper`` (95 %), ``rel_error``, ``covers``; held-out errors
+    ``error_adopted``, ``error_oracle``, ``error_nominal``, ``error_reference`` (re-fit only) and
+    ``ratio_to_oracle``, ``nominal_over_adopted``; the checks :data:`CHECKS` (booleans, None
+    where they do not apply: every check in the null case, the parameter checks of an effect
+    without one) and ``adopts_nothing`` (null case only), ``problems`` (the failed checks in
+    words); why: ``partners`` (flagged inseparable from the hidden effect), ``similarity``
+    (candidate -> cosine with the hidden effect), ``identifiable`` (candidate -> fraction),
+    ``hidden_rank``, ``hidden_drop``, ``hidden_drop_lower95``, ``hidden_delta_bic``,
+    ``hidden_passes`` (the hidden effect passed the adoption rule), ``top_drop``;
+    ``seconds`` (compute time of the case when it was first run).
+    """
+    effects = check_effects(effects)
+    noise = check_noise(noise)
+    size = check_size(size)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    params = {"effects": list(effects), "seed": int(seed), "noise": noise, "size": size,
+              "hidden": {e: HIDDEN[e] for e in effects}}
+    return cached("lab_confusion_case", params,
+                  lambda: _compute_row(effects, int(seed), noise, size),
+                  depends=DEPENDS, store="cache")
+
+
+def _run_item(item) -> dict:
+    return run_case(*item)
+
+
+def run_cases(effects_list: Iterable, seeds: Iterable[int], noises: Iterable[str], size: dict,
+              jobs: int = 1, progress: str | None = None) -> list[dict]:
+    """:func:`run_case` over ``effects_list`` x ``seeds`` x ``noises`` (``jobs`` processes).
+
+    ``effects_list``: hidden-effect tuples (``()``: the null case; a name: that effect alone).
+    Rows in the order noise, seed, effects.
+    """
+    effects_list = [check_effects(e) for e in effects_list]
+    seeds, noises = list(seeds), [check_noise(n) for n in noises]
+    for what, v in (("effects_list", effects_list), ("seeds", seeds), ("noises", noises)):
+        if not v:
+            raise ValueError(f"{what} is empty")
+    size = check_size(size)
+    items = [(e, s, n, size) for n in noises for s in seeds for e in effects_list]
+    return map_runs(_run_item, items, jobs=jobs, progress=progress)
+
+
+# --- tables ------------------------------------------------------------------------------------
+
+def _frame(rows) -> pd.DataFrame:
+    rows = list(rows)
+    if not rows:
+        raise ValueError("no rows")
+    need = {"hidden", "noise", "top", "adopted", "seed"}
+    for r in rows:
+        if not isinstance(r, Mapping) or not need <= set(r):
+            raise ValueError(f"a row must be a mapping with the keys {sorted(need)} (run_case's), "
+                             f"got {r!r:.200}")
+    return pd.DataFrame(rows)
+
+
+def _order(labels) -> list[str]:
+    known = [e for e in HIDDEN if e in labels]
+    return known + sorted(x for x in labels if x not in HIDDEN and x != NOTHING) + \
+        ([NOTHING] if NOTHING in labels else [])
+
+
+def confusion(rows, noise: str, by: str = "top") -> pd.DataFrame:
+    """Counts of hidden effect (index) x the candidate ranked first (``by="top"``) or adopted
+    (``by="adopted"``, :data:`NOTHING` when none), over the rows at ``noise``.
+
+    Columns: every hidden effect of those rows (so that the diagonal is complete), then any
+    other pick; for ``by="adopted"`` also :data:`NOTHING`.
+    """
+    noise = check_noise(noise)
+    if by not in ("top", "adopted"):
+        raise ValueError(f"by must be 'top' or 'adopted', got {by!r}")
+    df = _frame(rows)
+    df = df[df["noise"] == noise]
+    if df.empty:
+        raise ValueError(f"no row at noise {noise!r}")
+    picked = df[by].fillna(NOTHING).astype(str)
+    hidden = df["hidden"].astype(str)
+    rows_order = _order(set(hidden))
+    cols = _order(set(hidden) - {NOTHING} | set(picked) | ({NOTHING} if by == "adopted" else set()))
+    table = pd.crosstab(hidden, picked).reindex(index=rows_order, columns=cols, fill_value=0)
+    table.index.name, table.columns.name = "hidden", by
+    return table.astype(int)
+
+
+def mixups(rows) -> pd.DataFrame:
+    """The off-diagonal entries of :func:`confusion`, with why: which pairs get mixed up.
+
+    One row per (noise, kind, hidden, picked): ``kind`` ``"top"`` (another candidate ranked
+    first; null cases are left out, nothing can rank first "correctly" there) or ``"adopted"``
+    (another effect or nothing adopted, or something adopted with nothing hidden); ``count``,
+    ``seeds``; ``similarity`` (mean cosine of the two projected signatures on the training
+    logs), ``flagged_inseparable`` (in any of those cases), ``identifiable`` (mean identifiable
+    fraction of the hidden effect: 0 when re-fitting the base parameters absorbs it),
+    ``hidden_drop``, ``picked_drop`` (mean held-out error drops), ``manoeuvre`` (what would
+    separate the pair) and ``reason`` in words.
+    """
+    df = _frame(rows)
+    out = []
+    for kind in ("top", "adopted"):
+        picked = df[kind].where(df[kind].notna(), NOTHING).astype(str)
+        off = df[(picked != df["hidden"]) & ~((kind == "top") & (df["hidden"] == NOTHING))]
+        for (noise, hidden, pick), g in off.assign(_pick=picked[off.index]).groupby(
+                ["noise", "hidden", "_pick"], sort=False):
+            out.append(_mixup(kind, noise, hidden, pick, g))
+    cols = ["noise", "kind", "hidden", "picked", "count", "seeds", "similarity",
+            "flagged_inseparable", "identifiable", "hidden_drop", "picked_drop", "manoeuvre",
+            "reason"]
+    res = pd.DataFrame(out, columns=cols)
+    return res.sort_values(["noise", "kind", "count"], ascending=[False, False, False],
+                           kind="stable").reset_index(drop=True)
+
+
+def _mean(values) -> float:
+    vals = [float(v) for v in values if v is not None and np.isfinite(v)]
+    return float(np.mean(vals)) if vals else math.nan
+
+
+def _mixup(kind, noise, hidden, pick, g: pd.DataFrame) -> dict:
+    recs = g.to_dict("records")
+    sim = _mean(r.get("similarity", {}).get(pick) for r in recs) \
+        if hidden != NOTHING and pick != NOTHING else math.nan
+    flagged = any(pick in (r.get("partners") or []) for r in recs)
+    ident = _mean(r.get("identifiable", {}).get(hidden) for r in recs)
+    h_drop = _mean(r.get("hidden_drop") for r in recs)
+    # the adopted candidate is always ranked first, so ``top_drop`` is the pick's drop
+    p_drop = _mean(r.get("top_drop") for r in recs) if pick != NOTHING else math.nan
+    if hidden == NOTHING:
+        manoeuvre = ""
+        reason = (f"nothing hidden, yet {pick} passed the adoption rule "
+                  f"(held-out drop {_mean(r.get('top_drop') for r in recs):.1%})")
+    elif pick == NOTHING:
+        manoeuvre = ""
+        reason = (f"no candidate passed the adoption rule: the hidden effect's held-out drop "
+                  f"{h_drop:.1%} (lower 95 % {_mean(r.get('hidden_drop_lower95') for r in recs):.1%}"
+                  f", dBIC {_mean(r.get('hidden_delta_bic') for r in recs):.3g}); "
+                  f"identifiable fraction {ident:.2f}")
+    else:
+        manoeuvre = separating_manoeuvre(hidden, pick)
+        if flagged:
+            why = f"flagged inseparable on these logs (signature cosine {sim:+.2f})"
+        elif abs(sim) >= 0.5:
+            why = f"similar signatures (cosine {sim:+.2f}, under the 0.9 flag)"
+        else:
+            why = f"signatures differ (cosine {sim:+.2f})"
+        reason = (f"{why}; held-out drop {pick} {p_drop:.1%} vs {hidden} {h_drop:.1%}; "
+                  f"{hidden}'s identifiable fraction {ident:.2f}")
+        if h_drop > p_drop and not any(r.get("hidden_passes") for r in recs):
+            # the adopted candidate is ranked first even when the hidden effect predicts better
+            reason += (f"; {hidden} predicted better but failed the adoption rule (drop lower "
+                       f"95 % {_mean(r.get('hidden_drop_lower95') for r in recs):.1%}, dBIC "
+                       f"{_mean(r.get('hidden_delta_bic') for r in recs):.3g})")
+    return {"noise": noise, "kind": kind, "hidden": hidden, "picked": pick, "count": len(recs),
+            "seeds": sorted(int(r["seed"]) for r in recs), "similarity": sim,
+            "flagged_inseparable": flagged, "identifiable": ident, "hidden_drop": h_drop,
+            "picked_drop": p_drop, "manoeuvre": manoeuvre, "reason": reason}
+
+
+def cases_table(rows) -> pd.DataFrame:
+    """The rows as a flat table (scalars only: the per-candidate dicts left out, lists joined)."""
+    df = _frame(rows)
+    df = df.drop(columns=[c for c in ("similarity", "identifiable") if c in df.columns])
+    for col in ("partners", "problems"):
+        if col in df.columns:
+            df[col] = df[col].map(lambda v: "; ".join(v) if isinstance(v, (list, tuple)) else v)
+    df["adopted"] = df["adopted"].fillna(NOTHING)
+    return df
+
+
+def check_summary(rows) -> pd.DataFrame:
+    """Per noise level: how many cases pass each check (of those where it applies)."""
+    df = _frame(rows)
+    out = []
+    for noise, g in df.groupby("noise", sort=False):
+        rec = {"noise": noise, "cases": len(g)}
+        for k in CHECKS + ("adopts_nothing",):
+            vals = g[k].dropna() if k in g else pd.Series([], dtype=object)
+            rec[k] = f"{int(vals.astype(bool).sum())}/{len(vals)}"
+        out.append(rec)
+    return pd.DataFrame(out)

@@ -1,0 +1,168 @@
+"""drift.lab.confusion: tables of hand-made rows with a known answer, bad input, one real case."""
+
+from __future__ import annotations
+
+import pickle
+import time
+
+import numpy as np
+import pytest
+
+from drift.lab.confusion import (
+    CHECKS,
+    NOTHING,
+    check_summary,
+    confusion,
+    mixups,
+    run_case,
+    run_cases,
+)
+from drift.lab.identify import separating_manoeuvre
+
+TINY = {"n_train": 2, "n_held": 1, "duration_s": 10.0, "horizon": 5, "fit_params": ["tire_d_rear"]}
+
+
+def _row(hidden, top, adopted, seed=0, noise="low", similarity=None, partners=(), **extra):
+    row = {"hidden": hidden, "top": top, "adopted": adopted, "seed": seed, "noise": noise,
+           "similarity": similarity or {}, "partners": list(partners),
+           "identifiable": {hidden: 0.5}, "hidden_drop": 0.2, "hidden_drop_lower95": 0.1,
+           "hidden_delta_bic": -10.0, "top_drop": 0.3,
+           "ranks_first": None, "parameter_ok": None, "interval_ok": None, "error_ok": None,
+           "adopts_nothing": None}
+    row.update(extra)
+    return row
+
+
+ROWS = [
+    _row("servo_lag", "servo_lag", "servo_lag", seed=0),
+    _row("servo_lag", "latency", "latency", seed=1, similarity={"latency": 0.8}),
+    _row("servo_lag", "latency", None, seed=2, similarity={"latency": 0.6}),
+    _row("latency", "servo_lag", "servo_lag", seed=3, similarity={"servo_lag": 0.2},
+         hidden_drop=0.5, hidden_passes=False, hidden_drop_lower95=-0.25, top_drop=0.19),
+    _row("latency", "latency", "latency", seed=0),
+    _row(NOTHING, "friction_change", None, seed=0),
+    _row(NOTHING, "latency", "latency", seed=1, top_drop=0.15),
+    _row("servo_lag", "servo_lag", "servo_lag", seed=0, noise="high"),
+    _row("motor_deadband", "rolling_resistance", "rolling_resistance", seed=0, noise="high",
+         similarity={"rolling_resistance": -0.95}, partners=["rolling_resistance"]),
+]
+
+
+def test_confusion_counts_hidden_by_top():
+    t = confusion([r for r in ROWS if r["seed"] != 3], "low")
+    assert list(t.index) == ["servo_lag", "latency", NOTHING]
+    # every hidden effect is a column (the diagonal is complete), then the other picks
+    assert list(t.columns) == ["servo_lag", "latency", "friction_change"]
+    assert t.loc["servo_lag", "servo_lag"] == 1 and t.loc["servo_lag", "latency"] == 2
+    assert t.loc["latency", "latency"] == 1 and t.loc["latency", "servo_lag"] == 0
+    assert t.loc[NOTHING, "friction_change"] == 1 and t.loc[NOTHING, "latency"] == 1
+    assert int(t.to_numpy().sum()) == 6       # the two high-noise rows are left out
+
+
+def test_confusion_counts_hidden_by_adopted():
+    t = confusion([r for r in ROWS if r["seed"] != 3], "low", by="adopted")
+    assert list(t.columns) == ["servo_lag", "latency", NOTHING]
+    assert t.loc["servo_lag"].tolist() == [1, 1, 1]
+    assert t.loc[NOTHING, NOTHING] == 1 and t.loc[NOTHING, "latency"] == 1
+    high = confusion(ROWS, "high", by="adopted")
+    assert high.loc["motor_deadband", "rolling_resistance"] == 1
+    assert high.loc["motor_deadband", "motor_deadband"] == 0
+
+
+def test_mixups_lists_the_off_diagonal_with_reasons():
+    m = mixups(ROWS)
+    key = {(r.noise, r.kind, r.hidden, r.picked): r for r in m.itertuples()}
+    assert set(key) == {
+        ("low", "top", "servo_lag", "latency"),
+        ("low", "adopted", "servo_lag", "latency"),
+        ("low", "adopted", "servo_lag", NOTHING),
+        ("low", "adopted", NOTHING, "latency"),        # a false adoption; the null's top is no mix-up
+        ("low", "top", "latency", "servo_lag"),
+        ("low", "adopted", "latency", "servo_lag"),
+        ("high", "top", "motor_deadband", "rolling_resistance"),
+        ("high", "adopted", "motor_deadband", "rolling_resistance"),
+    }
+    top = key[("low", "top", "servo_lag", "latency")]
+    assert top.count == 2 and top.seeds == [1, 2]
+    assert top.similarity == pytest.approx(0.7)
+    assert not top.flagged_inseparable
+    assert top.manoeuvre == separating_manoeuvre("servo_lag", "latency")
+    assert "similar signatures (cosine +0.70" in top.reason and "failed the adoption" not in top.reason
+    better = key[("low", "top", "latency", "servo_lag")]
+    assert "signatures differ (cosine +0.20)" in better.reason
+    assert "latency predicted better but failed the adoption rule (drop lower 95 % -25.0%" \
+        in better.reason
+    flagged = key[("high", "top", "motor_deadband", "rolling_resistance")]
+    assert flagged.flagged_inseparable and flagged.similarity == pytest.approx(-0.95)
+    assert "flagged inseparable" in flagged.reason
+    none = key[("low", "adopted", "servo_lag", NOTHING)]
+    assert none.count == 1 and "no candidate passed the adoption rule" in none.reason
+    assert np.isnan(none.similarity)
+    false = key[("low", "adopted", NOTHING, "latency")]
+    assert "nothing hidden" in false.reason and "15.0%" in false.reason
+
+
+def test_no_mixups_on_a_diagonal():
+    rows = [_row("servo_lag", "servo_lag", "servo_lag"), _row(NOTHING, "latency", None)]
+    assert mixups(rows).empty
+    t = confusion(rows, "low", by="adopted")
+    assert t.loc["servo_lag", "servo_lag"] == 1 and t.loc[NOTHING, NOTHING] == 1
+
+
+def test_check_summary_counts_only_where_a_check_applies():
+    rows = [_row("servo_lag", "servo_lag", "servo_lag", ranks_first=True, parameter_ok=True,
+                 interval_ok=False, error_ok=True),
+            _row("rear_drive", "latency", None, ranks_first=False, error_ok=False),
+            _row(NOTHING, "latency", None, adopts_nothing=True)]
+    s = check_summary(rows).set_index("noise").loc["low"]
+    assert s["cases"] == 3
+    assert (s["ranks_first"], s["parameter_ok"], s["interval_ok"], s["error_ok"],
+            s["adopts_nothing"]) == ("1/2", "1/1", "0/1", "1/2", "1/1")
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda: run_case(("no_such_effect",), 0, "low", TINY), "unknown hidden effect.*no_such_effect"),
+    (lambda: run_case(("servo_lag", "latency"), 0, "low", TINY), "at most one effect"),
+    (lambda: run_case(("servo_lag",), 0, "medium", TINY), "unknown noise level 'medium'"),
+    (lambda: run_case(("servo_lag",), -1, "low", TINY), "seed"),
+    (lambda: run_case(("servo_lag",), 0, "low", {"n_train": 2}), "size lacks"),
+    (lambda: run_case(("servo_lag",), 0, "low", {**TINY, "fit_params": []}), "fit_params"),
+    (lambda: run_cases([], [0], ["low"], TINY), "effects_list is empty"),
+    (lambda: run_cases([("servo_lag",)], [], ["low"], TINY), "seeds is empty"),
+    (lambda: run_cases([("servo_lag",)], [0], [], TINY), "noises is empty"),
+    (lambda: run_cases([("servo_lag",)], [0], ["loud"], TINY), "unknown noise level"),
+    (lambda: confusion([], "low"), "no rows"),
+    (lambda: confusion(ROWS, "loud"), "unknown noise level"),
+    (lambda: confusion(ROWS, "low", by="first"), "by must be"),
+    (lambda: confusion([r for r in ROWS if r["noise"] == "low"], "high"), "no row at noise 'high'"),
+    (lambda: mixups([{"hidden": "servo_lag"}]), "must be a mapping with the keys"),
+])
+def test_bad_input_is_refused_with_a_clear_error(call, match):
+    with pytest.raises(ValueError, match=match):
+        call()
+
+
+def test_one_real_case_row_and_its_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("DRIFT_CACHE", str(tmp_path / "cache"))
+    row = run_case(("servo_lag",), 0, "low", TINY)
+    assert len(pickle.dumps(row)) < 20_000                     # plain data, no big objects
+    assert row["hidden"] == "servo_lag" and row["noise"] == "low" and row["seed"] == 0
+    assert row["top"] == "servo_lag" and row["adopted"] == "servo_lag"
+    assert row["main"] == "servo_lag.tau" and row["truth"] == 0.15
+    assert row["lower"] <= row["value"] <= row["upper"]
+    assert row["rel_error"] == pytest.approx((row["value"] - 0.15) / 0.15)
+    assert row["covers"] == (row["lower"] <= 0.15 <= row["upper"])
+    assert all(isinstance(row[k], bool) for k in CHECKS) and row["adopts_nothing"] is None
+    assert row["ranks_first"] and row["parameter_ok"]
+    assert row["error_ok"] == (row["error_adopted"] <= 1.1 * row["error_oracle"]
+                               and 3 * row["error_adopted"] <= row["error_nominal"])
+    assert (row["problems"] == []) == all(row[k] for k in CHECKS)
+    assert set(row["similarity"]) == set(row["identifiable"]) - {"servo_lag"}
+    assert all(abs(v) <= 1 + 1e-9 for v in row["similarity"].values())
+    assert row["seconds"] > 0
+    files = list((tmp_path / "cache").glob("lab_confusion_case-*.pkl"))
+    assert len(files) == 1
+    t0 = time.perf_counter()
+    again = run_cases([("servo_lag",)], [0], ["low"], TINY, jobs=1)
+    assert time.perf_counter() - t0 < 2.0, "the second run should read the cached row"
+    assert again == [row]
