@@ -74,8 +74,13 @@ print(f"{2 * n_runs} learning runs (or their cached results): {time.perf_counter
 k = int(round(final_window_s / 0.05))
 
 
+def final_cost_of(episodes):
+    """Mean instantaneous cost over the last ``final_window_s`` of each episode, averaged."""
+    return float(np.mean([ep.cost[-k:].mean() for ep in episodes]))
+
+
 def final_cost(run):
-    return float(np.mean([ep.cost[-k:].mean() for ep in run.learned]))
+    return final_cost_of(run.learned)
 
 
 rows = [{"init": run.init, "run": run.seed, "total cost (learned)": run.learned_costs.mean(),
@@ -92,6 +97,31 @@ summary
 fig = draw_turning(prior, random, [final_cost(r) for r in prior], [final_cost(r) for r in random],
                    solved_cost)
 save_figure(fig, figures_dir, "fig07_turning")
+
+# %% [markdown]
+# ## Before and after learning: does the prior itself solve the turn in Σc?
+# The same "solved" test on the evaluation episodes of each run's *initial* policy (the RBF fit of
+# the optimal-control solution, or the random policy) and of its learned policy, with the total
+# cost before and after and the episode costs after each update (PILCO keeps the last update).
+
+# %%
+before_after = pd.DataFrame([{"init": run.init, "run": run.seed,
+                              "solved before": final_cost_of(run.initial) < solved_cost,
+                              "solved after": final_cost(run) < solved_cost,
+                              "total before": run.initial_costs.mean(),
+                              "total after": run.learned_costs.mean(),
+                              "episode cost per update": " ".join(f"{c:.1f}" for c in run.costs)}
+                             for run in prior + random])
+save_table(before_after, figures_dir, "table_fig07_before_after")
+better = before_after["total after"] < before_after["total before"]
+ba = before_after.assign(improved=better).groupby("init").agg(
+    runs=("run", "size"), solved_before=("solved before", "sum"),
+    solved_after=("solved after", "sum"), improved=("improved", "sum"),
+    median_total_before=("total before", "median"), median_total_after=("total after", "median"))
+print(f"the optimal-control prior solves the turn in Σc before any PILCO update in "
+      f"{int(ba.loc['ocp', 'solved_before'])}/{int(ba.loc['ocp', 'runs'])} runs, after "
+      f"{n_iter} updates in {int(ba.loc['ocp', 'solved_after'])}")
+ba
 
 # %% [markdown]
 # ## The claim, numerically

@@ -11,7 +11,7 @@
 # ---
 
 # %% [markdown]
-# # Lab read-along 2 — which hidden effect is mistaken for which, at two noise levels
+# # Lab read-along 3 — which hidden effect is mistaken for which, at two noise levels
 #
 # (No paper figure: this is the lab's own. Writes the Tables `figures/table_lab_confusion_low`,
 # `figures/table_lab_confusion_high` and `figures/table_lab_cases`, and the Fig
