@@ -29,6 +29,7 @@ from typing import Any
 
 from drift.paths import NOTEBOOKS_DIR, atomic_write_text
 
+FIGS67 = "Figs 6-7 full recomputation (45 learning runs)"
 # (name shown in the table, "module:function" returning a Case)
 CASES: list[tuple[str, str]] = [
     ("bench-car J+dJ/dp", "drift.mm.bench_problem:case_bench_car"),
@@ -38,19 +39,26 @@ CASES: list[tuple[str, str]] = [
     ("OCP turning on Σs (LGR 20x3)", "drift.car_bench:bench_case_ocp_turn"),
     ("car PILCO update (GP n=300, 25 L-BFGS its, H=60)", "drift.car_bench:bench_case_pilco_iteration"),
     ("1-D notebook (full parameters)", "drift.bench:case_oned_notebook"),
+    (FIGS67, "drift.car_bench:bench_case_figs67"),
 ]
+#: Cases measured only when named with ``--only`` (they take an hour or more).
+OPT_IN = {FIGS67}
 
 MIN_REPEATS = 5
 
 
 @dataclass(frozen=True)
 class Case:
-    """One benchmark: ``run(setup())`` is timed; ``teardown(state)`` runs once at the end."""
+    """One benchmark: ``run(setup())`` is timed; ``teardown(state)`` runs once at the end.
+
+    ``single``: a case too long to repeat (a full recomputation): one timed run, no warm-up and
+    no traced run (its traced peak is reported as 0), whatever ``repeats`` says."""
 
     name: str
     setup: Callable[[], Any]
     run: Callable[[Any], Any]
     teardown: Callable[[Any], None] | None = None
+    single: bool = False
 
 
 @dataclass(frozen=True)
@@ -94,6 +102,15 @@ def time_case(case: Case, repeats: int = MIN_REPEATS) -> Timing:
     if repeats < MIN_REPEATS:
         raise ValueError(f"repeats must be >= {MIN_REPEATS} for a median and quartiles, got {repeats}")
     state = case.setup()
+    if case.single:
+        try:
+            start = time.perf_counter()
+            case.run(state)
+            t = time.perf_counter() - start
+        finally:
+            if case.teardown is not None:
+                case.teardown(state)
+        return Timing(case.name, 1, t, t, t, 0.0, 0, max_rss_bytes())
     try:
         case.run(state)
         times = []
@@ -231,7 +248,7 @@ def main(args) -> int:
     unknown = [n for n in args.only or [] if n not in names]
     if unknown:
         raise SystemExit(f"unknown case(s) {unknown}; cases: {names}")
-    selected = [(n, t) for n, t in CASES if not args.only or n in args.only]
+    selected = [(n, t) for n, t in CASES if (n in args.only if args.only else n not in OPT_IN)]
     results = []
     for name, target in selected:
         # a fresh process per case: its max RSS is this case's alone

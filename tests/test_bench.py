@@ -3,6 +3,8 @@ registered bench problems building to the reference values."""
 
 from __future__ import annotations
 
+import argparse
+import concurrent.futures
 import time
 
 import numpy as np
@@ -36,3 +38,56 @@ def test_registered_bench_problem_evaluates_to_the_reference(bench_reference):
     ref = next(c for c in bench_reference["cases"] if c["name"] == "bench-car-small")["outputs"]
     assert abs(J - ref["J"]) < 1e-9
     np.testing.assert_allclose(dJ, ref["dJdp_vector"], rtol=1e-8, atol=1e-10)
+
+
+def test_a_single_case_runs_once_and_an_opt_in_case_only_when_named(monkeypatch):
+    calls = []
+    case = bench.Case("long", setup=lambda: 0.0, run=lambda d: calls.append(1), single=True)
+    t = bench.time_case(case, repeats=5)
+    assert len(calls) == 1 and t.repeats == 1 and t.min_s == t.median_s == t.max_s
+    assert bench.FIGS67 in bench.OPT_IN and bench.FIGS67 in dict(bench.CASES)
+    case67 = bench.load_case(dict(bench.CASES)[bench.FIGS67])
+    assert case67.single
+    measured = []
+    monkeypatch.setattr(bench, "_measure", lambda name, target, repeats: measured.append(name) or "skip")
+
+    class Pool(concurrent.futures.Executor):          # runs _measure in this process
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def submit(self, fn, *args):
+            future = concurrent.futures.Future()
+            future.set_result(fn(*args))
+            return future
+
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", Pool)
+    bench.main(argparse.Namespace(only=None, repeats=5, out=None, strict=False))
+    assert bench.FIGS67 not in measured and len(measured) == len(bench.CASES) - len(bench.OPT_IN)
+    measured.clear()
+    bench.main(argparse.Namespace(only=[bench.FIGS67], repeats=5, out=None, strict=False))
+    assert measured == [bench.FIGS67]
+
+
+def test_figs67_case_recomputes_into_an_empty_store(monkeypatch):
+    import os
+
+    import drift.notebooks
+
+    seen = []
+
+    def fake_run(path, parameters, output):
+        seen.append((path.name, parameters["check_claims"], os.environ["DRIFT_RESULTS"],
+                     os.environ["DRIFT_CACHE"]))
+
+    monkeypatch.setattr(drift.notebooks, "run_notebook", fake_run)
+    monkeypatch.setenv("DRIFT_RESULTS", "kept")
+    case = bench.load_case(dict(bench.CASES)[bench.FIGS67])
+    tmp = case.setup()
+    try:
+        case.run(tmp)
+    finally:
+        case.teardown(tmp)
+    assert [s[0] for s in seen] == ["fig06_drift_sigma_c.py", "fig07_turning.py"]
+    assert all(not claims and res.startswith(str(tmp)) and cache.startswith(str(tmp))
+               for _, claims, res, cache in seen)
+    assert os.environ["DRIFT_RESULTS"] == "kept" and not tmp.exists()
