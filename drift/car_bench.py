@@ -50,13 +50,13 @@ def bench_case_figs67():
     """Benchmark: the notebooks of Figs 6 and 7 executed with their full parameters into an empty
     results store and cache, so that every learning run (5 for Fig 6, 20 + 20 for Fig 7) is
     recomputed, two at a time. One run (hours: ``single``); select it with ``--only``."""
-    import os
     import shutil
     import tempfile
     from pathlib import Path
 
     from drift.bench import Case, CaseUnavailable
     from drift.notebooks import FIGURES_PARAMETER, run_notebook
+    from drift.parallel import environment
     from drift.paths import NOTEBOOKS_DIR
 
     paths = [NOTEBOOKS_DIR / "fig06_drift_sigma_c.py", NOTEBOOKS_DIR / "fig07_turning.py"]
@@ -65,20 +65,11 @@ def bench_case_figs67():
         raise CaseUnavailable(f"notebooks missing: {missing}")
 
     def run(tmp: Path):
-        saved = {k: os.environ.get(k) for k in ("DRIFT_RESULTS", "DRIFT_CACHE")}
-        os.environ["DRIFT_RESULTS"] = str(tmp / "results")
-        os.environ["DRIFT_CACHE"] = str(tmp / "cache")
-        try:
+        with environment({"DRIFT_RESULTS": str(tmp / "results"), "DRIFT_CACHE": str(tmp / "cache")}):
             for p in paths:
                 # the runs are what is timed: Fig 7's claim (which fails here) is not checked
                 run_notebook(p, {FIGURES_PARAMETER: str(tmp / "figures"), "check_claims": False},
                              tmp / p.with_suffix(".ipynb").name)
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
 
     return Case("Figs 6-7 full recomputation", lambda: Path(tempfile.mkdtemp(prefix="drift-bench-")),
                 run, teardown=shutil.rmtree, single=True)

@@ -69,13 +69,21 @@ def map_runs(fn: Callable, items: Sequence, *, jobs: int | None = None,
         if bar is not None:
             bar.close()
         return out
-    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
-    try:
-        for k in _THREAD_VARS:
-            os.environ[k] = "1"          # inherited by the spawned workers before numpy loads
+    # one BLAS thread per worker: inherited by the spawned workers before numpy loads
+    with environment({k: "1" for k in _THREAD_VARS}):
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=min(jobs, len(items)), mp_context=ctx) as pool:
             return _collect(pool, fn, items, progress)
+
+
+@contextmanager
+def environment(values: dict):
+    """Set the environment variables ``values`` (name -> string) for the duration of the
+    context; each variable is restored afterwards (removed when it was not set)."""
+    saved = {k: os.environ.get(k) for k in values}
+    try:
+        os.environ.update(values)
+        yield
     finally:
         for k, v in saved.items():
             if v is None:

@@ -39,3 +39,15 @@ def test_tiny_sweep_on_a_local_dask_cluster(monkeypatch):
         out = map_runs(square_with_threads, list(range(5)), executor=ex, progress="dask")
     assert [v for v, _ in out] == [0, 1, 4, 9, 16]
     assert {t for _, t in out} == {"1"}
+
+
+def test_environment_sets_and_restores(monkeypatch):
+    import os
+
+    from drift.parallel import environment
+
+    monkeypatch.setenv("DRIFT_T_SET", "before")
+    monkeypatch.delenv("DRIFT_T_UNSET", raising=False)
+    with environment({"DRIFT_T_SET": "inside", "DRIFT_T_UNSET": "x"}):
+        assert os.environ["DRIFT_T_SET"] == "inside" and os.environ["DRIFT_T_UNSET"] == "x"
+    assert os.environ["DRIFT_T_SET"] == "before" and "DRIFT_T_UNSET" not in os.environ
