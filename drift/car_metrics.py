@@ -20,8 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Control period of the car tasks (s).
-DT = 0.05
+from drift.domains.car import DT      # control period of the car tasks (s)
 
 
 @dataclass(frozen=True)
@@ -58,7 +57,8 @@ def counter_steer(steering, turn_sign: float, *, dt: float = DT, threshold: floa
     # runs of consecutive counter-steering steps
     edges = np.diff(np.concatenate([[0], cs.astype(int), [0]]))
     starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    return CounterSteer(seconds=float(cs.sum() * dt), first=float(t[cs][0]), last=float(t[cs][-1]),
+    times = t[cs]
+    return CounterSteer(seconds=float(cs.sum() * dt), first=float(times[0]), last=float(times[-1]),
                         intervals=len(starts), longest=float((stops - starts).max() * dt))
 
 
