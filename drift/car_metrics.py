@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drift.domains.car import DT      # control period of the car tasks (s)
+from drift.domains.car import DT  # control period of the car tasks (s)
 
 
 @dataclass(frozen=True)
