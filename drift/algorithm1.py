@@ -1,6 +1,8 @@
 """Algorithm 1 of the paper: multi-direction transfer between a simulator Σc and the real world Σrw.
 
-    4: PILCO in Σc from the initial policy (several instances in parallel, keep the best, §IV)
+    4: PILCO in Σc from the initial policy (several instances in parallel, keep the best, §IV;
+       ``sim_start``: the first from the given start policy and the others from random policies,
+       or all from the start policy with their own seeds)
     5: loop
     6:   PILCO in Σrw from π_c, forward transfer: the Σrw GP's prior mean is the Σc GP   [7]
     7:   PILCO in Σc with predictions mixed with Σrw's (eqs 1-5) -> π_c_new
@@ -28,7 +30,10 @@ from drift.mm.propagate import value_and_grad
 @dataclass(frozen=True)
 class Alg1Config:
     """Sizes and knobs of Algorithm 1. ``mixing`` goes to :class:`drift.mm.transfer.MixedDynamics`
-    (``Q, B, x0, knownness``)."""
+    (``Q, B, x0, knownness``). ``sim_start`` (line 4, when a start policy is given): ``"first"``
+    — instance 0 starts from it, the others from random policies; ``"all"`` — every instance
+    starts from it, each with its own seed (its own Σc draws, exploration episode and optimizer
+    path)."""
 
     sim: PilcoConfig = PilcoConfig()
     real: PilcoConfig = PilcoConfig(n_iter=3)
@@ -38,6 +43,14 @@ class Alg1Config:
     eps: float = 0.05
     max_outer: int = 3
     mixing: dict = field(default_factory=dict)
+    sim_start: str = "first"
+
+    def __post_init__(self):
+        if self.sim_start not in ("first", "all"):
+            raise ValueError(f"sim_start must be 'first' or 'all', got {self.sim_start!r}")
+        if self.n_sim_instances < 1 or self.n_replan_instances < 1:
+            raise ValueError(f"need at least one instance per line, got n_sim_instances="
+                             f"{self.n_sim_instances}, n_replan_instances={self.n_replan_instances}")
 
 
 @dataclass(frozen=True)
@@ -92,24 +105,39 @@ def _score_mixed(world, run: PilcoRun, rw_model, mixing, H: int) -> float:
     return float(J)
 
 
-def algorithm1(sim_world, real_world, init_policy_fn: Callable, cfg: Alg1Config, seed: int,
-               *, jobs: int | None = None, sim_start_policy=None) -> Alg1Result:
-    """Run Algorithm 1 (lines 4-11). ``init_policy_fn(rng)`` draws a random initial policy;
-    ``sim_start_policy`` (the RBF fit of the optimal-control solution, lines 2-3) seeds the first
-    Σc instance when given."""
+def instance_seeds(seed: int):
+    """The stream of integer seeds one run of Algorithm 1 draws from, in order (its instances and
+    its Σrw visits): the same for every caller with the same ``seed``."""
     ss = np.random.SeedSequence(seed)
-    seeds = iter(int(s.generate_state(1)[0]) for s in ss.spawn(1000))
-    stages = []
-    # line 4: several Σc instances, keep the best by Σc cost
-    jobs4 = [(sim_world, cfg.sim, next(seeds), sim_start_policy if k == 0 else None, (), None,
-              cfg.mixing, init_policy_fn) for k in range(cfg.n_sim_instances)]
+    return iter(int(s.generate_state(1)[0]) for s in ss.spawn(1000))
+
+
+def line4(sim_world, init_policy_fn: Callable, cfg: Alg1Config, seeds, *, jobs: int | None = None,
+          sim_start_policy=None) -> Stage:
+    """Line 4: ``cfg.n_sim_instances`` PILCO runs in Σc in parallel (starts: ``cfg.sim_start``),
+    each scored by its policy's mean cost over fresh Σc episodes; the stage keeps the best.
+    ``seeds``: the run's :func:`instance_seeds` stream (consumed: one seed per instance, one for
+    the scoring)."""
+    starts = [sim_start_policy if (k == 0 or cfg.sim_start == "all") else None
+              for k in range(cfg.n_sim_instances)]
+    jobs4 = [(sim_world, cfg.sim, next(seeds), start, (), None, cfg.mixing, init_policy_fn)
+             for start in starts]
     runs = map_runs(_sim_instance, jobs4, jobs=jobs)
     rng = np.random.default_rng(next(seeds))
     scores = [_score_sim(sim_world, r, rng) for r in runs]
     best = int(np.argmin(scores))
-    stages.append(Stage(line=4, world="sim", run=runs[best], candidates=tuple(runs),
-                        scores=tuple(scores)))
-    pi_c, sim_run = runs[best].policy, runs[best]
+    return Stage(line=4, world="sim", run=runs[best], candidates=tuple(runs), scores=tuple(scores))
+
+
+def algorithm1(sim_world, real_world, init_policy_fn: Callable, cfg: Alg1Config, seed: int,
+               *, jobs: int | None = None, sim_start_policy=None) -> Alg1Result:
+    """Run Algorithm 1 (lines 4-11). ``init_policy_fn(rng)`` draws a random initial policy;
+    ``sim_start_policy`` (the RBF fit of the optimal-control solution, lines 2-3) seeds the
+    Σc instances of line 4 as ``cfg.sim_start`` says, when given."""
+    seeds = instance_seeds(seed)
+    stages = [line4(sim_world, init_policy_fn, cfg, seeds, jobs=jobs,
+                    sim_start_policy=sim_start_policy)]
+    pi_c, sim_run = stages[0].run.policy, stages[0].run
     real_episodes: list = []
     steps = []
     converged = False

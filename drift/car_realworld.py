@@ -13,6 +13,10 @@ protocol, whose raw logs go through the lab's adapter like the real car's would
   PILCO on Σrw from the Σc policy with the Σc GP as prior mean only, and PILCO on Σrw from
   random actions.
 * :func:`seconds_to_reach`: Σrw seconds of data until an episode reaches a stated cost.
+
+Σc is :func:`drift.vehicle.sigma_c` unless ``RealWorldConfig.sim_model`` names a model file
+(:mod:`drift.lab.model_io`), e.g. the model the lab arrived at from Σrw logs
+(``notebooks/lab_closing_loop.py``): :func:`sim_world`.
 """
 
 from __future__ import annotations
@@ -21,16 +25,17 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from drift.algorithm1 import Alg1Config, algorithm1
+from drift.algorithm1 import Alg1Config, algorithm1, instance_seeds, line4
 from drift.cache import cached
-from drift.car_study import CarStudyConfig, ocp_policy, random_rbf_policy, sigma_c_world
-from drift.domains.car import DT, DriftTask
+from drift.car_study import CarStudyConfig, make_task, ocp_policy, random_rbf_policy, sigma_c_world
+from drift.domains.car import DT, CarWorld, DriftTask
 from drift.domains.live_car import LiveCarWorld
 from drift.pilco import PilcoConfig, pilco
 
 #: the package files these runs depend on (their cache key; see :mod:`drift.cache`).
 DEPENDS = ("mm", "gp", "pilco.py", "algorithm1.py", "vehicle", "domains", "ocp", "car_study.py",
-           "car_realworld.py", "realworld/car.py", "realworld/sensors.py", "logs")
+           "car_realworld.py", "realworld/car.py", "realworld/sensors.py", "logs",
+           "lab/model_io.py")
 
 
 @dataclass(frozen=True)
@@ -40,7 +45,11 @@ class RealWorldConfig:
     ``||pi_new - pi|| < eps_rms sqrt(P)`` (P policy parameters: an RMS change per parameter),
     the mixing logistic (Table I), the Σrw car (arena half-sizes in m, sensor preset,
     calibration file or None for the uncalibrated placeholder), ``scratch_iter`` and
-    ``forward_iter`` for the baselines."""
+    ``forward_iter`` for the baselines. ``sim_model``: a model file (:mod:`drift.lab.model_io`)
+    used as Σc instead of :func:`drift.vehicle.sigma_c` (None: Σc). ``sim_start``: where the
+    line-4 instances start (:class:`drift.algorithm1.Alg1Config`); by default all from the
+    optimal-control prior, each with its own seed — a random RBF policy would first have to find
+    the drift in Σc."""
 
     H: int = 60
     sim_iter: int = 3
@@ -65,6 +74,8 @@ class RealWorldConfig:
     calibration: str | None = None
     forward_iter: int = 4
     scratch_iter: int = 5
+    sim_model: str | None = None
+    sim_start: str = "all"
 
     def car_config(self) -> CarStudyConfig:
         return CarStudyConfig(task="drift", H=self.H, opt_iter=self.opt_iter,
@@ -78,14 +89,33 @@ class RealWorldConfig:
 
 def _key(seed: int, cfg: RealWorldConfig) -> dict:
     """Cache parameters of a run: the configuration with the calibration file replaced by the
-    sha256 of its content (a path differs between machines, the content is what matters)."""
+    sha256 of its content (a path differs between machines, the content is what matters), and
+    so is the ``sim_model`` file; ``sim_model=None`` is left out of the key."""
     import hashlib
     from pathlib import Path
 
     d = asdict(cfg)
-    if cfg.calibration is not None:
-        d["calibration"] = hashlib.sha256(Path(cfg.calibration).read_bytes()).hexdigest()
+    for name in ("calibration", "sim_model"):
+        if d[name] is not None:
+            d[name] = hashlib.sha256(Path(d[name]).read_bytes()).hexdigest()
+    if d["sim_model"] is None:
+        del d["sim_model"]
     return {"seed": int(seed), "cfg": d}
+
+
+def sim_world(cfg: RealWorldConfig) -> CarWorld:
+    """Σc of these runs: :func:`drift.car_study.sigma_c_world`, or with ``cfg.sim_model`` the
+    stochastic model of that file (:func:`drift.lab.model_io.load_model`; a file without
+    process noise or perturbation gives a deterministic world) on the same task."""
+    car_cfg = cfg.car_config()
+    if cfg.sim_model is None:
+        return sigma_c_world(car_cfg)
+    from drift.lab.model_io import load_model
+    from drift.vehicle.worlds import NoisyModel
+
+    model = load_model(cfg.sim_model)
+    world = model if isinstance(model, NoisyModel) else NoisyModel(model)
+    return CarWorld(world, make_task(car_cfg), name="sigma_c_model_file")
 
 
 def rw_world(cfg: RealWorldConfig, seed: int, stream: int = 0) -> LiveCarWorld:
@@ -129,16 +159,20 @@ def _evaluate(cfg, seed, policies):
     return [tuple(world.rollout(p, cfg.H, rng) for _ in range(cfg.n_eval)) for p in policies]
 
 
-def _alg1(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
-    car_cfg = cfg.car_config()
-    sim = sigma_c_world(car_cfg)
-    real = rw_world(cfg, seed)
-    prior = ocp_policy(car_cfg, np.random.default_rng(0))
-    eps = cfg.eps_rms * np.sqrt(prior.params.size)
-    acfg = Alg1Config(sim=cfg.pilco(cfg.sim_iter), real=cfg.pilco(cfg.real_iter),
+def _alg1_config(cfg: RealWorldConfig, prior) -> Alg1Config:
+    return Alg1Config(sim=cfg.pilco(cfg.sim_iter), real=cfg.pilco(cfg.real_iter),
                       replan=cfg.pilco(cfg.replan_iter), n_sim_instances=cfg.n_sim_instances,
-                      n_replan_instances=cfg.n_replan_instances, eps=eps, max_outer=cfg.max_outer,
-                      mixing=dict(Q=cfg.Q, B=cfg.B, x0=cfg.x0, knownness=cfg.knownness))
+                      n_replan_instances=cfg.n_replan_instances,
+                      eps=cfg.eps_rms * np.sqrt(prior.params.size), max_outer=cfg.max_outer,
+                      mixing={"Q": cfg.Q, "B": cfg.B, "x0": cfg.x0, "knownness": cfg.knownness},
+                      sim_start=cfg.sim_start)
+
+
+def _alg1(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
+    sim = sim_world(cfg)
+    real = rw_world(cfg, seed)
+    prior = ocp_policy(cfg.car_config(), np.random.default_rng(0))
+    acfg = _alg1_config(cfg, prior)
     result = algorithm1(sim, real, _RandomInit(sim.task, cfg.n_basis), acfg, seed, jobs=1,
                         sim_start_policy=prior)
     real_stages = [s for s in result.stages if s.line == 6]
@@ -149,7 +183,7 @@ def _alg1(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
                         sim_policy=sim_policy, final_policy=final, sim_eval=sim_eval,
                         final_eval=final_eval,
                         info={"converged": result.converged, "policy_steps": result.policy_steps,
-                              "eps": eps, "replans": len(result.policy_steps),
+                              "eps": acfg.eps, "replans": len(result.policy_steps),
                               "sim_iterations": cfg.sim_iter * cfg.n_sim_instances,
                               "line4_scores": result.stage(4).scores,
                               "mixed_scores": [s.scores for s in result.stages if s.line == 7]})
@@ -173,19 +207,24 @@ def alg1_run(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
 
 
 def _forward_only(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
-    car_cfg = cfg.car_config()
-    sim = sigma_c_world(car_cfg)
-    rng = np.random.default_rng([seed, 4])
-    prior = ocp_policy(car_cfg, np.random.default_rng(0))
-    sim_run = pilco(sim, prior, rng, cfg.pilco(cfg.sim_iter), episodes=[sim.rollout(prior, cfg.H, rng)])
+    """Algorithm 1's line 4 and first Σrw visit for this seed (the same Σc instances, the same
+    π_c and the same first Σrw episode), then ``forward_iter`` PILCO iterations on Σrw with the
+    Σc GP as prior mean and no re-planning."""
+    sim = sim_world(cfg)
     real = rw_world(cfg, seed)
-    first = real.rollout(sim_run.policy, cfg.H, rng)
-    run = pilco(real, sim_run.policy, rng, cfg.pilco(cfg.forward_iter), episodes=[first],
-                prior_mean=sim_run.model)
-    sim_eval, final_eval = _evaluate(cfg, seed, [sim_run.policy, run.policy])
+    prior = ocp_policy(cfg.car_config(), np.random.default_rng(0))
+    seeds = instance_seeds(seed)
+    stage4 = line4(sim, _RandomInit(sim.task, cfg.n_basis), _alg1_config(cfg, prior), seeds,
+                   jobs=1, sim_start_policy=prior)
+    pi_c = stage4.run.policy
+    rng = np.random.default_rng(next(seeds))
+    first = real.rollout(pi_c, cfg.H, rng)
+    run = pilco(real, pi_c, rng, cfg.pilco(cfg.forward_iter), episodes=[first],
+                prior_mean=stage4.run.model)
+    sim_eval, final_eval = _evaluate(cfg, seed, [pi_c, run.policy])
     return RealWorldRun(method="forward only", seed=seed, episodes=run.episodes,
-                        sim_policy=sim_run.policy, final_policy=run.policy, sim_eval=sim_eval,
-                        final_eval=final_eval)
+                        sim_policy=pi_c, final_policy=run.policy, sim_eval=sim_eval,
+                        final_eval=final_eval, info={"line4_scores": stage4.scores})
 
 
 def forward_only_run(seed: int, cfg: RealWorldConfig) -> RealWorldRun:

@@ -15,7 +15,9 @@ Execution goes through papermill with the ``python3`` kernel, in the
 notebook's own directory; the executed notebook (with outputs) is written to
 ``out/notebooks/<stem>.ipynb``, or ``out/smoke/notebooks/`` for smoke runs,
 whose figures go to ``out/smoke/figures/`` so the real ``figures/`` is only
-written by full runs. Paths handed to a notebook are absolute and computed at
+written by full runs; smoke runs also keep their learning results in
+``out/smoke/results/`` and ``out/smoke/cache/`` (unless ``DRIFT_RESULTS`` /
+``DRIFT_CACHE`` say otherwise), never in the committed ``data/results/``. Paths handed to a notebook are absolute and computed at
 run time; none is stored. Smoke parameters (small and fast, for the test
 suite) are in ``notebooks/smoke.json`` as ``{"notebook_stem": {name: value}}``.
 
@@ -320,7 +322,7 @@ def _select(paths: list[Path], only: list[str] | None) -> list[Path]:
 def add_arguments(parser) -> None:
     parser.add_argument("--smoke", action="store_true",
                         help="use the small parameters of notebooks/smoke.json; figures go to "
-                             "out/smoke/figures/, not figures/")
+                             "out/smoke/figures/, not figures/, and results to out/smoke/")
     parser.add_argument("--only", action="append", metavar="NAME",
                         help="run only this notebook (stem or file name); may be repeated")
     parser.add_argument("--jobs", type=int, default=1, metavar="N",
@@ -336,6 +338,10 @@ def main(args) -> int:
         base = OUT_DIR / "smoke"
         figures_dir, output_dir = base / "figures", base / "notebooks"
         smoke = load_smoke_parameters()
+        # the kernels inherit the environment: keep the smoke runs' small results out of the
+        # committed store (data/results/) and the user's cache
+        os.environ.setdefault("DRIFT_RESULTS", str(base / "results"))
+        os.environ.setdefault("DRIFT_CACHE", str(base / "cache"))
     else:
         figures_dir, output_dir, smoke = FIGURES_DIR, OUT_DIR / "notebooks", {}
     figures_dir.mkdir(parents=True, exist_ok=True)

@@ -27,6 +27,13 @@
 # **Asserted at the end:** the improved policy's mean cost on Σrw is below the Σc policy's; the
 # achieved radius is within 20 % of the target; Algorithm 1 needs fewer Σrw seconds than PILCO from
 # scratch to reach the stated cost (median over seeds).
+#
+# **Line 4 as §IV prescribes:** `n_sim_instances` PILCO runs in Σc, all from the optimal-control
+# prior, each with its own seed (its own Σc parameter draws, exploration episode and optimizer
+# path); the one whose policy has the lowest mean cost over fresh Σc episodes is tried on Σrw. The
+# forward-transfer-only baseline shares line 4 and the first Σrw episode with Algorithm 1 (same
+# seed stream), so the two differ only in what follows: re-planning in Σc with mixed predictions,
+# or more PILCO iterations on Σrw.
 
 # %% tags=["parameters"]
 figures_dir = "../figures"
@@ -38,7 +45,7 @@ replan_iter = 1
 opt_iter = 25
 max_points = 250
 n_basis = 30
-n_sim_instances = 1
+n_sim_instances = 3
 n_replan_instances = 2
 max_outer = 2
 forward_iter = 4
@@ -53,7 +60,6 @@ check_claims = True
 
 # %%
 import time
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -62,13 +68,11 @@ from drift import car_realworld as crw
 from drift.figures_car import draw_framework, draw_mean_std, draw_rollout_pair, draw_snapshots
 from drift.paths import DATA_DIR
 from drift.plotting import save_figure, save_table, use_style
+from drift.realworld import resolve_calibration
 
 use_style()
-if calibration == "default":
-    path = DATA_DIR / "calibration" / "sigma_rw.json"
-    calibration = str(path) if path.is_file() else None
-print("Σrw:", f"calibrated to the real DART logs ({Path(calibration).name})" if calibration
-      else "UNCALIBRATED placeholder (effect defaults): not fitted to the real logs")
+calibration, described = resolve_calibration(calibration)
+print(described)
 rw_label = "Σrw (simulator calibrated to real logs)" if calibration else "Σrw (uncalibrated simulator)"
 cfg = crw.RealWorldConfig(H=H, sim_iter=sim_iter, real_iter=real_iter, replan_iter=replan_iter,
                           opt_iter=opt_iter, max_points=max_points, n_basis=n_basis,
@@ -102,7 +106,8 @@ numbers
 costs = pd.DataFrame([{"run": r.seed, "Σc policy on Σrw": np.mean([e.total_cost for e in r.sim_eval]),
                        "final policy on Σrw": np.mean([e.total_cost for e in r.final_eval]),
                        "Σrw episodes": len(r.episodes), "Σrw seconds": r.seconds.sum(),
-                       "re-plannings": r.info["replans"], "stopped by ε": r.info["converged"]}
+                       "re-plannings": r.info["replans"], "stopped by ε": r.info["converged"],
+                       "line-4 Σc scores (best kept)": ", ".join(f"{v:.1f}" for v in r.info["line4_scores"])}
                       for r in alg1])
 save_table(costs, figures_dir, "table_fig08_costs")
 costs

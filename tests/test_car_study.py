@@ -93,3 +93,15 @@ def test_scratch_run_on_sigma_rw_tiny():
     run = crw._scratch(0, cfg)
     assert len(run.episodes) == 2 and len(run.final_eval) == 1
     assert np.all(run.seconds <= 1.0 + 1e-9)
+
+
+def test_forward_only_shares_line4_and_the_first_sigma_rw_episode_with_algorithm1():
+    cfg = crw.RealWorldConfig(H=10, sim_iter=1, real_iter=1, replan_iter=1, opt_iter=2, max_points=40,
+                              n_basis=5, n_sim_instances=2, n_replan_instances=1, max_outer=1,
+                              forward_iter=1, n_eval=1)
+    alg1, forward = crw._alg1(0, cfg), crw._forward_only(0, cfg)
+    assert len(alg1.info["line4_scores"]) == 2
+    assert alg1.info["line4_scores"] == forward.info["line4_scores"]
+    np.testing.assert_array_equal(alg1.sim_policy.params, forward.sim_policy.params)
+    np.testing.assert_array_equal(alg1.episodes[0].x, forward.episodes[0].x)   # same first Σrw episode
+    assert len(forward.episodes) == 2                                           # + forward_iter updates

@@ -8,6 +8,7 @@ notebooks exist.
 from __future__ import annotations
 
 import ast
+import os
 import textwrap
 
 import pytest
@@ -168,3 +169,27 @@ def test_smoke_file_is_validated(tmp_path):
     with pytest.raises(ValueError, match="computed at run time"):
         load_smoke_parameters(bad)
     assert load_smoke_parameters(tmp_path / "absent.json") == {}
+
+
+def test_smoke_runs_keep_their_results_out_of_the_committed_store(monkeypatch):
+    import argparse
+
+    import drift.notebooks as nbmod
+
+    seen = {}
+
+    def fake_run_notebooks(paths, parameters, output_dir, jobs=1):
+        seen.update({k: os.environ.get(k) for k in ("DRIFT_RESULTS", "DRIFT_CACHE")})
+        return iter(())
+
+    for name in ("DRIFT_RESULTS", "DRIFT_CACHE"):
+        monkeypatch.setenv(name, "placeholder")   # restored after the test
+        monkeypatch.delenv(name)
+    monkeypatch.setattr(nbmod, "run_notebooks", fake_run_notebooks)
+    nbmod.main(argparse.Namespace(smoke=True, only=["fig02_logistic"], jobs=1))
+    assert seen["DRIFT_RESULTS"] == str(nbmod.OUT_DIR / "smoke" / "results")
+    assert seen["DRIFT_CACHE"] == str(nbmod.OUT_DIR / "smoke" / "cache")
+    # an explicit choice is kept
+    monkeypatch.setenv("DRIFT_RESULTS", "/elsewhere")
+    nbmod.main(argparse.Namespace(smoke=True, only=["fig02_logistic"], jobs=1))
+    assert seen["DRIFT_RESULTS"] == "/elsewhere"

@@ -91,3 +91,24 @@ def test_policy_optimizer_without_any_finite_cost_is_an_error():
     pol = LinearPolicy(A=np.array([[-0.2]]), b=np.array([0.0]), max_u=np.ones(1))
     with pytest.raises(PolicyOptimizationError, match="no finite expected cost"):
         optimize_policy(pol, Broken(), w, 10, max_iter=3)
+
+
+def test_line4_instances_start_as_sim_start_says():
+    from drift.algorithm1 import Alg1Config, instance_seeds, line4
+
+    start = oned.random_linear_policy(np.random.default_rng(7))
+    no_update = PilcoConfig(H=10, n_iter=0, opt_iter=1, gp_restarts=1)   # the policy stays the start
+    for mode, expected in (("all", [True, True, True]), ("first", [True, False, False])):
+        cfg = Alg1Config(sim=no_update, n_sim_instances=3, sim_start=mode)
+        stage = line4(oned.sim_world(), oned.random_linear_policy, cfg, instance_seeds(0), jobs=1,
+                      sim_start_policy=start)
+        same = [np.array_equal(r.policy.params, start.params) for r in stage.candidates]
+        assert same == expected, mode
+        assert len(stage.scores) == 3 and stage.run is stage.candidates[int(np.argmin(stage.scores))]
+    # own seeds: the instances' exploration episodes differ
+    first_x = [r.episodes[0].x for r in stage.candidates]
+    assert not np.array_equal(first_x[0], first_x[1])
+    with pytest.raises(ValueError, match="sim_start"):
+        Alg1Config(sim_start="best")
+    with pytest.raises(ValueError, match="at least one instance"):
+        Alg1Config(n_sim_instances=0)

@@ -1,0 +1,107 @@
+"""A model the lab arrives at, as a JSON file another part of drift (or another tool) can load.
+
+:func:`save_model` writes a :class:`~drift.vehicle.Model` (or a stochastic
+:class:`~drift.vehicle.worlds.NoisyModel`) as::
+
+    {"description": "...", "source": "...",
+     "effects": ["motor_curve", ...],            # in the model's order
+     "parameters": {"mass": 1.58, "friction_change.mu_scale": 0.58, ...},
+     "process_noise": {"vx": 0.02, ...},         # NoisyModel only
+     "perturbation": {"mass": 0.03, ...}}        # NoisyModel only
+
+and :func:`load_model` reads it back (the same model: effects in the same order,
+every parameter bit for bit, since JSON floats round-trip). The write is atomic;
+a file with unknown keys, an unknown effect or parameter, or a value out of its
+bounds is refused with a message naming the file and the entry.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+from drift.paths import atomic_write_text
+from drift.vehicle.model import Model
+from drift.vehicle.worlds import NoisyModel
+
+_KEYS = {"description", "source", "effects", "parameters", "process_noise", "perturbation"}
+
+
+def model_dict(model: Model | NoisyModel, description: str = "", source: str = "") -> dict:
+    """The JSON-ready mapping :func:`save_model` writes."""
+    noisy = model if isinstance(model, NoisyModel) else None
+    base = noisy.model if noisy is not None else model
+    if not isinstance(base, Model):
+        raise TypeError(f"model must be a drift Model or NoisyModel, got {type(model).__name__}")
+    out = {"description": str(description), "source": str(source),
+           "effects": list(base.effect_names),
+           "parameters": {k: float(v) for k, v in base.parameters().items()}}
+    if noisy is not None:
+        out["process_noise"] = {k: float(v) for k, v in noisy.process_noise.items()}
+        out["perturbation"] = {k: float(v) for k, v in noisy.perturbation.items()}
+    return out
+
+
+def save_model(path: str | os.PathLike[str], model: Model | NoisyModel, *, description: str = "",
+               source: str = "") -> Path:
+    """Write ``model`` to ``path`` as JSON (atomically); returns the path."""
+    path = Path(path)
+    atomic_write_text(path, json.dumps(model_dict(model, description, source), indent=1,
+                                       ensure_ascii=False) + "\n")
+    return path
+
+
+def _numbers(where: str, name: str, values) -> dict[str, float]:
+    if not isinstance(values, Mapping):
+        raise TypeError(f"{where}: {name!r} must be an object of name -> number")
+    out = {}
+    for k, v in values.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"{where}: {name}[{k!r}] must be a finite number, got {v!r}")
+        out[str(k)] = float(v)
+    return out
+
+
+def model_from_dict(data: Mapping, where: str = "model mapping") -> Model | NoisyModel:
+    """The model of a :func:`model_dict` mapping: a :class:`NoisyModel` when it has
+    ``process_noise`` or ``perturbation``, else a :class:`Model`."""
+    if not isinstance(data, Mapping):
+        raise TypeError(f"{where} must hold a JSON object")
+    unknown = sorted(set(data) - _KEYS)
+    if unknown:
+        raise ValueError(f"{where} has unknown key(s) {unknown}; expected {sorted(_KEYS)}")
+    for required in ("effects", "parameters"):
+        if required not in data:
+            raise ValueError(f"{where} lacks {required!r}")
+    effects = data["effects"]
+    if not isinstance(effects, list) or not all(isinstance(e, str) for e in effects):
+        raise ValueError(f"{where}: 'effects' must be a list of effect names, got {effects!r}")
+    model = Model()
+    for name in effects:
+        try:
+            model = model.with_effect(name)
+        except KeyError as exc:
+            raise KeyError(f"{where}: {exc.args[0] if exc.args else exc}") from None
+    try:
+        model = model.with_parameters(_numbers(where, "parameters", data["parameters"]))
+    except (KeyError, ValueError) as exc:
+        raise type(exc)(f"{where}: {exc.args[0] if exc.args else exc}") from None
+    if "process_noise" not in data and "perturbation" not in data:
+        return model
+    return NoisyModel(model, _numbers(where, "process_noise", data.get("process_noise", {})),
+                      _numbers(where, "perturbation", data.get("perturbation", {})))
+
+
+def load_model(path: str | os.PathLike[str]) -> Model | NoisyModel:
+    """The model written by :func:`save_model` to ``path``."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"model file {path} does not exist") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"model file {path} is not valid JSON: {exc}") from None
+    return model_from_dict(data, where=f"model file {path.name}")
