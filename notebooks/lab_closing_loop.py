@@ -223,6 +223,23 @@ fig.suptitle("Σrw is a simulator calibrated to real logs, not the real car", fo
 save_figure(fig, figures_dir, "fig_lab_closing_loop")
 
 # %% [markdown]
+# **Reading.** Two different questions get two different answers. *Does the lab's model make the
+# simulator policy better on Σrw?* — compare the first column of `summary`. *Does it save Σrw
+# data?* — compare the seconds to reach the cost with and without the identification session:
+# the session is Σrw driving too, and for a single task it is counted in full here (it would be
+# shared by every task learned on the same car).
+
+# %%
+reach = summary["seconds to reach"]
+reach_all = summary["seconds to reach incl. identification"]
+print(f"simulator policy on Σrw (median over seeds): {summary['Σc policy on Σrw'].round(2).to_dict()}")
+print(f"Σrw seconds to reach cost {threshold_cost:g}: Σc {reach['Σc (nominal)']:.2f} s, "
+      f"Σc⁺ {reach['Σc⁺ (lab model)']:.2f} s; with the {logs.seconds:.0f} s identification session "
+      f"Σc⁺ needs {reach_all['Σc⁺ (lab model)']:.2f} s"
+      + (" — more Σrw data than Σc alone for this task" if reach_all["Σc⁺ (lab model)"] > reach["Σc (nominal)"]
+         else " — less Σrw data than Σc alone, identification included"))
+
+# %% [markdown]
 # ## Claims
 
 # %%
