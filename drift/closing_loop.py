@@ -27,12 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from drift.vehicle.worlds import (
-    SIGMA_C_PERTURBATION,
-    SIGMA_C_PROCESS_NOISE,
-    NoisyModel,
-    sigma_c,
-)
+from drift.domains.car import DT
+from drift.vehicle.worlds import SIGMA_C_PERTURBATION, SIGMA_C_PROCESS_NOISE, NoisyModel, sigma_c
 
 
 @dataclass(frozen=True)
@@ -56,13 +52,13 @@ def identification_logs(calibration=None, *, seed: int = 0, train_mixes: Sequenc
     from drift.logs.adapter import convert
     from drift.realworld.car import sigma_rw
 
-    mixes = tuple(train_mixes) + tuple(heldout_mixes)
     if not train_mixes or not heldout_mixes:
         raise ValueError("identification_logs needs at least one training and one held-out log")
+    mixes = tuple(train_mixes) + tuple(heldout_mixes)
     logs = drive_logs(sigma_rw(calibration), mixes, seed=seed, noise=sensor, duration_s=duration_s,
-                      label="Σrw simulator (identification session)")
+                      dt=DT, label="Σrw simulator (identification session)")
     tidy = [convert(raw, episode=i).data for i, (raw, _, _) in enumerate(logs)]
-    seconds = float(sum(run.steps_done for _, run, _ in logs) * 0.05)
+    seconds = float(sum(run.steps_done for _, run, _ in logs) * DT)
     n = len(train_mixes)
     return IdentificationLogs(tidy[:n], tidy[n:], mixes, seconds)
 

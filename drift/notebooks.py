@@ -17,8 +17,9 @@ notebook's own directory; the executed notebook (with outputs) is written to
 whose figures go to ``out/smoke/figures/`` so the real ``figures/`` is only
 written by full runs; smoke runs also keep their learning results in
 ``out/smoke/results/`` and ``out/smoke/cache/`` (unless ``DRIFT_RESULTS`` /
-``DRIFT_CACHE`` say otherwise), never in the committed ``data/results/``. Paths handed to a notebook are absolute and computed at
-run time; none is stored. Smoke parameters (small and fast, for the test
+``DRIFT_CACHE`` say otherwise), never in the committed ``data/results/``.
+Paths handed to a notebook are absolute and computed at run time; none is
+stored. Smoke parameters (small and fast, for the test
 suite) are in ``notebooks/smoke.json`` as ``{"notebook_stem": {name: value}}``.
 
 With ``--jobs N > 1`` notebooks run in N worker processes with
