@@ -4,7 +4,8 @@ A benchmark case is a :class:`Case`: ``setup()`` builds the inputs once,
 ``run(state)`` is the timed work, ``teardown(state)`` (optional) cleans up.
 :func:`time_case` runs it once to warm up, then ``repeats`` timed runs, then
 one more run under ``tracemalloc`` for the peak of memory allocated by Python
-and numpy during a run.
+and numpy during a run (started with drift's pool of reusable arrays emptied, so
+that the peak counts every array a run needs).
 
 The standard cases are registered in :data:`CASES` by name and by a
 ``"module:function"`` target that returns a :class:`Case`; they are imported
@@ -118,6 +119,10 @@ def time_case(case: Case, repeats: int = MIN_REPEATS) -> Timing:
             start = time.perf_counter()
             case.run(state)
             times.append(time.perf_counter() - start)
+        # arrays kept for reuse between calls would not be counted by the traced run: drop them
+        gpmm = sys.modules.get("drift.mm.gpmm")
+        if gpmm is not None:
+            gpmm.release_buffers()
         tracemalloc.start()
         try:
             case.run(state)

@@ -28,8 +28,11 @@ Shapes: ``X (n, D)``, ``beta (n, E)``, ``log_l (D, E)``, ``log_sf2 (E,)``, ``m (
 from __future__ import annotations
 
 import os
+import threading
+import weakref
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -43,7 +46,10 @@ def threads() -> int:
     env = os.environ.get("DRIFT_THREADS")
     if env:
         return max(1, int(env))
-    return os.cpu_count() or 1
+    return _CPUS
+
+
+_CPUS = os.cpu_count() or 1
 
 
 _POOL: ThreadPoolExecutor | None = None
@@ -51,7 +57,8 @@ _POOL: ThreadPoolExecutor | None = None
 
 def _over_pairs(work, npair: int, n: int, min_size: int = 40_000) -> None:
     """Run ``work(slice)`` over the pair axis, split across :func:`threads` threads when the
-    problem is large enough to gain from it."""
+    problem is large enough to gain from it. Each pair is computed whole by one thread, with the
+    same operations whichever thread it is, so the split changes no result."""
     global _POOL
     k = min(threads(), npair)
     if k <= 1 or npair * n * n < min_size:
@@ -61,6 +68,85 @@ def _over_pairs(work, npair: int, n: int, min_size: int = 40_000) -> None:
         _POOL = ThreadPoolExecutor(max_workers=k)
     bounds = np.linspace(0, npair, k + 1).astype(int)
     list(_POOL.map(work, [slice(bounds[i], bounds[i + 1]) for i in range(k)]))
+
+
+class _BufferPool:
+    """Reuse of large arrays between calls: the ``(npair, n, n)`` scratch array of the
+    covariance pairs of :func:`gp_moments`.
+
+    A policy optimizer evaluates the same shapes thousands of times (every step of every
+    roll-out). Fresh arrays of that size are new pages for the operating system, and touching
+    them (page faults) costs time: ``exp`` into a fresh 3.2 MB array measured 3.0 ms, into a
+    reused one 2.2 ms; a scratch array used again at the next step is also still in cache. An
+    array is taken here and given back when its ``owner`` object is garbage; the pool keeps the
+    arrays of the ``max_shapes`` most recent shapes, at most ``max_bytes`` in all. Values are
+    written before they are read, so reuse changes no result."""
+
+    def __init__(self, min_bytes: int = 1 << 20, max_bytes: int = 1 << 30, max_shapes: int = 8):
+        self.min_bytes, self.max_bytes, self.max_shapes = min_bytes, max_bytes, max_shapes
+        self._free: dict[tuple, list[np.ndarray]] = {}    # shape -> arrays, most recent shape last
+        self._bytes = 0
+        self._lock = threading.Lock()
+
+    def take(self, shape: tuple, owner) -> np.ndarray:
+        """An uninitialised float array of ``shape``, given back when ``owner`` is collected."""
+        nbytes = 8 * int(np.prod(shape))
+        if nbytes < self.min_bytes:
+            return np.empty(shape)
+        with self._lock:
+            free = self._free.pop(shape, [])
+            buf = free.pop() if free else None
+            if buf is not None:
+                self._bytes -= nbytes
+            self._free[shape] = free
+            while len(self._free) > self.max_shapes:
+                old = self._free.pop(next(iter(self._free)))
+                self._bytes -= sum(b.nbytes for b in old)
+        if buf is None:
+            buf = np.empty(shape)
+        weakref.finalize(owner, self._give, buf)
+        return buf
+
+    def clear(self) -> None:
+        """Drop every kept array (the memory goes back to the allocator)."""
+        with self._lock:
+            self._free.clear()
+            self._bytes = 0
+
+    def _give(self, buf: np.ndarray) -> None:
+        with self._lock:
+            if self._bytes + buf.nbytes > self.max_bytes:
+                return
+            self._free.setdefault(buf.shape, []).append(buf)
+            self._bytes += buf.nbytes
+
+
+_PAIR_BUFFERS = _BufferPool()
+
+
+def release_buffers() -> None:
+    """Empty the pool of pair arrays (see :class:`_BufferPool`); the next call allocates anew.
+    The benchmark's traced run starts with it, so that its memory peak counts every array."""
+    _PAIR_BUFFERS.clear()
+
+
+class _Owner:
+    """The lifetime of pooled arrays: they go back to the pool when their owner is garbage."""
+
+    __slots__ = ("__weakref__",)
+
+
+@lru_cache(maxsize=16)
+def _pair_index(E: int):
+    """The pairs ``b <= a`` of E outputs, in the order ``(0,0), (1,0), (1,1), (2,0), ...``:
+    ``(pa, pb, diag, off)`` as integer arrays (``diag``, ``off``: positions of the pairs with
+    ``a == b`` and ``a != b``), read-only."""
+    pa = np.array([a for a in range(E) for b in range(a + 1)], dtype=np.intp)
+    pb = np.array([b for a in range(E) for b in range(a + 1)], dtype=np.intp)
+    diag, off = np.flatnonzero(pa == pb), np.flatnonzero(pa != pb)
+    for arr in (pa, pb, diag, off):
+        arr.flags.writeable = False
+    return pa, pb, diag, off
 
 
 @dataclass(frozen=True)
@@ -94,19 +180,15 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None, biK=None):
     eye = np.eye(D)
 
     # ---- 1. mean and input-output covariance: q_ai, M_a, V_a ---------------------------------
-    A = np.empty((E, D, D))                           # (Lambda_a + s)^-1
-    q = np.empty((n, E))
-    logc = np.empty(E)
-    zA = np.empty((E, n, D))                          # zeta A_a
-    for a in range(E):
-        B = s + np.diag(ell2[:, a])
-        A[a] = np.linalg.inv(B)
-        A[a] = 0.5 * (A[a] + A[a].T)
-        _, logdetB = np.linalg.slogdet(B)
-        # |s Lambda^-1 + I| = |Lambda + s| / |Lambda|
-        logc[a] = log_sf2[a] - 0.5 * (logdetB - np.sum(np.log(ell2[:, a])))
-        zA[a] = zeta @ A[a]
-        q[:, a] = np.exp(logc[a] - 0.5 * np.einsum("nd,nd->n", zA[a], zeta))
+    B = s + eye * ell2.T[:, None, :]                  # (E, D, D) Lambda_a + s
+    A = np.linalg.inv(B)                              # (Lambda_a + s)^-1
+    A = 0.5 * (A + np.swapaxes(A, 1, 2))
+    logdetB = np.linalg.slogdet(B)[1]
+    # |s Lambda^-1 + I| = |Lambda + s| / |Lambda|
+    logdetL = np.array([np.sum(np.log(ell2[:, a])) for a in range(E)])
+    logc = log_sf2 - 0.5 * (logdetB - logdetL)
+    zA = zeta @ A                                     # (E, n, D): zeta A_a
+    q = np.exp(logc[:, None] - 0.5 * np.einsum("end,nd->en", zA, zeta)).T   # (n, E)
     w = beta * q                                      # (n, E)
     M = w.sum(axis=0)
     V = np.einsum("end,ne->de", zA, w)                # A_a zeta^T w_a
@@ -118,9 +200,9 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None, biK=None):
     # stacked so that one batched product and one exp do the work.
     P = zeta[None, :, :] * iL.T[:, None, :]           # (E, n, D): zeta Lambda_a^-1
     kq = log_sf2[:, None] - 0.5 * np.einsum("end,nd->en", P, zeta)   # (E, n) log k_a(X_i, m)
-    pa = [a for a in range(E) for b in range(a + 1)]
-    pb = [b for a in range(E) for b in range(a + 1)]
+    pa, pb, diag_pairs, off_pairs = _pair_index(E)
     npair = len(pa)
+    pal, pbl = pa.tolist(), pb.tolist()               # the same, for loops
     Sig = iL[:, pa].T + iL[:, pb].T                   # (npair, D) diag of Lambda_a^-1 + Lambda_b^-1
     R = s[None, :, :] * Sig[:, None, :] + eye         # s Sigma + I
     Rinv = np.linalg.inv(R)
@@ -133,27 +215,54 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None, biK=None):
     ones = np.ones((npair, n, 1))
     Aaug = np.concatenate([PT, ga[:, :, None], ones], axis=2)
     Baug = np.concatenate([P[pb], ones, gb[:, :, None]], axis=2)
-    Q = np.empty((npair, n, n))
     Bt = np.swapaxes(Baug, 1, 2)
+    # with the latent term, S_aa = sum((beta beta^T - iK) * Q) + sf2 (G = biK * Q)
+    if iK is not None and biK is None:
+        biK = np.einsum("ia,ja->aij", beta, beta) - iK
+    # The backward sweep needs Q only through products that do not depend on the cotangents:
+    # Q_ab [beta_b, beta_b P_b] and Q_ab^T [beta_a, beta_a P_a] for a != b; for a == b the row
+    # sums of G and G P_a (with the latent term) or Q_aa diag(beta_a) P_a (without). They are
+    # computed here, pair by pair while Q_ab is in cache, so no n x n array outlives this call:
+    # Q is a scratch array, the same memory at every step of a roll-out.
+    od_l, dg_l = off_pairs.tolist(), diag_pairs.tolist()
+    jpos = {p: j for j, p in enumerate(od_l)}
+    dpos = {p: j for j, p in enumerate(dg_l)}
+    ao, bo = pa[off_pairs], pb[off_pairs]
+    Za = np.concatenate([beta[:, ao].T[:, :, None], beta[:, ao].T[:, :, None] * P[ao]], axis=2)
+    Zb = np.concatenate([beta[:, bo].T[:, :, None], beta[:, bo].T[:, :, None] * P[bo]], axis=2)
+    QZb = np.empty((len(od_l), n, D + 1))
+    QtZa = np.empty((len(od_l), n, D + 1))
+    Gr = np.empty((len(dg_l), n))                     # row sums of G = biK * Q_aa
+    GP = np.empty((len(dg_l), n, D))                  # G P_a, or Q_aa diag(beta_a) P_a
+    Qb = np.empty((npair, n))                         # Q_ab beta_b
+    Gsum = np.empty(npair)
+    scratch = _Owner()                                # alive until this function returns
+    Q = _PAIR_BUFFERS.take((npair, n, n), scratch)
 
     def fill(sl):                                     # the n x n work of a slice of pairs
         np.matmul(Aaug[sl], Bt[sl], out=Q[sl])
         np.exp(Q[sl], out=Q[sl])
+        np.einsum("pij,jp->pi", Q[sl], beta[:, pb[sl]], out=Qb[sl])
+        for p in range(sl.start, sl.stop):
+            a = pal[p]
+            if a != pbl[p]:
+                j = jpos[p]
+                np.matmul(Q[p], Zb[j], out=QZb[j])
+                np.matmul(Q[p].T, Za[j], out=QtZa[j])
+            elif iK is not None:
+                j = dpos[p]
+                np.multiply(biK[a], Q[p], out=Q[p])
+                Gsum[p] = Q[p].sum()
+                Gr[j] = Q[p].sum(axis=1)
+                GP[j] = Q[p] @ P[a]
+            else:
+                GP[dpos[p]] = Q[p] @ (beta[:, a][:, None] * P[a])
 
     _over_pairs(fill, npair, n)
-    Qb = np.einsum("pij,jp->pi", Q, beta[:, pb])      # Q_ab beta_b
     raw = np.einsum("ip,pi->p", beta[:, pa], Qb)
-    diag_pairs = [p for p in range(npair) if pa[p] == pb[p]]
-    off_pairs = [p for p in range(npair) if pa[p] != pb[p]]
     if iK is not None:
-        # with the latent term, S_aa = sum((beta beta^T - iK) * Q) + sf2: keep G = biK * Q, the
-        # only n x n quantity the backward sweep needs for a diagonal pair (L_bar = w G)
-        if biK is None:
-            biK = np.einsum("ia,ja->aij", beta, beta) - iK
-        for p in diag_pairs:
-            a = pa[p]
-            np.multiply(biK[a], Q[p], out=Q[p])
-            raw[p] = Q[p].sum() + sf2[a]
+        for p in diag_pairs.tolist():
+            raw[p] = Gsum[p] + sf2[pal[p]]
     S = np.empty((E, E))
     S[pa, pb] = raw
     S[pb, pa] = raw
@@ -176,49 +285,34 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None, biK=None):
         # ---- covariance pairs ----
         # raw_p = beta_a^T Q beta_b [+ sf2 - tr(iK Q)], so Q_bar = w beta_a beta_b^T [- w iK] and
         # L_bar = Q_bar * Q. The first part is diag(beta_a) Q diag(beta_b) * w: every product with
-        # it is a product with Q, so no n x n temporary is formed except for the trace term.
-        wgt = np.where(np.array(pa) == np.array(pb), S_bar[pa, pb], S_bar[pa, pb] + S_bar[pb, pa])
+        # it is w times a product with Q, computed in the forward pass (QZb, QtZa, Gr, GP).
+        wgt = np.where(pa == pb, S_bar[pa, pb], S_bar[pa, pb] + S_bar[pb, pa])
         Pa, Pb = P[pa], P[pb]
         ra = np.empty((npair, n))                     # row sums of L_bar
         rb = np.empty((npair, n))                     # column sums of L_bar
         LPb = np.empty((npair, n, D))                 # L_bar P_b
         LtPa = np.empty((npair, n, D))                # L_bar^T P_a
-        od, dg = off_pairs, diag_pairs
-        if od:
-            Za = np.concatenate([beta[:, [pa[p] for p in od]].T[:, :, None],
-                                 beta[:, [pa[p] for p in od]].T[:, :, None] * Pa[od]], axis=2)
-            Zb = np.concatenate([beta[:, [pb[p] for p in od]].T[:, :, None],
-                                 beta[:, [pb[p] for p in od]].T[:, :, None] * Pb[od]], axis=2)
-            QZb = np.empty((len(od), n, D + 1))
-            QtZa = np.empty((len(od), n, D + 1))
-            Qo = Q[od]
-            Qot = np.swapaxes(Qo, 1, 2)
-
-            def products(sl):
-                np.matmul(Qo[sl], Zb[sl], out=QZb[sl])
-                np.matmul(Qot[sl], Za[sl], out=QtZa[sl])
-
-            _over_pairs(products, len(od), n)
-            wa = wgt[od][:, None] * beta[:, [pa[p] for p in od]].T
-            wb = wgt[od][:, None] * beta[:, [pb[p] for p in od]].T
+        od = off_pairs
+        if od_l:
+            wa = wgt[od][:, None] * beta[:, ao].T
+            wb = wgt[od][:, None] * beta[:, bo].T
             ra[od] = wa * QZb[:, :, 0]
             rb[od] = wb * QtZa[:, :, 0]
             LPb[od] = wa[:, :, None] * QZb[:, :, 1:]
             LtPa[od] = wb[:, :, None] * QtZa[:, :, 1:]
-            np.add.at(g_beta.T, [pa[p] for p in od], wgt[od][:, None] * QZb[:, :, 0])
-            np.add.at(g_beta.T, [pb[p] for p in od], wgt[od][:, None] * QtZa[:, :, 0])
-        for p in dg:                                  # Q_aa (and L_bar) are symmetric
-            a = pa[p]
+            np.add.at(g_beta.T, ao, wgt[od][:, None] * QZb[:, :, 0])
+            np.add.at(g_beta.T, bo, wgt[od][:, None] * QtZa[:, :, 0])
+        for j, p in enumerate(dg_l):                  # Q_aa (and L_bar) are symmetric
+            a = pal[p]
             wp = wgt[p]
             g_beta[:, a] += 2.0 * wp * Qb[p]           # d(beta^T Q beta) = 2 Q beta
-            if iK is not None:
-                G = Q[p]                              # (beta beta^T - iK) * Q_aa
-                ra[p] = wp * G.sum(axis=1)
-                LPb[p] = wp * (G @ P[a])
+            if iK is not None:                        # G = (beta beta^T - iK) * Q_aa
+                ra[p] = wp * Gr[j]
+                LPb[p] = wp * GP[j]
                 g_logsf2[a] += wp * sf2[a]
             else:
                 ra[p] = wp * beta[:, a] * Qb[p]
-                LPb[p] = wp * beta[:, a][:, None] * (Q[p] @ (beta[:, a][:, None] * P[a]))
+                LPb[p] = wp * beta[:, a][:, None] * GP[j]
             rb[p] = ra[p]
             LtPa[p] = LPb[p]
         g_logdetR = -0.5 * ra.sum(axis=1)             # (npair,)
@@ -231,12 +325,19 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None, biK=None):
         g_T += 0.5 * (np.matmul(np.swapaxes(Pa * ra[:, :, None], 1, 2), Pa)
                       + np.matmul(np.swapaxes(Pb * rb[:, :, None], 1, 2), Pb))
         # kq_a = log sf2_a - zeta^T Lambda_a^-1 zeta / 2 ;  P_a = zeta Lambda_a^-1
+        # The terms of all pairs at once; they are added one pair after another (a then b), so
+        # that every sum has the same order as a loop over the pairs.
         z2 = zeta**2
+        rs = (ra.sum(axis=1), rb.sum(axis=1))
+        dz = (-(ra[:, :, None] * Pa) + g_Pa * iL.T[pa][:, None, :],
+              -(rb[:, :, None] * Pb) + g_Pb * iL.T[pb][:, None, :])
+        di = (-0.5 * (ra[:, None, :] @ z2)[:, 0] + np.einsum("pnd,nd->pd", g_Pa, zeta),
+              -0.5 * (rb[:, None, :] @ z2)[:, 0] + np.einsum("pnd,nd->pd", g_Pb, zeta))
         for p in range(npair):
-            for c, rc, gPc, Pc in ((pa[p], ra[p], g_Pa[p], Pa[p]), (pb[p], rb[p], g_Pb[p], Pb[p])):
-                g_logsf2[c] += rc.sum()
-                g_zeta += -(rc[:, None] * Pc) + gPc * iL[:, c][None, :]
-                g_iL[:, c] += -0.5 * (rc @ z2) + np.einsum("nd,nd->d", gPc, zeta)
+            for k, c in ((0, pal[p]), (1, pbl[p])):
+                g_logsf2[c] += rs[k][p]
+                g_zeta += dz[k][p]
+                g_iL[:, c] += di[k][p]
         # T = (s Sigma + I)^-1 s :  dT = N ds N^T - T dSigma T,  N = (I + s Sigma)^-1
         Nt = np.swapaxes(Rinv, 1, 2)
         g_s += np.sum(Nt @ g_T @ Rinv, axis=0)
@@ -246,26 +347,29 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None, biK=None):
         g_Sig = g_Sig + g_logdetR[:, None] * np.einsum("pii->pi", T)
         np.add.at(g_iL.T, pa, g_Sig)
         np.add.at(g_iL.T, pb, g_Sig)
-        # ---- mean and V ----
+        # ---- mean and V (all outputs at once; sums over the outputs in the order a = 0..E-1) ----
+        Vt = V_bar.T                                  # (E, D)
+        AVb = (A @ Vt[:, :, None])[:, :, 0]           # (E, D): A_a V_bar_a
+        wbar = M_bar[:, None] + (zeta[None] @ AVb[:, :, None])[:, :, 0]   # (E, n)
+        wT = w.T                                      # (E, n)
+        dz_w = wT[:, :, None] * AVb[:, None, :]       # outer(w_a, A_a V_bar_a)
+        g_A = Vt[:, :, None] * (wT[:, None, :] @ zeta)   # outer(V_bar_a, zeta^T w_a)
+        g_beta += (wbar * q.T).T
+        rho = wbar * wT                               # qbar * q
+        rsum = rho.sum(axis=1)
+        dz_r = -rho[:, :, None] * zA
+        g_A += -0.5 * np.swapaxes(zeta[None] * rho[:, :, None], 1, 2) @ zeta
+        # log c = log sf2 - (log|Lambda + s| - log|Lambda|)/2
+        g_logsf2 += rsum
+        g_B = -0.5 * rsum[:, None, None] * A          # d log|B| / dB = B^-1 = A
+        g_ell2 += (0.5 * rsum[:, None] / ell2.T).T
+        # A = B^-1: dA = -A dB A
+        g_B += -A @ g_A @ A
+        g_ell2 += np.einsum("aii->ia", g_B)
         for a in range(E):
-            Aa = A[a]
-            AVb = Aa @ V_bar[:, a]                    # (D,)
-            wbar = M_bar[a] + zeta @ AVb              # (n,)
-            g_zeta += np.outer(w[:, a], AVb)
-            g_A = np.outer(V_bar[:, a], zeta.T @ w[:, a])
-            g_beta[:, a] += wbar * q[:, a]
-            rho = wbar * w[:, a]                      # qbar * q
-            rsum = rho.sum()
-            g_zeta += -rho[:, None] * zA[a]
-            g_A += -0.5 * (zeta * rho[:, None]).T @ zeta
-            # log c = log sf2 - (log|Lambda + s| - log|Lambda|)/2
-            g_logsf2[a] += rsum
-            g_B = -0.5 * rsum * Aa                    # d log|B| / dB = B^-1 = A
-            g_ell2[:, a] += 0.5 * rsum / ell2[:, a]
-            # A = B^-1: dA = -A dB A
-            g_B += -Aa @ g_A @ Aa
-            g_s += g_B
-            g_ell2[:, a] += np.diag(g_B)
+            g_zeta += dz_w[a]
+            g_zeta += dz_r[a]
+            g_s += g_B[a]
         # Lambda^-1 -> Lambda: d(1/L) = -dL / L^2;  Lambda = exp(2 log l)
         g_ell2 += -g_iL * iL**2
         g_log_l = 2.0 * ell2 * g_ell2
