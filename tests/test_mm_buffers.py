@@ -1,8 +1,6 @@
 """The speed machinery of drift.mm.gpmm changes no number: the pool of reused pair arrays, the
 threads over the covariance pairs."""
 
-import gc
-
 import numpy as np
 import pytest
 
@@ -10,39 +8,27 @@ from drift.mm import gpmm
 from drift.mm.bench_problem import evaluate, load
 
 
-class Owner:
-    pass
-
-
-def test_pool_gives_an_array_back_when_its_owner_is_collected():
+def test_pool_gives_back_and_reuses_an_array():
     pool = gpmm._BufferPool(min_bytes=1 << 10)
-    owner = Owner()
-    a = pool.take((64, 64), owner)
+    a = pool.take((64, 64))
     assert a.shape == (64, 64) and pool._bytes == 0
-    del owner
-    gc.collect()
+    pool.give(a)
     assert pool._bytes == a.nbytes
-    holder = Owner()
-    again = pool.take((64, 64), holder)
+    again = pool.take((64, 64))
     assert again is a                                 # the same memory, reused
     assert pool._bytes == 0
-    del holder
-    gc.collect()
-    assert pool._bytes == a.nbytes
+    assert pool.take((64, 64)) is not a               # nothing kept: a new array
 
 
 def test_pool_limits_small_arrays_bytes_and_shapes():
     pool = gpmm._BufferPool(min_bytes=1 << 10, max_bytes=3 * 64 * 64 * 8, max_shapes=2)
-    small = pool.take((4, 4), Owner())                # under min_bytes: never pooled
-    assert small.shape == (4, 4) and not pool._free
-    owners = [Owner() for _ in range(4)]
-    arrays = [pool.take((64, 64), o) for o in owners]
-    del owners, arrays
-    gc.collect()
+    pool.give(np.empty((4, 4)))                       # under min_bytes: never kept
+    assert not pool._free
+    for a in [pool.take((64, 64)) for _ in range(4)]:
+        pool.give(a)
     assert pool._bytes == 3 * 64 * 64 * 8             # the fourth did not fit
     for shape in [(32, 128), (16, 256)]:              # two more shapes: the oldest is dropped
-        pool.take(shape, Owner())
-    gc.collect()
+        pool.give(pool.take(shape))
     assert (64, 64) not in pool._free and len(pool._free) <= 2
     pool.clear()
     assert pool._bytes == 0 and not pool._free

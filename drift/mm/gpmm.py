@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import os
 import threading
-import weakref
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
@@ -77,10 +76,10 @@ class _BufferPool:
     A policy optimizer evaluates the same shapes thousands of times (every step of every
     roll-out). Fresh arrays of that size are new pages for the operating system, and touching
     them (page faults) costs time: ``exp`` into a fresh 3.2 MB array measured 3.0 ms, into a
-    reused one 2.2 ms; a scratch array used again at the next step is also still in cache. An
-    array is taken here and given back when its ``owner`` object is garbage; the pool keeps the
-    arrays of the ``max_shapes`` most recent shapes, at most ``max_bytes`` in all. Values are
-    written before they are read, so reuse changes no result."""
+    reused one 2.2 ms; a scratch array used again at the next step is also still in cache.
+    :meth:`take` an array, :meth:`give` it back when done; the pool keeps the arrays of the
+    ``max_shapes`` most recent shapes, at most ``max_bytes`` in all. Values are written before
+    they are read, so reuse changes no result."""
 
     def __init__(self, min_bytes: int = 1 << 20, max_bytes: int = 1 << 30, max_shapes: int = 8):
         self.min_bytes, self.max_bytes, self.max_shapes = min_bytes, max_bytes, max_shapes
@@ -88,37 +87,34 @@ class _BufferPool:
         self._bytes = 0
         self._lock = threading.Lock()
 
-    def take(self, shape: tuple, owner) -> np.ndarray:
-        """An uninitialised float array of ``shape``, given back when ``owner`` is collected."""
-        nbytes = 8 * int(np.prod(shape))
-        if nbytes < self.min_bytes:
+    def take(self, shape: tuple) -> np.ndarray:
+        """An uninitialised float array of ``shape`` (a kept one when there is one)."""
+        if 8 * int(np.prod(shape)) < self.min_bytes:
             return np.empty(shape)
         with self._lock:
             free = self._free.pop(shape, [])
             buf = free.pop() if free else None
             if buf is not None:
-                self._bytes -= nbytes
+                self._bytes -= buf.nbytes
             self._free[shape] = free
             while len(self._free) > self.max_shapes:
                 old = self._free.pop(next(iter(self._free)))
                 self._bytes -= sum(b.nbytes for b in old)
-        if buf is None:
-            buf = np.empty(shape)
-        weakref.finalize(owner, self._give, buf)
-        return buf
+        return np.empty(shape) if buf is None else buf
+
+    def give(self, buf: np.ndarray) -> None:
+        """Keep ``buf`` for a later :meth:`take` (unless it is small or the pool is full)."""
+        with self._lock:
+            if buf.nbytes < self.min_bytes or self._bytes + buf.nbytes > self.max_bytes:
+                return
+            self._free.setdefault(buf.shape, []).append(buf)
+            self._bytes += buf.nbytes
 
     def clear(self) -> None:
         """Drop every kept array (the memory goes back to the allocator)."""
         with self._lock:
             self._free.clear()
             self._bytes = 0
-
-    def _give(self, buf: np.ndarray) -> None:
-        with self._lock:
-            if self._bytes + buf.nbytes > self.max_bytes:
-                return
-            self._free.setdefault(buf.shape, []).append(buf)
-            self._bytes += buf.nbytes
 
 
 _PAIR_BUFFERS = _BufferPool()
@@ -130,23 +126,22 @@ def release_buffers() -> None:
     _PAIR_BUFFERS.clear()
 
 
-class _Owner:
-    """The lifetime of pooled arrays: they go back to the pool when their owner is garbage."""
-
-    __slots__ = ("__weakref__",)
-
-
 @lru_cache(maxsize=16)
 def _pair_index(E: int):
     """The pairs ``b <= a`` of E outputs, in the order ``(0,0), (1,0), (1,1), (2,0), ...``:
-    ``(pa, pb, diag, off)`` as integer arrays (``diag``, ``off``: positions of the pairs with
-    ``a == b`` and ``a != b``), read-only."""
+    ``(pa, pb, diag, off, pos)``: ``pa``, ``pb``, ``diag``, ``off`` integer arrays (read-only;
+    ``diag``, ``off``: the pairs with ``a == b`` and ``a != b``), ``pos[p]`` the place of pair
+    ``p`` in ``diag`` or ``off``."""
     pa = np.array([a for a in range(E) for b in range(a + 1)], dtype=np.intp)
     pb = np.array([b for a in range(E) for b in range(a + 1)], dtype=np.intp)
     diag, off = np.flatnonzero(pa == pb), np.flatnonzero(pa != pb)
+    pos = [0] * len(pa)
+    for group in (diag, off):
+        for j, p in enumerate(group.tolist()):
+            pos[p] = j
     for arr in (pa, pb, diag, off):
         arr.flags.writeable = False
-    return pa, pb, diag, off
+    return pa, pb, diag, off, tuple(pos)
 
 
 @dataclass(frozen=True)
@@ -200,7 +195,7 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None, biK=None):
     # stacked so that one batched product and one exp do the work.
     P = zeta[None, :, :] * iL.T[:, None, :]           # (E, n, D): zeta Lambda_a^-1
     kq = log_sf2[:, None] - 0.5 * np.einsum("end,nd->en", P, zeta)   # (E, n) log k_a(X_i, m)
-    pa, pb, diag_pairs, off_pairs = _pair_index(E)
+    pa, pb, diag_pairs, off_pairs, pos = _pair_index(E)
     npair = len(pa)
     pal, pbl = pa.tolist(), pb.tolist()               # the same, for loops
     Sig = iL[:, pa].T + iL[:, pb].T                   # (npair, D) diag of Lambda_a^-1 + Lambda_b^-1
@@ -209,12 +204,13 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None, biK=None):
     T = Rinv @ s
     T = 0.5 * (T + np.swapaxes(T, 1, 2))
     logdetR = np.linalg.slogdet(R)[1]
-    PT = P[pa] @ T                                    # (npair, n, D)
-    ga = kq[pa] + 0.5 * np.einsum("pnd,pnd->pn", PT, P[pa]) - 0.5 * logdetR[:, None]
-    gb = kq[pb] + 0.5 * np.einsum("pnd,pnd->pn", P[pb] @ T, P[pb])
+    Pa, Pb = P[pa], P[pb]                             # (npair, n, D)
+    PT = Pa @ T
+    ga = kq[pa] + 0.5 * np.einsum("pnd,pnd->pn", PT, Pa) - 0.5 * logdetR[:, None]
+    gb = kq[pb] + 0.5 * np.einsum("pnd,pnd->pn", Pb @ T, Pb)
     ones = np.ones((npair, n, 1))
     Aaug = np.concatenate([PT, ga[:, :, None], ones], axis=2)
-    Baug = np.concatenate([P[pb], ones, gb[:, :, None]], axis=2)
+    Baug = np.concatenate([Pb, ones, gb[:, :, None]], axis=2)
     Bt = np.swapaxes(Baug, 1, 2)
     # with the latent term, S_aa = sum((beta beta^T - iK) * Q) + sf2 (G = biK * Q)
     if iK is not None and biK is None:
@@ -225,8 +221,6 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None, biK=None):
     # computed here, pair by pair while Q_ab is in cache, so no n x n array outlives this call:
     # Q is a scratch array, the same memory at every step of a roll-out.
     od_l, dg_l = off_pairs.tolist(), diag_pairs.tolist()
-    jpos = {p: j for j, p in enumerate(od_l)}
-    dpos = {p: j for j, p in enumerate(dg_l)}
     ao, bo = pa[off_pairs], pb[off_pairs]
     Za = np.concatenate([beta[:, ao].T[:, :, None], beta[:, ao].T[:, :, None] * P[ao]], axis=2)
     Zb = np.concatenate([beta[:, bo].T[:, :, None], beta[:, bo].T[:, :, None] * P[bo]], axis=2)
@@ -236,8 +230,7 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None, biK=None):
     GP = np.empty((len(dg_l), n, D))                  # G P_a, or Q_aa diag(beta_a) P_a
     Qb = np.empty((npair, n))                         # Q_ab beta_b
     Gsum = np.empty(npair)
-    scratch = _Owner()                                # alive until this function returns
-    Q = _PAIR_BUFFERS.take((npair, n, n), scratch)
+    Q = _PAIR_BUFFERS.take((npair, n, n))             # scratch: given back below
 
     def fill(sl):                                     # the n x n work of a slice of pairs
         np.matmul(Aaug[sl], Bt[sl], out=Q[sl])
@@ -246,19 +239,22 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None, biK=None):
         for p in range(sl.start, sl.stop):
             a = pal[p]
             if a != pbl[p]:
-                j = jpos[p]
+                j = pos[p]
                 np.matmul(Q[p], Zb[j], out=QZb[j])
                 np.matmul(Q[p].T, Za[j], out=QtZa[j])
             elif iK is not None:
-                j = dpos[p]
+                j = pos[p]
                 np.multiply(biK[a], Q[p], out=Q[p])
                 Gsum[p] = Q[p].sum()
                 Gr[j] = Q[p].sum(axis=1)
                 GP[j] = Q[p] @ P[a]
             else:
-                GP[dpos[p]] = Q[p] @ (beta[:, a][:, None] * P[a])
+                GP[pos[p]] = Q[p] @ (beta[:, a][:, None] * P[a])
 
-    _over_pairs(fill, npair, n)
+    try:
+        _over_pairs(fill, npair, n)
+    finally:
+        _PAIR_BUFFERS.give(Q)                         # the vjp below does not use Q
     raw = np.einsum("ip,pi->p", beta[:, pa], Qb)
     if iK is not None:
         for p in diag_pairs.tolist():
@@ -287,7 +283,6 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None, biK=None):
         # L_bar = Q_bar * Q. The first part is diag(beta_a) Q diag(beta_b) * w: every product with
         # it is w times a product with Q, computed in the forward pass (QZb, QtZa, Gr, GP).
         wgt = np.where(pa == pb, S_bar[pa, pb], S_bar[pa, pb] + S_bar[pb, pa])
-        Pa, Pb = P[pa], P[pb]
         ra = np.empty((npair, n))                     # row sums of L_bar
         rb = np.empty((npair, n))                     # column sums of L_bar
         LPb = np.empty((npair, n, D))                 # L_bar P_b
