@@ -26,9 +26,15 @@
 #
 # 1. the hidden effect ranks first among all library candidates, or a partner flagged
 #    inseparable on these logs (`drift.lab.identify.signatures`) does;
-# 2. its main parameter is recovered within 15 %, with a 95 % interval containing the truth;
+# 2. its main parameter is recovered within 15 %, with a 95 % interval containing the truth
+#    (the interval calibrated through the data chain, `drift.lab.calibrate`: new logs of the
+#    fitted model through the same driver, sensor model and adapter, re-fitted the same way,
+#    correct the fit's bias and give its spread; the fit's own noise-only interval is reported
+#    beside it — section 3 shows how often each contains the truth);
 # 3. the adopted model's held-out k-step error is within 10 % of the oracle's (the true model
-#    on the same noisy data) and at least 3× below the nominal model's;
+#    on the same noisy data) and at least 3× below the nominal model's (the adopted model as
+#    the lab returns it with a data chain at hand: calibrated, its re-fitted parameters
+#    bias-corrected by the same bootstrap; the uncalibrated fit's error is reported beside it);
 #
 # and with nothing hidden, nothing is adopted. Here every library effect and the null case are
 # run over `seeds` × both noise levels (`drift.lab.confusion.run_cases`, each case cached on
@@ -38,9 +44,9 @@
 #
 # Default size: the CI size of the acceptance suite (`drift.lab.confusion.CI`: 3 training and
 # 2 held-out logs of 20 s, a 5-step horizon, two re-fitted base parameters) with seeds 0, 1, 2:
-# 60 cases. Measured: 45 min of compute (45 s per case; about 19 s per case on an idle core)
-# and 23 min of wall time with `jobs = 2` on a 2-core machine shared with other jobs; a re-run
-# reads the cached cases back in seconds.
+# 60 cases. Measured: 39 min of compute (39 s per case, about half of it the two chain
+# calibrations of 8 replicates each) and 20 min of wall time with `jobs = 2` on a 2-core
+# machine; a re-run reads the cached cases back in seconds.
 
 # %% tags=["parameters"]
 figures_dir = "../figures"
@@ -146,7 +152,8 @@ mix.drop(columns=["manoeuvre", "reason"])
 # %%
 cases = cases_table(rows)
 cols = ["noise", "seed", "hidden", "top", "adopted", "hidden_rank", "partners", "main", "truth",
-        "value", "lower", "upper", "rel_error", "covers", "error_adopted", "error_oracle",
+        "value", "lower", "upper", "rel_error", "covers", "noise_lower", "noise_upper",
+        "covers_noise", "bias", "error_adopted", "error_fit", "error_oracle",
         "error_nominal", "ratio_to_oracle", "nominal_over_adopted", *CHECKS, "adopts_nothing",
         "library_incomplete", "seconds"]
 save_table(cases[cols], figures_dir, "table_lab_cases")
@@ -206,6 +213,7 @@ def report(frame, noise):
     partner = [t in p for t, p in zip(eff["top"], eff["partners"])]
     par = eff[eff["main"].notna()]
     rel = par["rel_error"].abs()
+    width_ratio = (par["upper"] - par["lower"]) / (par["noise_upper"] - par["noise_lower"])
     print(f"=== noise {noise!r}: {len(eff)} hidden-effect cases, {len(frame) - len(eff)} null cases")
     print(f"ranked first: {int(first.sum())}/{len(eff)} (a flagged partner instead: "
           f"{int(np.sum(np.array(partner) & ~first.to_numpy()))}); adopted the hidden effect: "
@@ -214,12 +222,17 @@ def report(frame, noise):
     print(f"main parameter |relative error|: median {rel.median():.1%}, max {rel.max():.1%} "
           f"({par.loc[rel.idxmax(), 'main']}, seed {par.loc[rel.idxmax(), 'seed']}); within 15 %: "
           f"{int((rel <= 0.15).sum())}/{len(par)}; 95 % interval contains the truth: "
-          f"{int(par['covers'].astype(bool).sum())}/{len(par)}")
+          f"{int(par['covers'].astype(bool).sum())}/{len(par)} (the fit's noise-only interval: "
+          f"{int(par['covers_noise'].astype(bool).sum())}/{len(par)}; median width, calibrated "
+          f"/ noise-only: {width_ratio.median():.1f}x)")
     ratio = eff["ratio_to_oracle"]
     factor = eff["nominal_over_adopted"]
     print(f"adopted / oracle held-out error: median {ratio.median():.3f}, max {ratio.max():.3f} "
           f"(within 10 %: {int((ratio <= 1.10).sum())}/{len(eff)}); nominal / adopted: median "
           f"{factor.median():.2f}, min {factor.min():.2f} (>= 3: {int((factor >= 3).sum())}/{len(eff)})")
+    raw = eff["error_fit"] / eff["error_oracle"]
+    print(f"uncalibrated fit / oracle: median {raw.median():.3f}, max {raw.max():.3f} "
+          f"(within 10 %: {int((raw <= 1.10).sum())}/{len(eff)})")
     nulls = frame[frame["hidden"] == NOTHING]
     print(f"null case: adopted {list(nulls['adopted'].fillna(NOTHING))}")
     per = eff.groupby("hidden", sort=False).agg(
@@ -227,6 +240,8 @@ def report(frame, noise):
         rel_error_max=("rel_error", lambda s: float(s.abs().max())),
         covers=("covers", lambda s: int(s.dropna().astype(bool).sum()) if s.notna().any()
                 else np.nan),
+        covers_noise_only=("covers_noise", lambda s: int(s.dropna().astype(bool).sum())
+                           if s.notna().any() else np.nan),
         ratio_to_oracle_max=("ratio_to_oracle", "max"),
         nominal_over_adopted_min=("nominal_over_adopted", "min"))
     return per

@@ -23,7 +23,8 @@
 # lag of $\tau = 0.15$ s that Σs does not have — driven in closed loop, written in the DART raw
 # format and read back through the logging adapter, split by whole log. The nominal model is
 # Σs. Asserted at the end: the hidden effect ranks first and is adopted, its parameter is
-# recovered within 15 % with a 95 % interval containing the truth, and the adopted model's
+# recovered within 15 % with a 95 % interval containing the truth (calibrated through the data
+# chain, section 6), and the adopted model's
 # held-out k-step error is within 10 % of the true model's and at least 3× below the nominal's.
 # A user-defined effect (written below in under 20 lines) is ranked like the built-in ones.
 
@@ -38,6 +39,7 @@ duration_s = 20.0
 horizon = 10
 fit_params = ["tire_d_front", "tire_d_rear", "motor_force"]
 n_boot = 200
+n_calib = 8                   # bootstrap replicates of the chain-calibrated interval (section 6)
 candidate_names = []          # library effects to rank; empty: every library effect not in the model
 check_claims = True
 
@@ -46,6 +48,7 @@ import time
 
 import numpy as np
 import matplotlib.pyplot as plt
+import pandas as pd
 
 from drift.lab import greedy, signatures
 from drift.lab.predict import predict
@@ -180,20 +183,63 @@ fig.tight_layout()
 save_figure(fig, figures_dir, "lab_hidden_effect")
 
 # %% [markdown]
-# ## 6. The claim, checked
+# ## 6. How sure: the interval calibrated through the data chain
+# The fit's own interval (cluster-robust Gauss-Newton) reflects the noise of these logs only.
+# The logs went through a chain the model does not contain — closed-loop driving, motion
+# capture, velocities differentiated from the pose, encoder steps, clock alignment — and that
+# chain biases the best fit (on the acceptance suite's data by up to 5 %, more than the noise
+# interval's width). `chain_bootstrap` runs the chain: new training logs of the *fitted* model
+# through the same driver recipes, sensor model and adapter (`Chain.of_generated`), re-fitted
+# by the same estimator; the replicates' mean offset is the bias, their spread the
+# uncertainty. With new drives (`same_drive=False`) the interval covers what a repeated
+# experiment would vary; with the same drives (the default) the bias is that of *these*
+# drives, and the corrected values make the calibrated model. For real logs the chain would be
+# the simulated car's sensor model, an approximation of the real recorder.
 
 # %%
+import dataclasses
+
+from drift.lab.calibrate import Chain, chain_bootstrap
+
 adopted = first.adopted
 res = first.fits[hidden] if hidden in first.fits else None
+assert res is not None, f"{hidden} was not among the candidates ranked"
+chain = Chain.of_generated(data)
+t1 = time.perf_counter()
+interval = chain_bootstrap(res, dataclasses.replace(chain, same_drive=False), n_boot=n_calib,
+                           seed=seed)
+calibration = chain_bootstrap(res, chain, n_boot=n_calib, seed=seed)
+print(f"{interval.n_used} + {calibration.n_used} replicates ({interval.health}; "
+      f"{calibration.health}), {time.perf_counter() - t1:.1f} s")
+cal_table = interval.table()[["value", "lower95", "upper95", "noise_lower95", "noise_upper95"]]
+cal_table["corrected (same drives)"] = pd.Series(calibration.corrected)
+cal_table
+
+# %%
+from drift.lab.confusion import heldout_error
+
+scoring = {"horizon": horizon}        # the ranking's scale and horizon
+calibrated_error = (heldout_error(first, calibration.model, data.heldout, scoring)
+                    if calibration.model is not None else np.nan)
+print(f"held-out {horizon}-step error: fitted {hidden} model "
+      f"{heldout_error(first, res.model, data.heldout, scoring):.4f}, calibrated "
+      f"{calibrated_error:.4f}, truth {heldout_error(first, truth, data.heldout, scoring):.4f}")
+
+# %% [markdown]
+# ## 7. The claim, checked
+
+# %%
 summary = {"adopted": list(history.adopted), "nominal_error": first.nominal_error,
            "refit_error": first.errors[REFERENCE],
            "adopted_error": first.errors[adopted] if adopted else np.nan}
 oracle_sq = ((k_preds["truth (oracle)"][horizon][states].to_numpy() - held[states].to_numpy())
              / first.fits[REFERENCE].scale.to_numpy()) ** 2
 summary["oracle_error"] = float(np.sqrt(np.nanmean(oracle_sq)))
+summary["calibrated_error"] = calibrated_error
 for p, true in hidden_values.items():
     flat = f"{hidden}.{p}"
-    summary[flat] = (res.values[flat], res.lower[flat], res.upper[flat], true)
+    summary[flat] = (res.values[flat], interval.lower[flat], interval.upper[flat], true)
+    summary[f"{flat} (noise-only interval)"] = (res.lower[flat], res.upper[flat])
 summary
 
 # %%

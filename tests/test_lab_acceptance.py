@@ -10,9 +10,12 @@ split by whole log, the held-out part with a different manoeuvre mix). For every
 * it ranks first among all library candidates (or a partner flagged inseparable on these
   logs by :func:`drift.lab.identify.signatures` does);
 * its main parameter (:data:`MAIN`) is recovered within 15 % with a 95 % interval containing
-  the truth;
+  the truth (the interval calibrated through the data chain with new drives,
+  :mod:`drift.lab.calibrate`);
 * the adopted model's held-out k-step error is within 10 % of the oracle's (the true model on
-  the same noisy data, same predictor) and at least 3 x below the nominal model's.
+  the same noisy data, same predictor) and at least 3 x below the nominal model's; the adopted
+  model is the lab's result: the adopted fit calibrated through the data chain with the same
+  drives (its bias-corrected parameters, :func:`drift.lab.calibrate.calibrate_adopted`).
 
 Null case: nothing hidden, nothing adopted. Two hidden effects: the greedy loop finds both.
 CI size (:data:`CI`): one seed, short logs, a 5-step horizon and two re-fitted base
@@ -34,6 +37,7 @@ from drift.lab.confusion import (
     FULL_MISSES,
     HIDDEN,
     INTERVAL_MISSES_CI,
+    MAIN,
     confusion,
     dataset,
     error_problem,
@@ -65,7 +69,10 @@ def _check_parameter(c, effect):
 
 
 def _check_interval(c, effect):
-    """The 95 % interval contains the truth."""
+    """The 95 % interval, calibrated through the case's data chain, contains the truth."""
+    if MAIN[effect] is not None:                      # an effect without one has no interval
+        cal = c["interval"]
+        assert cal is not None and cal.fit is c["ranking"].fits[effect] and cal.n_used >= 6, cal
     problem = interval_problem(c, effect)
     assert problem is None, problem
 

@@ -31,6 +31,35 @@ def test_diagnose_finds_the_hidden_latency(logs, tmp_path, capsys):
     assert "verdict: adopt latency" in capsys.readouterr().out
 
 
+def test_diagnose_calibrates_the_adopted_fit_through_the_simulated_chain(logs, tmp_path, capsys):
+    out = tmp_path / "diag"
+    code = main(["diagnose", *map(str, logs), "--effects", "latency", "--heldout", logs[-1].name,
+                 "--calibrate", "3", "--no-figures", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    cal = pd.read_csv(out / "calibration.csv").set_index("parameter")
+    assert {"value", "corrected", "lower95", "upper95", "noise_lower95", "noise_upper95",
+            "bias"} <= set(cal.columns)
+    row = cal.loc["latency.delay"]
+    assert row["lower95"] < row["upper95"]
+    assert row["noise_lower95"] <= row["value"] <= row["noise_upper95"]
+    assert abs(row["corrected"] - 0.08) < 0.15 * 0.08
+    text = (out / "report.md").read_text()
+    assert "## Calibration through the data chain" in text and "(calibrated)" in text
+
+
+def test_calibrate_refuses_logs_without_their_chain(logs, tmp_path, capsys):
+    copies = []
+    for p in logs:                                   # the same logs, without truth.json beside them
+        copies.append(tmp_path / p.name)
+        copies[-1].write_bytes(p.read_bytes())
+    assert main(["diagnose", *map(str, copies), "--calibrate", "3", "--no-figures",
+                 "--out", str(tmp_path / "d")]) == 2
+    assert "--calibrate needs the logs' data chain" in capsys.readouterr().err
+    assert main(["diagnose", *map(str, logs), "--calibrate", "2", "--no-figures",
+                 "--out", str(tmp_path / "d")]) == 2
+    assert "at least 3 replicates" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("argv, message", [
     (["no_such_file.csv"], "does not exist"),
     (["{0}", "{1}", "--effects", "warp_drive"], "warp_drive"),

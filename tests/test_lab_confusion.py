@@ -149,7 +149,13 @@ def test_one_real_case_row_and_its_cache(tmp_path, monkeypatch):
     assert row["hidden"] == "servo_lag" and row["noise"] == "low" and row["seed"] == 0
     assert row["top"] == "servo_lag" and row["adopted"] == "servo_lag"
     assert row["main"] == "servo_lag.tau" and row["truth"] == 0.15
-    assert row["lower"] <= row["value"] <= row["upper"]
+    # the calibrated interval (new drives) is its own; the noise-only one is centred on the fit
+    assert row["lower"] < row["upper"]
+    assert row["calibration"] == "same drives: ok; new drives: ok"
+    assert row["error_fit"] > 0 and row["error_adopted"] > 0
+    assert row["noise_lower"] <= row["value"] <= row["noise_upper"]
+    assert row["covers_noise"] == (row["noise_lower"] <= 0.15 <= row["noise_upper"])
+    assert row["corrected"] == pytest.approx(row["value"] - row["bias"], rel=0.01)
     assert row["rel_error"] == pytest.approx((row["value"] - 0.15) / 0.15)
     assert row["covers"] == (row["lower"] <= 0.15 <= row["upper"])
     assert all(isinstance(row[k], bool) for k in CHECKS) and row["adopts_nothing"] is None

@@ -11,7 +11,13 @@ residual tests, error by operating region, worst segments, engineering plots
 (:func:`drift.lab.rank.rank_effects`, or the greedy loop with ``--greedy``); (3) the comparison
 again with the adopted model. Written to ``--out``: ``report.md``, ``ranking.csv`` (one row per
 candidate: ``effect, rank, error_drop, delta_bic, adopted`` and the fitted parameters), the
-figures and tables. Exit status 0 on success, 2 on bad input (with a message naming it).
+figures and tables. With ``--calibrate N`` (logs written by ``python -m drift simulate``, whose
+``truth.json`` describes their data chain): the adopted fit (with ``--greedy`` the last one)
+calibrated through that chain
+(:mod:`drift.lab.calibrate`, ``N`` replicates twice: new drives for the intervals, the same
+drives for the bias-corrected model), written to ``calibration.csv`` (``parameter, value,
+corrected, lower95, upper95, noise_lower95, noise_upper95, bias``) and compared with the
+others. Exit status 0 on success, 2 on bad input (with a message naming it).
 """
 
 from __future__ import annotations
@@ -36,6 +42,10 @@ def add_arguments(parser) -> None:
                         help="scoring and fitting horizon in control steps (default: the lab's)")
     parser.add_argument("--greedy", action="store_true",
                         help="adopt effects one after another until the adoption rule fails")
+    parser.add_argument("--calibrate", type=int, default=None, metavar="N",
+                        help="calibrate the adopted fit through the logs' data chain with N "
+                             "bootstrap replicates (logs of `drift simulate` only: needs its "
+                             "truth.json beside them)")
     parser.add_argument("--no-figures", action="store_true", help="tables and report only (faster)")
     parser.add_argument("--out", default="diagnosis", help="output directory (default ./diagnosis)")
 
@@ -103,6 +113,38 @@ def split(logs, heldout):
     return train, held
 
 
+def simulated_chain(paths, train_names):
+    """The :class:`~drift.lab.calibrate.Chain` of the training logs, from the ``truth.json`` of
+    the ``drift simulate`` run that wrote them (one directory for all of them)."""
+    import json
+
+    from drift.lab.calibrate import Chain
+
+    dirs = {Path(p).resolve().parent for p in paths}
+    if len(dirs) != 1 or not (next(iter(dirs)) / "truth.json").is_file():
+        raise ValueError("--calibrate needs the logs' data chain: the truth.json that `python -m "
+                         "drift simulate` writes beside its logs (one directory for all the "
+                         "logs); real logs have no simulator of their recorder here")
+    truth = json.loads((next(iter(dirs)) / "truth.json").read_text())
+    if any("#" in n for n in train_names):
+        raise ValueError("--calibrate works on the raw logs of `drift simulate`, not tidy datasets")
+    return Chain.of_simulated(truth, list(train_names))
+
+
+def calibration_table(interval, calibration):
+    """One row per parameter: the fit, the corrected value (same drives), the 95 % interval (new
+    drives), the fit's noise-only interval and the bias (same drives)."""
+    import pandas as pd
+
+    t = interval.table()
+    return pd.DataFrame({"parameter": list(t.index), "value": t["value"].to_numpy(),
+                         "corrected": [calibration.corrected[n] for n in t.index],
+                         "lower95": t["lower95"].to_numpy(), "upper95": t["upper95"].to_numpy(),
+                         "noise_lower95": t["noise_lower95"].to_numpy(),
+                         "noise_upper95": t["noise_upper95"].to_numpy(),
+                         "bias": [calibration.bias[n] for n in t.index]})
+
+
 def main(args) -> int:
     try:
         return _main(args)
@@ -129,6 +171,11 @@ def _main(args) -> int:
         candidates = [get_effect(n.strip()) for n in args.effects.split(",") if n.strip()]
     logs = load_datasets(args.datasets)
     train, held = split(logs, args.heldout)
+    chain = None
+    if args.calibrate is not None:
+        if args.calibrate < 3:
+            raise ValueError(f"--calibrate needs at least 3 replicates, got {args.calibrate}")
+        chain = simulated_chain(args.datasets, [n for n, _ in train])
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     options = {} if args.horizon is None else {"horizon": int(args.horizon)}
@@ -143,10 +190,34 @@ def _main(args) -> int:
         ranking = history.rankings[0]
         final = history.model
         adopted = list(history.adopted)
+        last = [r for r in history.rankings if r.adopted] or [ranking]
+        adopting = last[-1]
     else:
         ranking = rank_effects(model, train_df, [d for _, d in held], candidates, **options)
         final = adopt(model, ranking) if ranking.adopted else None
         adopted = [ranking.adopted] if ranking.adopted else []
+        adopting = ranking
+    calibrated, cal_md = None, ""
+    if chain is not None:
+        import dataclasses
+
+        from drift.lab.calibrate import calibrate_adopted, chain_bootstrap
+
+        calibration = calibrate_adopted(adopting, chain, n_boot=args.calibrate)
+        if calibration is None:
+            cal_md = "Nothing adopted: no fit to calibrate."
+        else:
+            new_drives = dataclasses.replace(chain, same_drive=False)
+            interval = chain_bootstrap(calibration.fit, new_drives, n_boot=args.calibrate)
+            cal_table = calibration_table(interval, calibration)
+            atomic_write_text(out / "calibration.csv", cal_table.to_csv(index=False))
+            calibrated = calibration.model
+            head = (f"The adopted fit ({adopting.adopted}) calibrated through the logs' data "
+                    f"chain ({args.calibrate} replicates each: new drives for the 95 % interval, "
+                    f"the same drives for the bias-corrected value; {interval.health}; "
+                    f"{calibration.health}).")
+            cal_md = "\n".join([head, "", cal_table.to_markdown(index=False, floatfmt=".4g")])
+            print(cal_table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     table = ranking.table
     keep = [c for c in ("effect", "rank", "error_drop", "drop_lower95", "drop_upper95", "delta_bic",
                         "delta_aicc", "rank_first_freq", "adopted", "health", "parameters", "flags")
@@ -160,13 +231,17 @@ def _main(args) -> int:
              f"{args.model} (re-fit)": predict(reference, held_all, horizons)}
     if final is not None:
         preds[f"+ {' + '.join(adopted)}"] = predict(final, held_all, horizons)
+    if calibrated is not None:
+        preds[f"+ {' + '.join(adopted)} (calibrated)"] = predict(calibrated, held_all, horizons)
     md = comparison_report(held_all, preds, out, figures=not args.no_figures,
                            title=f"Diagnosis of {args.model} on {len(held)} held-out log(s)")
     text = "\n".join([
         f"# drift diagnose: {args.model}", "",
         f"Training logs: {', '.join(n for n, _ in train)}. Held out: {', '.join(n for n, _ in held)}.", "",
         "## Ranking of the candidate effects", "", ranking.verdict, "",
-        table[keep].to_markdown(index=False, floatfmt=".4g"), "", md])
+        table[keep].to_markdown(index=False, floatfmt=".4g"), "",
+        *(["## Calibration through the data chain", "", cal_md, ""] if chain is not None else []),
+        md])
     atomic_write_text(out / "report.md", text + "\n")
     print(table[keep].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     print(f"\nverdict: {ranking.verdict}")

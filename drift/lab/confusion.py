@@ -15,9 +15,13 @@ or ``"high"``; :func:`drift.lab.rank.rank_effects` ranks every library candidate
 3. **Acceptance checks** (the lab issue's, the suite's): the hidden effect ranks first or a
    partner flagged inseparable by :func:`drift.lab.identify.signatures` does
    (:func:`rank_problem`); the main parameter within 15 % (:func:`parameter_problem`); its
-   95 % interval contains the truth (:func:`interval_problem`); the adopted model's error within
-   10 % of the oracle's and at least 3 x below the nominal's (:func:`error_problem`). A problem
-   function returns ``None`` when the check passes, else the reason in words.
+   95 % interval contains the truth (:func:`interval_problem`; the interval calibrated through
+   the data chain with new drives, :func:`drift.lab.calibrate.chain_bootstrap` with
+   :data:`CALIBRATION_BOOT` replicates; the fit's noise-only interval is kept in the row); the
+   adopted model's error within 10 % of the oracle's and at least 3 x below the nominal's
+   (:func:`error_problem`; the adopted model calibrated through the chain with the same drives,
+   :func:`drift.lab.calibrate.calibrate_adopted`; the uncalibrated fit's error is kept in the
+   row). A problem function returns ``None`` when the check passes, else the reason in words.
 4. **Why**: the signature similarity (cosine of the projected signatures) of the hidden effect
    with every candidate and every candidate's identifiable fraction, on the training logs.
 
@@ -29,6 +33,7 @@ similarity of the pair and the manoeuvre that would separate them.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Iterable, Mapping
@@ -38,6 +43,7 @@ import numpy as np
 import pandas as pd
 
 from drift.cache import cached
+from drift.lab.calibrate import Chain, calibrate_adopted, chain_bootstrap
 from drift.lab.fit import DEFAULT_BASE
 from drift.lab.generate import hidden_effect_dataset
 from drift.lab.identify import separating_manoeuvre, signatures
@@ -72,43 +78,35 @@ CI = {"seeds": (0,), "n_train": 3, "n_held": 2, "duration_s": 20.0, "horizon": 5
 FULL = {"seeds": (0, 1, 2), "n_train": 4, "n_held": 2, "duration_s": 30.0, "horizon": 10,
         "fit_params": DEFAULT_BASE}
 SIZE_KEYS = ("n_train", "n_held", "duration_s", "horizon", "fit_params")
+#: bootstrap replicates of the chain calibration of the hidden effect's interval (each: new
+#: training logs of the fitted model through the case's chain, and a re-fit).
+CALIBRATION_BOOT = 8
 
-#: Measured on the CI data (seed 0, low noise): the fitted value is within 15 % but the 95 %
-#: interval (cluster-robust Gauss-Newton, windows as clusters; larger clusters of up to 40
-#: windows give about the same width) is narrower than the bias of the fit against the truth.
-#: The data go through the logging chain (Savitzky-Golay velocities from the pose, encoder
-#: steps, clock alignment, closed loop), which the model does not contain, so the best-fitting
-#: parameter is not exactly the truth; the interval only reflects the noise.
-INTERVAL_MISSES_CI = {
-    "friction_change": "mu_scale 95% interval [0.5944, 0.5990] misses the truth 0.6 (fit -0.55%)",
-    "latency": "delay 95% interval [0.0836, 0.0851] s misses the truth 0.08 s (fit +5.4%)",
-    "load_transfer": "cog_height 95% interval [0.0586, 0.0590] m misses the truth 0.06 m (fit -2.1%)",
-    "rolling_resistance": "c_roll 95% interval [1.883, 1.996] N misses the truth 2.0 N (fit -3.0%)",
-}
+#: Measured misses of the interval check of the CI-size suite (seed 0, low noise), effect ->
+#: numbers: none. The check uses the interval calibrated through the data chain
+#: (:func:`drift.lab.calibrate.chain_bootstrap`). The fit's own noise-only interval (cluster-robust
+#: Gauss-Newton) missed the truth for 4 effects on these data, being narrower than the bias the
+#: logging chain gives the fit (friction_change.mu_scale fitted -0.55 %, noise-only interval
+#: [0.5944, 0.5990]; latency.delay +5.4 %, [0.0836, 0.0851] s; load_transfer.cog_height -2.1 %,
+#: [0.0586, 0.0590] m; rolling_resistance.c_roll -3.0 %, [1.883, 1.996] N); calibrated:
+#: [0.5859, 0.6174], [0.0783, 0.0861] s, [0.0535, 0.0632] m, [1.832, 2.132] N.
+INTERVAL_MISSES_CI: dict[str, str] = {}
 
-#: Measured misses of the full-size suite (low noise), check -> {(effect, seed): numbers}; see
-#: :data:`INTERVAL_MISSES_CI` for why the intervals miss.
+#: Measured misses of the full-size suite (low noise), check -> {(effect, seed): numbers}. With
+#: the chain calibration (intervals: new drives; the adopted model: the same drives, see
+#: :data:`INTERVAL_MISSES_CI`) the interval contains the truth in 23 of 24 cases (the fit's
+#: noise-only interval: 15 of 24) and the calibrated model's held-out error is within 10 % of
+#: the oracle's in 27 of 27 (the uncalibrated fit's: 25 of 27; friction_change seed 0 1.39x and
+#: load_transfer seed 2 1.18x, with re-fitted tire peaks 1-3 % off).
 FULL_MISSES = {
     "rank": {},
     "parameter": {},
     "interval": {
-        ("combined_slip", 0): "slip_weight 95% interval [1.507, 1.526] misses the truth 1.5",
-        ("combined_slip", 2): "slip_weight 95% interval [1.501, 1.544] misses the truth 1.5",
-        ("latency", 0): "delay 95% interval [0.0825, 0.0841] s misses the truth 0.08 s",
-        ("latency", 1): "delay 95% interval [0.0829, 0.0842] s misses the truth 0.08 s",
-        ("latency", 2): "delay 95% interval [0.0830, 0.0842] s misses the truth 0.08 s",
-        ("motor_deadband", 0): "threshold 95% interval [0.2461, 0.2496] misses the truth 0.25",
-        ("motor_deadband", 1): "threshold 95% interval [0.2475, 0.2497] misses the truth 0.25",
-        ("load_transfer", 1): "cog_height 95% interval [0.0578, 0.0594] m misses the truth 0.06 m",
-        ("load_transfer", 2): "cog_height 95% interval [0.0588, 0.0593] m misses the truth 0.06 m",
+        ("latency", 1): "delay 95% interval [0.0809, 0.0827] s misses the truth 0.08 s (fitted "
+                        "0.0835 s, +4.4 %; the bias the bootstrap finds at the fitted model is "
+                        "+2.1 %)",
     },
-    "error": {
-        ("friction_change", 0): "held-out error 0.02865, oracle 0.02061 (+39 %): the same optimum "
-                                "from the truth and from the default start; the re-fitted tire "
-                                "peaks (0.830, 0.844 vs 0.841, 0.855) do not transfer to the "
-                                "held-out manoeuvre mix",
-        ("load_transfer", 2): "held-out error 0.05981, oracle 0.05075 (+18 %)",
-    },
+    "error": {},
 }
 
 #: label of "no hidden effect" (rows) and "nothing adopted" (columns).
@@ -117,7 +115,8 @@ NOTHING = "(none)"
 CHECKS = ("ranks_first", "parameter_ok", "interval_ok", "error_ok")
 #: package files a case depends on (what generate and rank import), for the result cache.
 DEPENDS = ("lab/confusion.py", "lab/generate.py", "lab/excitation.py", "lab/rank.py",
-           "lab/fit.py", "lab/predict.py", "lab/identify.py", "vehicle", "logs", "realworld")
+           "lab/fit.py", "lab/calibrate.py", "lab/predict.py", "lab/identify.py", "vehicle", "logs",
+           "realworld")
 
 
 # --- checking the inputs -----------------------------------------------------------------------
@@ -184,10 +183,17 @@ def truth_and_nominal(hidden: Mapping[str, Mapping[str, float]]):
     return truth, nominal
 
 
+def generated(hidden: Mapping, seed: int, size: Mapping, noise: str = "low"):
+    """The :class:`~drift.lab.generate.GeneratedData` of a case (closed loop, DART raw format,
+    through the adapter)."""
+    return hidden_effect_dataset(hidden, seed=seed, noise=check_noise(noise),
+                                 n_train=size["n_train"], n_heldout=size["n_held"],
+                                 duration_s=size["duration_s"])
+
+
 def dataset(hidden: Mapping, seed: int, size: Mapping, noise: str = "low"):
-    """Generated logs (closed loop, DART raw format, through the adapter): train, held-out, oracle."""
-    g = hidden_effect_dataset(hidden, seed=seed, noise=check_noise(noise), n_train=size["n_train"],
-                              n_heldout=size["n_held"], duration_s=size["duration_s"])
+    """Generated logs of a case: train, held-out, oracle."""
+    g = generated(hidden, seed, size, noise)
     return g.train, g.heldout, g.oracle_model
 
 
@@ -204,19 +210,48 @@ def heldout_error(ranking, model, held, size: Mapping) -> float:
 def rank_case(effects: tuple, seed: int, size: Mapping, noise: str = "low") -> dict:
     """Ranking of the nominal model on data with ``effects`` hidden (the big objects).
 
-    Returns ``{"truth", "nominal", "train", "held", "ranking", "oracle", "size"}``; ``oracle`` is
-    the oracle's held-out error :func:`heldout_error`.
+    Returns ``{"truth", "nominal", "train", "held", "ranking", "oracle", "size", "calibration",
+    "calibrated_error"}``; ``oracle`` is the oracle's held-out error :func:`heldout_error`;
+    ``calibration`` the :class:`~drift.lab.calibrate.Calibration` of the adopted effect's fit
+    through the case's own chain with the same drives (the calibrated model), ``interval`` the
+    one with new drives (the interval over repeated experiments; only for an effect with a main
+    parameter), :data:`CALIBRATION_BOOT` replicates each, or None (nothing adopted);
+    ``calibrated_error`` the held-out error of the calibrated model (nan without one).
     """
     effects = check_effects(effects)
     hidden = {e: HIDDEN[e] for e in effects}
     truth, nominal = truth_and_nominal(hidden)
-    train, held, oracle = dataset(hidden, seed, size, noise)
+    g = generated(hidden, seed, size, noise)
+    train, held, oracle = g.train, g.heldout, g.oracle_model
     if oracle.parameters() != truth.parameters():
         raise RuntimeError("generator truth differs from the stated one")
     ranking = rank_effects(nominal, train, held, fit_params=tuple(size["fit_params"]),
                            horizon=size["horizon"], rng=np.random.default_rng(seed))
+    chain = Chain.of_generated(g)
+    calibration = calibrate_adopted(ranking, chain, n_boot=CALIBRATION_BOOT, seed=seed)
+    calibrated_error, interval = math.nan, None
+    if calibration is not None:
+        if calibration.model is not None:
+            calibrated_error = heldout_error(ranking, calibration.model, held, size)
+        if MAIN.get(ranking.adopted) is not None:
+            new_drives = dataclasses.replace(chain, same_drive=False)
+            interval = chain_bootstrap(calibration.fit, new_drives, n_boot=CALIBRATION_BOOT,
+                                       seed=seed)
     return {"truth": truth, "nominal": nominal, "train": train, "held": held,
-            "ranking": ranking, "oracle": heldout_error(ranking, oracle, held, size), "size": size}
+            "ranking": ranking, "oracle": heldout_error(ranking, oracle, held, size), "size": size,
+            "calibration": calibration, "interval": interval, "calibrated_error": calibrated_error}
+
+
+def checked_error(c: Mapping) -> tuple[float, str]:
+    """(held-out error, which model) of the lab's result for the case: the adopted model
+    calibrated through the chain where the case has it, else the adopted fit's model."""
+    r = c["ranking"]
+    if r.adopted is None:
+        return math.nan, "nothing adopted"
+    e = c.get("calibrated_error", math.nan)
+    if np.isfinite(e):
+        return float(e), f"{r.adopted}, calibrated"
+    return float(r.errors[r.adopted]), r.adopted
 
 
 def case_signatures(c: Mapping):
@@ -251,11 +286,14 @@ def rank_problem(c: Mapping, effect: str, partner_set: set[str] | None = None) -
 
 
 def main_fit(c: Mapping, effect: str):
-    """(flat name, truth, fitted value, lower95, upper95) of ``effect``'s main parameter."""
+    """(flat name, truth, fitted value, lower95, upper95) of ``effect``'s main parameter; the
+    interval is the chain-calibrated one (new drives) where the case has it, else the fit's own."""
     name = MAIN[effect]
     res = c["ranking"].fits[effect]
     flat = f"{effect}.{name}"
-    return flat, HIDDEN[effect][name], res.values[flat], res.lower[flat], res.upper[flat]
+    cal = c.get("interval")
+    src = cal if cal is not None and cal.fit is res else res
+    return flat, HIDDEN[effect][name], res.values[flat], src.lower[flat], src.upper[flat]
 
 
 def parameter_problem(c: Mapping, effect: str) -> str | None:
@@ -274,21 +312,23 @@ def interval_problem(c: Mapping, effect: str) -> str | None:
         return None
     flat, true, _, lo, hi = main_fit(c, effect)
     if not lo <= true <= hi:
-        return f"{flat}: 95% interval [{lo:.4g}, {hi:.4g}] misses the truth {true}"
+        res = c["ranking"].fits[effect]
+        return (f"{flat}: 95% interval [{lo:.4g}, {hi:.4g}] misses the truth {true} (noise-only "
+                f"interval [{res.lower[flat]:.4g}, {res.upper[flat]:.4g}])")
     return None
 
 
 def error_problem(c: Mapping, effect: str) -> str | None:
-    """None if the adopted model's held-out error is within 10 % of the oracle's and 3 x below
-    the nominal's."""
+    """None if the adopted model's held-out error (:func:`checked_error`) is within 10 % of the
+    oracle's and 3 x below the nominal's."""
     r = c["ranking"]
     adopted = r.adopted
     if adopted is None:
         return f"{effect}: nothing adopted: {r.verdict}"
-    e_adopted = r.errors[adopted]
+    e_adopted, which = checked_error(c)
     if not e_adopted <= 1.10 * c["oracle"]:
-        return (f"{effect}: adopted {adopted} held-out error {e_adopted:.4g} vs oracle "
-                f"{c['oracle']:.4g}")
+        return (f"{effect}: adopted {which} held-out error {e_adopted:.4g} vs oracle "
+                f"{c['oracle']:.4g} (uncalibrated fit {r.errors[adopted]:.4g})")
     if not e_adopted * 3.0 <= r.nominal_error:
         return f"{effect}: adopted error {e_adopted:.4g}, nominal {r.nominal_error:.4g}: under 3x"
     return None
@@ -302,18 +342,21 @@ def case_row(c: Mapping, effects: tuple, seed: int, noise: str) -> dict:
     hidden = effects[0] if effects else NOTHING
     sig = case_signatures(c)
     top = top_ranked(r)
-    e_adopted = r.errors[r.adopted] if r.adopted else math.nan
+    e_adopted, _ = checked_error(c)
     row: dict[str, Any] = {
         "hidden": hidden, "seed": int(seed), "noise": noise, "top": top, "adopted": r.adopted,
         "verdict": r.verdict, "library_incomplete": bool(r.library_incomplete),
         "error_adopted": float(e_adopted), "error_oracle": float(c["oracle"]),
+        "error_fit": float(r.errors[r.adopted]) if r.adopted else math.nan,
         "error_nominal": float(r.nominal_error), "error_reference": float(r.errors[REFERENCE]),
         "ratio_to_oracle": float(e_adopted / c["oracle"]),
         "nominal_over_adopted": float(r.nominal_error / e_adopted),
         "top_drop": float(table.loc[top, "error_drop"]),
         "identifiable": {str(k): float(v) for k, v in zip(sig.table["effect"], sig.table["identifiable"])},
         "main": None, "truth": math.nan, "value": math.nan, "lower": math.nan, "upper": math.nan,
-        "rel_error": math.nan, "covers": None, "partners": [], "similarity": {},
+        "rel_error": math.nan, "covers": None, "noise_lower": math.nan, "noise_upper": math.nan,
+        "covers_noise": None, "bias": math.nan, "corrected": math.nan, "calibration": None,
+        "partners": [], "similarity": {},
         "hidden_rank": None, "hidden_drop": math.nan, "hidden_drop_lower95": math.nan,
         "hidden_delta_bic": math.nan, "hidden_passes": None,
         "ranks_first": None, "parameter_ok": None, "interval_ok": None, "error_ok": None,
@@ -338,6 +381,14 @@ def case_row(c: Mapping, effects: tuple, seed: int, noise: str) -> dict:
         row.update(main=flat, truth=float(true), value=float(value), lower=float(lo),
                    upper=float(hi), rel_error=float((value - true) / true),
                    covers=bool(lo <= true <= hi))
+        res = r.fits[hidden]
+        row.update(noise_lower=float(res.lower[flat]), noise_upper=float(res.upper[flat]),
+                   covers_noise=bool(res.lower[flat] <= true <= res.upper[flat]))
+        cal, inter = c.get("calibration"), c.get("interval")
+        if cal is not None and cal.fit is res:
+            row.update(bias=float(cal.bias[flat]), corrected=float(cal.corrected[flat]),
+                       calibration=f"same drives: {cal.health}; new drives: "
+                                   f"{inter.health if inter is not None else 'none'}")
     problems = {"ranks_first": rank_problem(c, hidden, flagged),
                 "parameter_ok": parameter_problem(c, hidden),
                 "interval_ok": interval_problem(c, hidden),
@@ -361,8 +412,14 @@ def run_case(effects: tuple, seed: int, noise: str, size: dict) -> dict:
 
     Row keys: ``hidden`` (effect name or :data:`NOTHING`), ``seed``, ``noise``, ``top`` (ranked
     first), ``adopted`` (or None), ``verdict``; the main parameter ``main`` (flat name or None),
-    ``truth``, ``value``, ``lower``, ``upper`` (95 %), ``rel_error``, ``covers``; held-out errors
-    ``error_adopted``, ``error_oracle``, ``error_nominal``, ``error_reference`` (re-fit only) and
+    ``truth``, ``value``, ``lower``, ``upper`` (95 %, calibrated through the chain with new
+    drives), ``rel_error``, ``covers``; ``noise_lower``, ``noise_upper``, ``covers_noise``
+    (the fit's noise-only interval), ``bias`` (the estimator's bias at the fit for this drive,
+    from the same-drive calibration), ``corrected`` (bias-corrected value, as in the calibrated
+    model), ``calibration`` (the two calibrations' health, None without them); held-out errors
+    ``error_adopted`` (the lab's result: the adopted model calibrated through the chain),
+    ``error_fit`` (the adopted fit's model, uncalibrated), ``error_oracle``, ``error_nominal``,
+    ``error_reference`` (re-fit only) and
     ``ratio_to_oracle``, ``nominal_over_adopted``; the checks :data:`CHECKS` (booleans, None
     where they do not apply: every check in the null case, the parameter checks of an effect
     without one) and ``adopts_nothing`` (null case only), ``problems`` (the failed checks in

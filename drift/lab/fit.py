@@ -147,7 +147,9 @@ class FitResult:
     and at the start model; ``residual_variance``: ``2 cost / (n - p)``;
     ``n_samples``: scalar residuals; ``n_windows``; ``n_params``; ``health``
     (``"ok"``, ``"at_bound"``, ``"failed"``) with the reasons in ``flags``;
-    ``scale``: the per-state residual scales; ``seconds``: wall time.
+    ``scale``: the per-state residual scales; ``seconds``: wall time;
+    ``options``: the estimator's settings (:func:`refit` repeats the fit on
+    other logs with them).
     """
 
     model: Model
@@ -170,6 +172,7 @@ class FitResult:
     nfev: int
     message: str = ""
     covariance_z: np.ndarray = field(default=None, repr=False)
+    options: Mapping = field(default_factory=dict, repr=False)
 
     @property
     def rss(self) -> float:
@@ -382,4 +385,18 @@ def fit(model: Model, train, params: Iterable[str] | None = None, *, k_fit: int 
                      n_samples=int(n), n_windows=len(prob.starts), n_params=p, health=health,
                      flags=tuple(flags), scale=scale, k_fit=int(k_fit),
                      seconds=time.perf_counter() - t0, nfev=prob.nfev, message=str(best.message),
-                     covariance_z=cov)
+                     covariance_z=cov,
+                     options={"k_fit": int(k_fit), "stride": int(stride), "burn_in": int(burn_in),
+                              "substeps": int(substeps), "bounds": dict(bounds or {}),
+                              "n_starts": int(n_starts), "n_refine": int(n_refine),
+                              "start_spread": float(start_spread), "max_nfev": int(max_nfev)})
+
+
+def refit(res: FitResult, train, rng: np.random.Generator | None = None) -> FitResult:
+    """The estimator of ``res`` on other logs: the same start model, parameters, residual
+    scale and options (windows, substeps, bounds, multi-start, iterations); ``rng`` draws the
+    random starts."""
+    if not res.options:
+        raise ValueError("this FitResult does not record its estimator's options; re-run fit()")
+    return fit(res.start_model, train, tuple(res.values), scale=res.scale, rng=rng,
+               **res.options)

@@ -151,14 +151,18 @@ def _check_seed(seed) -> int:
 def drive_logs(world: Model | NoisyModel, mixes: Sequence[str], *, seed: int,
                noise: str | SensorModel = "low", duration_s: float = 20.0, dt: float = 0.05,
                label: str = "simulated car", seed_indices: Sequence[int] | None = None,
-               arena: Sequence[float] | None = None, fmt: LogFormat = DART
+               arena: Sequence[float] | None = None, fmt: LogFormat = DART,
+               driver_indices: Sequence[int] | None = None
                ) -> list[tuple[RawLog, RunInfo, list[dict[str, Any]]]]:
     """Collect one closed-loop log per entry of ``mixes`` (recipe names) on ``world``.
 
     Log ``i`` starts from rest at the origin, uses the generators of
     ``SeedSequence(seed, spawn_key=(seed_indices[i],))`` (default ``i``) and
-    is ``round(duration_s / dt)`` control steps long. Returns, per log, the
-    raw log, the car's :class:`RunInfo` and the driver's manoeuvre schedule.
+    is ``round(duration_s / dt)`` control steps long. ``driver_indices``
+    (default: ``seed_indices``) takes the driver's generator from another
+    index: the same manoeuvre draws as that log, recorded with the car's
+    (sensor) streams of ``seed_indices``. Returns, per log, the raw log, the
+    car's :class:`RunInfo` and the driver's manoeuvre schedule.
     """
     seed = _check_seed(seed)
     sensor = get_sensor(noise)
@@ -170,14 +174,18 @@ def drive_logs(world: Model | NoisyModel, mixes: Sequence[str], *, seed: int,
     indices = list(range(len(recipes))) if seed_indices is None else [int(i) for i in seed_indices]
     if len(indices) != len(recipes):
         raise ValueError(f"seed_indices has {len(indices)} entries for {len(recipes)} logs")
+    drivers = indices if driver_indices is None else [int(i) for i in driver_indices]
+    if len(drivers) != len(recipes):
+        raise ValueError(f"driver_indices has {len(drivers)} entries for {len(recipes)} logs")
     steps = int(round(duration_s / dt))
     model = world.model if isinstance(world, NoisyModel) else world
     per_frame = dt * fmt.pose_rate_hz
     stepper = FrameStepper(model, dt, int(round(per_frame)) * SUBSTEPS_PER_FRAME) \
         if abs(per_frame - round(per_frame)) < 1e-9 and round(per_frame) >= 1 else None
     out = []
-    for recipe, index in zip(recipes, indices):
-        car_rng, driver_rng = _generators(seed, index)
+    for recipe, index, d_index in zip(recipes, indices, drivers):
+        car_rng, _ = _generators(seed, index)
+        _, driver_rng = _generators(seed, d_index)
         car = SimulatedCar(world, rng=car_rng, sensor=sensor, arena=arena, fmt=fmt, label=label,
                            stepper=stepper)
         driver = Excitation(recipe, driver_rng, dt)
