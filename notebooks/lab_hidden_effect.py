@@ -188,7 +188,7 @@ save_figure(fig, figures_dir, "lab_hidden_effect")
 # The logs went through a chain the model does not contain — closed-loop driving, motion
 # capture, velocities differentiated from the pose, encoder steps, clock alignment — and that
 # chain biases the best fit (on the acceptance suite's data by up to 5 %, more than the noise
-# interval's width). `chain_bootstrap` runs the chain: new training logs of the *fitted* model
+# interval's width). `calibrate_fit` runs the chain: new training logs of the *fitted* model
 # through the same driver recipes, sensor model and adapter (`Chain.of_generated`), re-fitted
 # by the same estimator; the replicates' mean offset is the bias, their spread the
 # uncertainty. With new drives (`same_drive=False`) the interval covers what a repeated
@@ -197,18 +197,13 @@ save_figure(fig, figures_dir, "lab_hidden_effect")
 # the simulated car's sensor model, an approximation of the real recorder.
 
 # %%
-import dataclasses
-
-from drift.lab.calibrate import Chain, chain_bootstrap
+from drift.lab.calibrate import Chain, calibrate_fit
 
 adopted = first.adopted
 res = first.fits[hidden] if hidden in first.fits else None
 assert res is not None, f"{hidden} was not among the candidates ranked"
-chain = Chain.of_generated(data)
 t1 = time.perf_counter()
-interval = chain_bootstrap(res, dataclasses.replace(chain, same_drive=False), n_boot=n_calib,
-                           seed=seed)
-calibration = chain_bootstrap(res, chain, n_boot=n_calib, seed=seed)
+calibration, interval = calibrate_fit(res, Chain.of_generated(data), n_boot=n_calib, seed=seed)
 print(f"{interval.n_used} + {calibration.n_used} replicates ({interval.health}; "
       f"{calibration.health}), {time.perf_counter() - t1:.1f} s")
 cal_table = interval.table()[["value", "lower95", "upper95", "noise_lower95", "noise_upper95"]]

@@ -113,7 +113,8 @@ def test_calibrate_adopted_takes_the_adopted_fit(servo_fit, monkeypatch):
     values = dict(res.values)
     monkeypatch.setattr(calibrate, "refit", _fake_refit([(values, "ok")] * 3))
     ranking = SimpleNamespace(adopted="servo_lag", fits={"servo_lag": res})
-    cal = calibrate_adopted(ranking, lambda m, b: [], n_boot=3)
+    cal, interval = calibrate_adopted(ranking, lambda m, b: [], n_boot=3, intervals=False)
+    assert interval is None
     assert cal.fit is res and cal.corrected == pytest.approx(res.values, rel=1e-12)
 
 

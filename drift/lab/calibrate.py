@@ -46,7 +46,8 @@ Two chains answer two questions (:attr:`Chain.same_drive`):
   Its bias is averaged over drives and corrects this drive less well
   (``friction_change`` seed 1: error / oracle 1.00 -> 1.22).
 
-:func:`calibrate_adopted` calibrates the fit of the effect a ranking adopted.
+:func:`calibrate_fit` does both for a fit, :func:`calibrate_adopted` for the fit of the
+effect a ranking adopted.
 
 Assumption (that of any parametric bootstrap): the estimator's bias and spread
 at ``M_hat`` are those at the truth — the bias is smooth in the parameters and
@@ -62,6 +63,7 @@ full size about 3 s.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -165,7 +167,7 @@ class Chain:
 class Calibration:
     """Outcome of :func:`chain_bootstrap` (module docstring).
 
-    ``values``: the fit's values; ``corrected``: bias-corrected values;
+    ``values``: the fit's values (``fit.values``); ``corrected``: bias-corrected values;
     ``lower``/``upper``: calibrated 95 % intervals; ``bias``: the estimated bias
     of the estimator at the fitted model (parameter units); ``spread``: the
     replicates' standard deviation in ``z``; ``replicates``: one row per
@@ -176,7 +178,6 @@ class Calibration:
     """
 
     fit: FitResult
-    values: dict[str, float]
     corrected: dict[str, float]
     lower: dict[str, float]
     upper: dict[str, float]
@@ -186,6 +187,11 @@ class Calibration:
     n_used: int
     health: str
     model: Model | None = None
+
+    @property
+    def values(self) -> Mapping[str, float]:
+        """The fit's values."""
+        return self.fit.values
 
     def table(self) -> pd.DataFrame:
         """One row per parameter: value, bias, corrected value, calibrated and noise-only 95 %."""
@@ -248,15 +254,34 @@ def chain_bootstrap(res: FitResult, simulate: Chain | Callable[[Model, int], Seq
 
     def named(v):
         return dict(zip(names, map(float, v)))
-    return Calibration(fit=res, values=dict(res.values), corrected=named(corrected),
+    return Calibration(fit=res, corrected=named(corrected),
                        lower=named(lower), upper=named(upper), bias=named(bias), spread=named(s),
                        replicates=pd.DataFrame(rows), n_used=B, health=health, model=model)
 
 
-def calibrate_adopted(ranking: Ranking, simulate: Chain | Callable[[Model, int], Sequence],
-                      n_boot: int = N_BOOT, seed: int = 0) -> Calibration | None:
-    """:func:`chain_bootstrap` of the fit of the effect ``ranking`` adopted (None when nothing
+def calibrate_fit(res: FitResult, chain: Chain | Callable[[Model, int], Sequence],
+                  n_boot: int = N_BOOT, seed: int = 0, intervals: bool = True
+                  ) -> tuple[Calibration, Calibration | None]:
+    """Both calibrations of ``res`` (module docstring): ``(same drives, new drives)``. The first
+    makes the calibrated model, the second the intervals (None with ``intervals=False``).
+    ``chain`` may be a function ``(model, replicate) -> logs`` only without intervals: then it
+    is used as it is for the first."""
+    if isinstance(chain, Chain):
+        same = chain_bootstrap(res, dataclasses.replace(chain, same_drive=True), n_boot, seed)
+    elif intervals:
+        raise TypeError("intervals need a Chain (its new-drive variant); got a function")
+    else:
+        same = chain_bootstrap(res, chain, n_boot, seed)
+    new = (chain_bootstrap(res, dataclasses.replace(chain, same_drive=False), n_boot, seed)
+           if intervals else None)
+    return same, new
+
+
+def calibrate_adopted(ranking: Ranking, chain: Chain | Callable[[Model, int], Sequence],
+                      n_boot: int = N_BOOT, seed: int = 0, intervals: bool = True
+                      ) -> tuple[Calibration, Calibration | None] | None:
+    """:func:`calibrate_fit` of the fit of the effect ``ranking`` adopted (None when nothing
     was adopted or its fit failed)."""
     if ranking.adopted is None or ranking.fits[ranking.adopted].health == "failed":
         return None
-    return chain_bootstrap(ranking.fits[ranking.adopted], simulate, n_boot=n_boot, seed=seed)
+    return calibrate_fit(ranking.fits[ranking.adopted], chain, n_boot, seed, intervals)

@@ -199,16 +199,13 @@ def _main(args) -> int:
         adopting = ranking
     calibrated, cal_md = None, ""
     if chain is not None:
-        import dataclasses
+        from drift.lab.calibrate import calibrate_adopted
 
-        from drift.lab.calibrate import calibrate_adopted, chain_bootstrap
-
-        calibration = calibrate_adopted(adopting, chain, n_boot=args.calibrate)
-        if calibration is None:
+        both = calibrate_adopted(adopting, chain, n_boot=args.calibrate)
+        if both is None:
             cal_md = "Nothing adopted: no fit to calibrate."
         else:
-            new_drives = dataclasses.replace(chain, same_drive=False)
-            interval = chain_bootstrap(calibration.fit, new_drives, n_boot=args.calibrate)
+            calibration, interval = both
             cal_table = calibration_table(interval, calibration)
             atomic_write_text(out / "calibration.csv", cal_table.to_csv(index=False))
             calibrated = calibration.model

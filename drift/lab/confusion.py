@@ -16,11 +16,11 @@ or ``"high"``; :func:`drift.lab.rank.rank_effects` ranks every library candidate
    partner flagged inseparable by :func:`drift.lab.identify.signatures` does
    (:func:`rank_problem`); the main parameter within 15 % (:func:`parameter_problem`); its
    95 % interval contains the truth (:func:`interval_problem`; the interval calibrated through
-   the data chain with new drives, :func:`drift.lab.calibrate.chain_bootstrap` with
+   the data chain with new drives, :func:`drift.lab.calibrate.calibrate_adopted` with
    :data:`CALIBRATION_BOOT` replicates; the fit's noise-only interval is kept in the row); the
    adopted model's error within 10 % of the oracle's and at least 3 x below the nominal's
    (:func:`error_problem`; the adopted model calibrated through the chain with the same drives,
-   :func:`drift.lab.calibrate.calibrate_adopted`; the uncalibrated fit's error is kept in the
+   the same call; the uncalibrated fit's error is kept in the
    row). A problem function returns ``None`` when the check passes, else the reason in words.
 4. **Why**: the signature similarity (cosine of the projected signatures) of the hidden effect
    with every candidate and every candidate's identifiable fraction, on the training logs.
@@ -33,7 +33,6 @@ similarity of the pair and the manoeuvre that would separate them.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Iterable, Mapping
@@ -43,7 +42,7 @@ import numpy as np
 import pandas as pd
 
 from drift.cache import cached
-from drift.lab.calibrate import Chain, calibrate_adopted, chain_bootstrap
+from drift.lab.calibrate import Chain, calibrate_adopted
 from drift.lab.fit import DEFAULT_BASE
 from drift.lab.generate import hidden_effect_dataset
 from drift.lab.identify import separating_manoeuvre, signatures
@@ -227,16 +226,12 @@ def rank_case(effects: tuple, seed: int, size: Mapping, noise: str = "low") -> d
         raise RuntimeError("generator truth differs from the stated one")
     ranking = rank_effects(nominal, train, held, fit_params=tuple(size["fit_params"]),
                            horizon=size["horizon"], rng=np.random.default_rng(seed))
-    chain = Chain.of_generated(g)
-    calibration = calibrate_adopted(ranking, chain, n_boot=CALIBRATION_BOOT, seed=seed)
-    calibrated_error, interval = math.nan, None
-    if calibration is not None:
-        if calibration.model is not None:
-            calibrated_error = heldout_error(ranking, calibration.model, held, size)
-        if MAIN.get(ranking.adopted) is not None:
-            new_drives = dataclasses.replace(chain, same_drive=False)
-            interval = chain_bootstrap(calibration.fit, new_drives, n_boot=CALIBRATION_BOOT,
-                                       seed=seed)
+    both = calibrate_adopted(ranking, Chain.of_generated(g), n_boot=CALIBRATION_BOOT, seed=seed,
+                             intervals=MAIN.get(ranking.adopted) is not None)
+    calibration, interval = both if both is not None else (None, None)
+    calibrated_error = math.nan
+    if calibration is not None and calibration.model is not None:
+        calibrated_error = heldout_error(ranking, calibration.model, held, size)
     return {"truth": truth, "nominal": nominal, "train": train, "held": held,
             "ranking": ranking, "oracle": heldout_error(ranking, oracle, held, size), "size": size,
             "calibration": calibration, "interval": interval, "calibrated_error": calibrated_error}
