@@ -72,15 +72,23 @@ def real_cost(policy, H: int, n: int, seed: int) -> tuple[float, float]:
     return float(np.mean(c)), float(np.std(c))
 
 
-def restart_baseline(rw_model, H: int, n_restarts: int, seed: int, opt_iter: int = 20):
+def _restart(job):
+    rw_model, start, H, opt_iter = job
+    pol, J, _ = optimize_policy(start, moment_dynamics(rw_model), oned.real_world(), H,
+                                max_iter=opt_iter)
+    return pol, J
+
+
+def restart_baseline(rw_model, H: int, n_restarts: int, seed: int, opt_iter: int = 20,
+                     jobs: int = 1):
     """Random restarts of the Σrw policy optimization on the forward-transfer model alone
-    (no reverse transfer): the best of ``n_restarts`` random initial policies by predicted cost."""
+    (no reverse transfer): the best of ``n_restarts`` random initial policies by predicted cost
+    (the restarts in ``jobs`` processes; the first of equal costs wins)."""
     rng = np.random.default_rng(seed)
-    world = oned.real_world()
-    dyn = moment_dynamics(rw_model)
+    starts = [oned.random_linear_policy(rng) for _ in range(n_restarts)]
+    runs = map_runs(_restart, [(rw_model, p, H, opt_iter) for p in starts], jobs=jobs)
     best = None
-    for _ in range(n_restarts):
-        pol, J, _ = optimize_policy(oned.random_linear_policy(rng), dyn, world, H, max_iter=opt_iter)
+    for pol, J in runs:
         if best is None or J < best[1]:
             best = (pol, J)
     return best
@@ -103,8 +111,9 @@ def predicted_p_rw(policy, sim_model, rw_model, mixing: dict, H: int) -> np.ndar
 
 
 def summarize(result: Alg1Result, cfg: Alg1Config, seed: int, n_eval: int = 5,
-              n_restarts: int = 5) -> dict:
-    """The paper's claims for one run, as numbers (see the Fig 4 notebook)."""
+              n_restarts: int = 5, jobs: int = 1) -> dict:
+    """The paper's claims for one run, as numbers (see the Fig 4 notebook); the restart
+    baseline's restarts in ``jobs`` processes."""
     H = cfg.real.H
     s4 = result.stage(4)
     s6 = result.stage(6, 0)
@@ -112,7 +121,8 @@ def summarize(result: Alg1Result, cfg: Alg1Config, seed: int, n_eval: int = 5,
     final_rw = [s for s in result.stages if s.line == 6][-1]
     fwd_cost, _ = real_cost(s6.run.policy, H, n_eval, seed + 1000)
     fin_cost, _ = real_cost(final_rw.run.policy, H, n_eval, seed + 1000)
-    base_pol, _ = restart_baseline(s6.run.model, H, n_restarts, seed + 2000, cfg.real.opt_iter)
+    base_pol, _ = restart_baseline(s6.run.model, H, n_restarts, seed + 2000, cfg.real.opt_iter,
+                                   jobs=jobs)
     base_cost, _ = real_cost(base_pol, H, n_eval, seed + 1000)
     first7 = result.stage(7, 0)
     p_path = predicted_p_rw(s6.run.policy, first7.run.model, first7.rw_model, cfg.mixing, H)

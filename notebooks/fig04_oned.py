@@ -71,7 +71,8 @@ cfg = oned_study.make_config(H=H, sim_iter=sim_iter, real_iter=real_iter, replan
                              knownness=knownness)
 t0 = time.perf_counter()
 result = oned_study.run_seed(seed, cfg, jobs=jobs)
-summary = oned_study.summarize(result, cfg, seed, n_eval=n_eval, n_restarts=n_restarts)
+summary = oned_study.summarize(result, cfg, seed, n_eval=n_eval, n_restarts=n_restarts,
+                               jobs=jobs)
 print(f"Algorithm 1 + evaluation: {time.perf_counter() - t0:.1f} s")
 {k: (round(v, 3) if isinstance(v, float) else v) for k, v in summary.items()}
 

@@ -26,11 +26,16 @@
 #
 # 1. the hidden effect ranks first among all library candidates, or a partner flagged
 #    inseparable on these logs (`drift.lab.identify.signatures`) does;
-# 2. its main parameter is recovered within 15 %, with a 95 % interval containing the truth
+# 2. its main parameter is recovered within 15 %, with an interval containing the truth
 #    (the interval calibrated through the data chain, `drift.lab.calibrate`: new logs of the
 #    fitted model through the same driver, sensor model and adapter, re-fitted the same way,
-#    correct the fit's bias and give its spread; the fit's own noise-only interval is reported
-#    beside it — section 3 shows how often each contains the truth);
+#    correct the fit's bias and give its spread). "Every interval contains the truth" is a
+#    statement about all the suite's intervals at once, so the check uses simultaneous
+#    intervals: each at the level 1 − 0.05/24 of the full suite's 24 (Bonferroni), since 24
+#    honest 95 % intervals all contain the truth with probability 0.95²⁴ = 29 % only. The 95 %
+#    intervals and the fit's own noise-only ones are reported beside them, with a binomial test
+#    that the 95 % ones miss no more often than their level allows — section 3 shows how
+#    often each contains the truth;
 # 3. the adopted model's held-out k-step error is within 10 % of the oracle's (the true model
 #    on the same noisy data) and at least 3× below the nominal model's (the adopted model as
 #    the lab returns it with a data chain at hand: calibrated, its re-fitted parameters
@@ -71,7 +76,7 @@ import pandas as pd
 
 from drift.lab.confusion import (CHECKS, CI, FULL, FULL_MISSES, HIDDEN, INTERVAL_MISSES_CI,
                                  NOTHING, cases_table, check_size, check_summary, confusion,
-                                 mixups, run_cases)
+                                 coverage_problem, mixups, run_cases)
 from drift.plotting import save_figure, save_table, use_style
 
 use_style()
@@ -152,7 +157,8 @@ mix.drop(columns=["manoeuvre", "reason"])
 # %%
 cases = cases_table(rows)
 cols = ["noise", "seed", "hidden", "top", "adopted", "hidden_rank", "partners", "main", "truth",
-        "value", "lower", "upper", "rel_error", "covers", "noise_lower", "noise_upper",
+        "value", "lower", "upper", "rel_error", "covers", "lower_family", "upper_family",
+        "covers_family", "noise_lower", "noise_upper",
         "covers_noise", "bias", "error_adopted", "error_fit", "error_oracle",
         "error_nominal", "ratio_to_oracle", "nominal_over_adopted", *CHECKS, "adopts_nothing",
         "library_incomplete", "seconds"]
@@ -221,8 +227,10 @@ def report(frame, noise):
           f"{int(eff['adopted'].isna().sum())}")
     print(f"main parameter |relative error|: median {rel.median():.1%}, max {rel.max():.1%} "
           f"({par.loc[rel.idxmax(), 'main']}, seed {par.loc[rel.idxmax(), 'seed']}); within 15 %: "
-          f"{int((rel <= 0.15).sum())}/{len(par)}; 95 % interval contains the truth: "
-          f"{int(par['covers'].astype(bool).sum())}/{len(par)} (the fit's noise-only interval: "
+          f"{int((rel <= 0.15).sum())}/{len(par)}; interval contains the truth: simultaneous "
+          f"{int(par['covers_family'].astype(bool).sum())}/{len(par)}, 95 % "
+          f"{int(par['covers'].astype(bool).sum())}/{len(par)} (binomial test of the 95 % "
+          f"level: {coverage_problem(par.to_dict('records')) or 'passes'}; the fit's noise-only interval: "
           f"{int(par['covers_noise'].astype(bool).sum())}/{len(par)}; median width, calibrated "
           f"/ noise-only: {width_ratio.median():.1f}x)")
     ratio = eff["ratio_to_oracle"]
@@ -265,4 +273,9 @@ if check_claims:
         # exactly the suite's strict xfails, on the (size, seed) cases the suite covers
         expected = {c for c in documented[check] if c[0] in run and c[1] in seeds}
         assert set(claims[check]["failed_on_covered_seeds"]) == expected, (check, claims[check])
+    # the 95 % intervals of the covered cases miss no more often than their level allows
+    suite = [r for r in rows if r["noise"] == "low" and r["seed"] in covered
+             and r["covers"] is not None]
+    if suite:
+        assert coverage_problem(suite) is None, coverage_problem(suite)
     assert null_low["adopted"].isna().all(), null_low[["seed", "adopted", "verdict"]]

@@ -57,7 +57,8 @@ cfg = oned_study.make_config(H=H, sim_iter=sim_iter, real_iter=real_iter, replan
                              knownness=knownness)
 t0 = time.perf_counter()
 results = oned_study.run_seeds(seeds, cfg, jobs=jobs)
-rows = [oned_study.summarize(r, cfg, s, n_eval=n_eval, n_restarts=n_restarts) for s, r in zip(seeds, results)]
+rows = [oned_study.summarize(r, cfg, s, n_eval=n_eval, n_restarts=n_restarts, jobs=jobs)
+        for s, r in zip(seeds, results)]
 print(f"{len(seeds)} seeds: {time.perf_counter() - t0:.0f} s")
 table = pd.DataFrame(rows)
 cols = ["seed", "sim_instances_negative", "sim_instances_at_best", "u0_sim", "u0_forward", "u0_first_replan", "u0_replanned", "u0_final", "cost_forward",

@@ -9,9 +9,11 @@ split by whole log, the held-out part with a different manoeuvre mix). For every
 
 * it ranks first among all library candidates (or a partner flagged inseparable on these
   logs by :func:`drift.lab.identify.signatures` does);
-* its main parameter (:data:`MAIN`) is recovered within 15 % with a 95 % interval containing
+* its main parameter (:data:`MAIN`) is recovered within 15 % with an interval containing
   the truth (the interval calibrated through the data chain with new drives,
-  :mod:`drift.lab.calibrate`);
+  :mod:`drift.lab.calibrate`, at the simultaneous level of the full suite's 24 intervals,
+  :data:`~drift.lab.confusion.FAMILY_LEVEL`), and the 95 % intervals of the suite miss no more
+  often than their level allows (:func:`~drift.lab.confusion.coverage_problem`);
 * the adopted model's held-out k-step error is within 10 % of the oracle's (the true model on
   the same noisy data, same predictor) and at least 3 x below the nominal model's; the adopted
   model is the lab's result: the adopted fit calibrated through the data chain with the same
@@ -38,7 +40,9 @@ from drift.lab.confusion import (
     HIDDEN,
     INTERVAL_MISSES_CI,
     MAIN,
+    case_row,
     confusion,
+    coverage_problem,
     dataset,
     error_problem,
     interval_problem,
@@ -69,7 +73,8 @@ def _check_parameter(c, effect):
 
 
 def _check_interval(c, effect):
-    """The 95 % interval, calibrated through the case's data chain, contains the truth."""
+    """The interval calibrated through the case's data chain (simultaneous level) contains the
+    truth."""
     if MAIN[effect] is not None:                      # an effect without one has no interval
         cal = c["interval"]
         assert cal is not None and cal.fit is c["ranking"].fits[effect] and cal.n_used >= 6, cal
@@ -100,6 +105,15 @@ def test_hidden_parameter_within_15_percent(effect):
     if e in INTERVAL_MISSES_CI else e for e in ALL])
 def test_hidden_parameter_interval_contains_truth(effect):
     _check_interval(case((effect,), CI["seeds"][0], False), effect)
+
+
+def test_hidden_parameter_intervals_cover_at_their_level():
+    """The 95 % intervals of the CI suite's 8 parameters: at most 2 misses (binomial test)."""
+    rows = [case_row(case((e,), CI["seeds"][0], False), (e,), CI["seeds"][0], "low")
+            for e in ALL if MAIN[e] is not None]
+    assert len(rows) == 8 and all(r["covers"] is not None for r in rows)
+    problem = coverage_problem(rows)
+    assert problem is None, problem
 
 
 @pytest.mark.parametrize("effect", ALL)
@@ -155,6 +169,15 @@ def test_full_parameter_within_15_percent(effect, seed):
 @pytest.mark.parametrize("effect, seed", _full_cases("interval"))
 def test_full_interval_contains_truth(effect, seed):
     _check_interval(case((effect,), seed, True), effect)
+
+
+@pytest.mark.slow
+def test_full_intervals_cover_at_their_level():
+    rows = [case_row(case((e,), s, True), (e,), s, "low")
+            for s in FULL["seeds"] for e in ALL if MAIN[e] is not None]
+    assert len(rows) == 24
+    problem = coverage_problem(rows)
+    assert problem is None, problem
 
 
 @pytest.mark.slow

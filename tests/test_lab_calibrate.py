@@ -88,9 +88,88 @@ def test_bias_correction_and_width_follow_the_formula(servo_fit, monkeypatch):
     assert cal.upper["servo_lag.tau"] == pytest.approx(tau_hat * math.exp(-dz + half), rel=1e-12)
     assert cal.bias["servo_lag.tau"] == pytest.approx(tau_hat * (math.exp(dz) - 1), rel=1e-12)
     assert cal.spread["tire_d_rear"] == 0.0
+    # the same replicates at another level: the same centre, the t quantile of that level
+    lo99, hi99 = cal.interval(0.99)
+    half99 = student_t.ppf(0.995, 3) * e.std(ddof=1) * math.sqrt(1 + 1 / 4)
+    assert lo99["servo_lag.tau"] == pytest.approx(tau_hat * math.exp(-dz - half99), rel=1e-12)
+    assert hi99["servo_lag.tau"] == pytest.approx(tau_hat * math.exp(-dz + half99), rel=1e-12)
+    assert cal.interval(0.95) == (cal.lower, cal.upper)
+    with pytest.raises(ValueError, match="level"):
+        cal.interval(1.0)
     # the calibrated model carries the corrected values; the fit's model is unchanged
     assert cal.model.parameters()["servo_lag.tau"] == cal.corrected["servo_lag.tau"]
     assert res.model.parameters()["servo_lag.tau"] == tau_hat
+
+
+def _linear_refit(res, a, g, e):
+    """A stand-in re-fit whose estimator mean is linear in z = log tau: replicate ``b`` of logs
+    made from a model with ``z`` returns ``a + g z + e[b]`` (the same ``e[b]`` at every point:
+    common random numbers); the simulator passes the model through as the "logs"."""
+    state = {"b": 0}
+
+    def fake(res_, logs, rng=None):
+        (model,) = logs
+        z = math.log(model.parameters()["servo_lag.tau"])
+        b = state["b"] % len(e)
+        state["b"] += 1
+        return SimpleNamespace(values={"tire_d_rear": res.values["tire_d_rear"],
+                                       "servo_lag.tau": math.exp(a + g * z + e[b])}, health="ok")
+    return fake
+
+
+@pytest.mark.parametrize("g", [0.5, 1.0, 2.0])
+def test_two_points_solve_for_the_value_whose_replicates_centre_on_the_fit(servo_fit, monkeypatch, g):
+    """A bias that changes with the parameter (slope g of the estimator's mean): the second point
+    measures g from paired replicates, the centre solves mu(z) = z_hat, the width is divided by g
+    (the one-point calibration, which assumes g = 1, misses the truth when g != 1)."""
+    _, res = servo_fit
+    z_hat = math.log(res.values["servo_lag.tau"])
+    z_true = z_hat - 0.04                       # the truth: mu(z_true) = z_hat on average
+    e = np.array([-0.004, 0.001, 0.003, 0.0])
+    a = z_hat - g * z_true - e.mean()           # mu(z) = a + g z + mean(e)
+    monkeypatch.setattr(calibrate, "refit", _linear_refit(res, a, g, e))
+    cal = chain_bootstrap(res, lambda m, b: [m], n_boot=4, points=2)
+    tau = "servo_lag.tau"
+    assert cal.points == 2 and cal.health == "ok" and len(cal.replicates) == 8
+    assert list(cal.replicates["point"]) == [1] * 4 + [2] * 4
+    assert cal.slope[tau] == pytest.approx(g, rel=1e-9)
+    assert cal.slope["tire_d_rear"] == 1.0      # no bias, no second point to learn from
+    assert math.log(cal.corrected[tau]) == pytest.approx(z_true, abs=1e-12)
+    half = student_t.ppf(0.975, 3) * e.std(ddof=1) * math.sqrt(1 + 1 / 4) / g
+    assert math.log(cal.lower[tau]) == pytest.approx(z_true - half, abs=1e-12)
+    assert math.log(cal.upper[tau]) == pytest.approx(z_true + half, abs=1e-12)
+    one = chain_bootstrap(res, lambda m, b: [m], n_boot=4, points=1)
+    assert one.slope[tau] == 1.0
+    contains = math.log(one.lower[tau]) <= z_true <= math.log(one.upper[tau])
+    assert contains == (g == 1.0)
+
+
+def test_two_points_fall_back_to_a_constant_bias(servo_fit, monkeypatch):
+    """A slope that is not positive, or too uncertain, is not used (slope 1, said in health);
+    a steep or flat one is bounded by SLOPE_RANGE."""
+    _, res = servo_fit
+    tau = "servo_lag.tau"
+    z_hat = math.log(res.values["servo_lag.tau"])
+    e = np.array([-0.004, 0.001, 0.003, 0.0])
+    monkeypatch.setattr(calibrate, "refit", _linear_refit(res, 0.04 + 1.5 * z_hat, -0.5, e))
+    cal = chain_bootstrap(res, lambda m, b: [m], n_boot=4, points=2)
+    assert cal.slope[tau] == 1.0 and "not increasing between the two points" in cal.health
+    monkeypatch.setattr(calibrate, "refit", _linear_refit(res, 0.04 + 0.9 * z_hat, 0.1, e))
+    cal = chain_bootstrap(res, lambda m, b: [m], n_boot=4, points=2)
+    assert cal.slope[tau] == calibrate.SLOPE_RANGE[0]
+    # noise that does not cancel between the points: the slope's error is too large
+    noisy = iter(np.r_[e, 10 * np.array([0.03, -0.02, 0.01, -0.03])])
+
+    def fake(res_, logs, rng=None):
+        (model,) = logs
+        z = math.log(model.parameters()[tau])
+        return SimpleNamespace(values={"tire_d_rear": res.values["tire_d_rear"],
+                                       tau: math.exp(z + 0.04 + next(noisy))}, health="ok")
+    monkeypatch.setattr(calibrate, "refit", fake)
+    cal = chain_bootstrap(res, lambda m, b: [m], n_boot=4, points=2)
+    assert cal.slope[tau] == 1.0
+    with pytest.raises(ValueError, match="points must be 1 or 2"):
+        chain_bootstrap(res, lambda m, b: [m], n_boot=4, points=3)
 
 
 def test_corrected_values_stay_within_the_bounds(servo_fit, monkeypatch):

@@ -158,6 +158,10 @@ def test_one_real_case_row_and_its_cache(tmp_path, monkeypatch):
     assert row["corrected"] == pytest.approx(row["value"] - row["bias"], rel=0.01)
     assert row["rel_error"] == pytest.approx((row["value"] - 0.15) / 0.15)
     assert row["covers"] == (row["lower"] <= 0.15 <= row["upper"])
+    # the simultaneous interval: the same centre, wider, and the one the interval check uses
+    assert row["lower_family"] < row["lower"] < row["upper"] < row["upper_family"]
+    assert row["covers_family"] == (row["lower_family"] <= 0.15 <= row["upper_family"])
+    assert row["interval_ok"] == row["covers_family"]
     assert all(isinstance(row[k], bool) for k in CHECKS) and row["adopts_nothing"] is None
     assert row["ranks_first"] and row["parameter_ok"]
     assert row["error_ok"] == (row["error_adopted"] <= 1.1 * row["error_oracle"]
@@ -172,3 +176,15 @@ def test_one_real_case_row_and_its_cache(tmp_path, monkeypatch):
     again = run_cases([("servo_lag",)], [0], ["low"], TINY, jobs=1)
     assert time.perf_counter() - t0 < 2.0, "the second run should read the cached row"
     assert again == [row]
+
+
+def test_coverage_problem_is_a_binomial_test_of_the_level():
+    from drift.lab.confusion import coverage_problem
+
+    rows = lambda misses, n: [{"covers": i >= misses} for i in range(n)] + [{"covers": None}]
+    assert coverage_problem(rows(0, 8)) is None
+    assert coverage_problem(rows(2, 8)) is None            # P(>= 2 of 8) = 0.057
+    assert "3 of 8" in coverage_problem(rows(3, 8))        # P(>= 3 of 8) = 0.0058
+    assert coverage_problem(rows(3, 24)) is None           # P(>= 3 of 24) = 0.12
+    assert "4 of 24" in coverage_problem(rows(4, 24))      # P(>= 4 of 24) = 0.030
+    assert coverage_problem([{"covers": None}]) == "no interval to check"

@@ -63,6 +63,11 @@ def test_algorithm1_runs_its_lines_in_order(tmp_path, monkeypatch):
     np.testing.assert_array_equal(again.stage(4).run.policy.params, res.stage(4).run.policy.params)
     summary = oned_study.summarize(res, cfg, 3, n_eval=1, n_restarts=1)
     assert set(summary) >= {"u0_sim", "u0_forward", "u0_replanned", "cost_final", "all_claims"}
+    # the restart baseline's restarts in worker processes: the same policies, the same best
+    serial = oned_study.restart_baseline(res.stage(6).run.model, 15, 2, 5, 3, jobs=1)
+    pooled = oned_study.restart_baseline(res.stage(6).run.model, 15, 2, 5, 3, jobs=2)
+    assert serial[1] == pooled[1]
+    np.testing.assert_array_equal(serial[0].params, pooled[0].params)
 
 
 def test_cache_key_depends_on_parameters_and_code(tmp_path, monkeypatch):

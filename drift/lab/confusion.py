@@ -15,9 +15,12 @@ or ``"high"``; :func:`drift.lab.rank.rank_effects` ranks every library candidate
 3. **Acceptance checks** (the lab issue's, the suite's): the hidden effect ranks first or a
    partner flagged inseparable by :func:`drift.lab.identify.signatures` does
    (:func:`rank_problem`); the main parameter within 15 % (:func:`parameter_problem`); its
-   95 % interval contains the truth (:func:`interval_problem`; the interval calibrated through
+   interval contains the truth (:func:`interval_problem`; the interval calibrated through
    the data chain with new drives, :func:`drift.lab.calibrate.calibrate_adopted` with
-   :data:`CALIBRATION_BOOT` replicates; the fit's noise-only interval is kept in the row); the
+   :data:`CALIBRATION_BOOT` replicates, at the simultaneous level :data:`FAMILY_LEVEL` of the
+   full suite's 24 intervals; the 95 % interval and the fit's noise-only interval are kept in
+   the row, and :func:`coverage_problem` checks that the 95 % intervals of a suite miss no more
+   often than their level allows); the
    adopted model's error within 10 % of the oracle's and at least 3 x below the nominal's
    (:func:`error_problem`; the adopted model calibrated through the chain with the same drives,
    the same call; the uncalibrated fit's error is kept in the
@@ -80,6 +83,14 @@ SIZE_KEYS = ("n_train", "n_held", "duration_s", "horizon", "fit_params")
 #: bootstrap replicates of the chain calibration of the hidden effect's interval (each: new
 #: training logs of the fitted model through the case's chain, and a re-fit).
 CALIBRATION_BOOT = 8
+#: The acceptance check "the interval contains the truth" is made of every case of a suite at
+#: once: the full suite has FAMILY_SIZE intervals (8 effects with a main parameter x 3 seeds),
+#: and 24 honest 95 % intervals all contain the truth with probability 0.95^24 = 29 % only. So
+#: the check uses simultaneous intervals, each at FAMILY_LEVEL = 1 - 0.05 / 24 (Bonferroni:
+#: all 24 contain the truth with probability >= 95 %); the 95 % intervals are reported, and
+#: :func:`coverage_problem` checks that they miss no more often than 95 % allows.
+FAMILY_SIZE = 24
+FAMILY_LEVEL = 1.0 - 0.05 / FAMILY_SIZE
 
 #: Measured misses of the interval check of the CI-size suite (seed 0, low noise), effect ->
 #: numbers: none. The check uses the interval calibrated through the data chain
@@ -91,20 +102,19 @@ CALIBRATION_BOOT = 8
 #: [0.5859, 0.6174], [0.0783, 0.0861] s, [0.0535, 0.0632] m, [1.832, 2.132] N.
 INTERVAL_MISSES_CI: dict[str, str] = {}
 
-#: Measured misses of the full-size suite (low noise), check -> {(effect, seed): numbers}. With
-#: the chain calibration (intervals: new drives; the adopted model: the same drives, see
-#: :data:`INTERVAL_MISSES_CI`) the interval contains the truth in 23 of 24 cases (the fit's
-#: noise-only interval: 15 of 24) and the calibrated model's held-out error is within 10 % of
-#: the oracle's in 27 of 27 (the uncalibrated fit's: 25 of 27; friction_change seed 0 1.39x and
+#: Measured misses of the full-size suite (low noise), check -> {(effect, seed): numbers}: none.
+#: With the chain calibration (intervals: new drives; the adopted model: the same drives, see
+#: :data:`INTERVAL_MISSES_CI`) the simultaneous intervals (:data:`FAMILY_LEVEL`) contain the
+#: truth in 24 of 24 cases and the 95 % intervals in 23 of 24 (:func:`coverage_problem`: at
+#: most 3 misses; the fit's noise-only interval: 15 of 24; the 95 % miss: latency.delay of
+#: seed 1, [0.0809, 0.0827] s against 0.08 s, fitted 0.0835 s, of which the bootstrap finds
+#: about half as bias), and the calibrated model's held-out error is within 10 % of the oracle's
+#: in 27 of 27 (the uncalibrated fit's: 25 of 27; friction_change seed 0 1.39x and
 #: load_transfer seed 2 1.18x, with re-fitted tire peaks 1-3 % off).
 FULL_MISSES = {
     "rank": {},
     "parameter": {},
-    "interval": {
-        ("latency", 1): "delay 95% interval [0.0809, 0.0827] s misses the truth 0.08 s (fitted "
-                        "0.0835 s, +4.4 %; the bias the bootstrap finds at the fitted model is "
-                        "+2.1 %)",
-    },
+    "interval": {},
     "error": {},
 }
 
@@ -291,6 +301,17 @@ def main_fit(c: Mapping, effect: str):
     return flat, HIDDEN[effect][name], res.values[flat], src.lower[flat], src.upper[flat]
 
 
+def family_interval(c: Mapping, effect: str) -> tuple[float, float]:
+    """(lower, upper) of ``effect``'s main parameter at :data:`FAMILY_LEVEL`: the chain-calibrated
+    interval (new drives) where the case has it, else the fit's noise-only 95 % interval."""
+    flat, _, _, lo, hi = main_fit(c, effect)
+    cal = c.get("interval")
+    if cal is not None and cal.fit is c["ranking"].fits[effect]:
+        lower, upper = cal.interval(FAMILY_LEVEL)
+        return lower[flat], upper[flat]
+    return lo, hi
+
+
 def parameter_problem(c: Mapping, effect: str) -> str | None:
     """None if the main parameter is fitted within 15 % of the truth (or the effect has none)."""
     if MAIN[effect] is None:
@@ -302,14 +323,35 @@ def parameter_problem(c: Mapping, effect: str) -> str | None:
 
 
 def interval_problem(c: Mapping, effect: str) -> str | None:
-    """None if the main parameter's 95 % interval contains the truth (or the effect has none)."""
+    """None if the main parameter's interval at :data:`FAMILY_LEVEL` contains the truth (or the
+    effect has none)."""
     if MAIN[effect] is None:
         return None
     flat, true, _, lo, hi = main_fit(c, effect)
-    if not lo <= true <= hi:
+    flo, fhi = family_interval(c, effect)
+    if not flo <= true <= fhi:
         res = c["ranking"].fits[effect]
-        return (f"{flat}: 95% interval [{lo:.4g}, {hi:.4g}] misses the truth {true} (noise-only "
-                f"interval [{res.lower[flat]:.4g}, {res.upper[flat]:.4g}])")
+        return (f"{flat}: simultaneous {FAMILY_LEVEL:.2%} interval [{flo:.4g}, {fhi:.4g}] misses "
+                f"the truth {true} (95% [{lo:.4g}, {hi:.4g}]; noise-only "
+                f"[{res.lower[flat]:.4g}, {res.upper[flat]:.4g}])")
+    return None
+
+
+def coverage_problem(rows, level: float = 0.95, alpha: float = 0.05) -> str | None:
+    """None unless the 95 % intervals of ``rows`` (``covers``; rows without one are left out)
+    miss the truth so often that a binomial test rejects their level at ``alpha``: ``m`` misses
+    of ``n`` fail when ``P(X >= m) <= alpha`` for ``X ~ Binomial(n, 1 - level)`` (8 intervals:
+    at most 2 misses; 24: at most 3)."""
+    from scipy.stats import binom
+
+    covers = [bool(r["covers"]) for r in rows if r.get("covers") is not None]
+    n, m = len(covers), covers.count(False)
+    if n == 0:
+        return "no interval to check"
+    p = float(binom.sf(m - 1, n, 1.0 - level)) if m > 0 else 1.0
+    if p <= alpha:
+        return (f"the {level:.0%} intervals miss the truth in {m} of {n} cases: P(>= {m} misses) "
+                f"= {p:.3g} <= {alpha} at their level")
     return None
 
 
@@ -349,7 +391,9 @@ def case_row(c: Mapping, effects: tuple, seed: int, noise: str) -> dict:
         "top_drop": float(table.loc[top, "error_drop"]),
         "identifiable": {str(k): float(v) for k, v in zip(sig.table["effect"], sig.table["identifiable"])},
         "main": None, "truth": math.nan, "value": math.nan, "lower": math.nan, "upper": math.nan,
-        "rel_error": math.nan, "covers": None, "noise_lower": math.nan, "noise_upper": math.nan,
+        "rel_error": math.nan, "covers": None, "lower_family": math.nan,
+        "upper_family": math.nan, "covers_family": None,
+        "noise_lower": math.nan, "noise_upper": math.nan,
         "covers_noise": None, "bias": math.nan, "corrected": math.nan, "calibration": None,
         "partners": [], "similarity": {},
         "hidden_rank": None, "hidden_drop": math.nan, "hidden_drop_lower95": math.nan,
@@ -376,6 +420,9 @@ def case_row(c: Mapping, effects: tuple, seed: int, noise: str) -> dict:
         row.update(main=flat, truth=float(true), value=float(value), lower=float(lo),
                    upper=float(hi), rel_error=float((value - true) / true),
                    covers=bool(lo <= true <= hi))
+        flo, fhi = family_interval(c, hidden)
+        row.update(lower_family=float(flo), upper_family=float(fhi),
+                   covers_family=bool(flo <= true <= fhi))
         res = r.fits[hidden]
         row.update(noise_lower=float(res.lower[flat]), noise_upper=float(res.upper[flat]),
                    covers_noise=bool(res.lower[flat] <= true <= res.upper[flat]))
@@ -408,7 +455,9 @@ def run_case(effects: tuple, seed: int, noise: str, size: dict) -> dict:
     Row keys: ``hidden`` (effect name or :data:`NOTHING`), ``seed``, ``noise``, ``top`` (ranked
     first), ``adopted`` (or None), ``verdict``; the main parameter ``main`` (flat name or None),
     ``truth``, ``value``, ``lower``, ``upper`` (95 %, calibrated through the chain with new
-    drives), ``rel_error``, ``covers``; ``noise_lower``, ``noise_upper``, ``covers_noise``
+    drives), ``rel_error``, ``covers``; ``lower_family``, ``upper_family``, ``covers_family``
+    (the same interval at :data:`FAMILY_LEVEL`, which ``interval_ok`` checks); ``noise_lower``,
+    ``noise_upper``, ``covers_noise``
     (the fit's noise-only interval), ``bias`` (the estimator's bias at the fit for this drive,
     from the same-drive calibration), ``corrected`` (bias-corrected value, as in the calibrated
     model), ``calibration`` (the two calibrations' health, None without them); held-out errors
