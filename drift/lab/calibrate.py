@@ -212,7 +212,8 @@ class Calibration:
     values), or None when the model rejects them (said in ``health``);
     ``points``: 1 or 2 (module docstring), ``slope``: the slope ``g`` used per
     parameter (1 with one point); with two points ``spread`` and ``n_used``
-    are those of the second point and ``replicates`` has both (column ``point``).
+    are those of the second point and ``replicates`` has both (column ``point``);
+    ``center_z``: the interval's centre in ``z`` (:meth:`interval` widens it to another level).
     """
 
     fit: FitResult
@@ -228,7 +229,6 @@ class Calibration:
     slope: dict[str, float] | None = None
     points: int = 1
     center_z: dict[str, float] | None = None
-    level: float = 0.95
 
     def interval(self, level: float) -> tuple[dict[str, float], dict[str, float]]:
         """``(lower, upper)`` at another coverage ``level``, from the same replicates (e.g. a
@@ -302,8 +302,13 @@ def chain_bootstrap(res: FitResult, simulate: Chain | Callable[[Model, int], Seq
         else:
             rows2, zs2 = _replicates(res, make, model1, n_boot, seed, names, tf, point=2)
             rows += rows2
-            center, spread, slope, n_used, note = _secant(z_hat, z1, zs, zs2, names, center)
-            notes += note
+            two = _secant(z_hat, z1, zs, zs2, names)
+            if two is None:
+                notes.append("second point: fewer than 3 paired re-fits succeeded; "
+                             "constant-bias correction kept")
+            else:
+                center, spread, slope, n_used, note = two
+                notes += note
     corrected = tf.to_theta(np.clip(center, lo, hi))
     lower, upper = _bounds(tf, center, spread, slope, n_used, level)
     bias = tf.to_theta(z_hat + d) - tf.to_theta(z_hat)
@@ -320,7 +325,7 @@ def chain_bootstrap(res: FitResult, simulate: Chain | Callable[[Model, int], Seq
                        lower=named(lower), upper=named(upper), bias=named(bias),
                        spread=named(spread), replicates=pd.DataFrame(rows), n_used=n_used,
                        health=health, model=model, slope=named(slope), points=points,
-                       center_z=named(center), level=level)
+                       center_z=named(center))
 
 
 def _replicates(res: FitResult, make, model: Model, n_boot: int, seed: int, names, tf,
@@ -349,19 +354,17 @@ def _bounds(tf: Transform, center, spread, slope, n_used: int, level: float):
             tf.to_theta(np.clip(center + half, lo, hi)))
 
 
-def _secant(z_hat, z1, zs1, zs2, names, fallback):
+def _secant(z_hat, z1, zs1, zs2, names):
     """The second point of the calibration (module docstring, "two points"): per parameter the
     slope ``g`` of the estimator's mean ``mu(z)`` between the fit ``z_hat`` and the corrected
     ``z1`` from the paired replicates, and the solution of ``mu(z) = z_hat`` on that line.
-    Returns ``(center, spread, slope, n_used, notes)``; ``fallback``: the one-point centre."""
+    Returns ``(center, spread, slope, n_used, notes)``, or None with fewer than 3 paired
+    re-fits (the one-point calibration stands)."""
     ok2 = ~np.isnan(zs2).any(axis=1)
     both = ok2 & ~np.isnan(zs1).any(axis=1)
     notes = []
-    if int(ok2.sum()) < 3 or int(both.sum()) < 3:
-        notes.append(f"second point: only {int(both.sum())} paired re-fits succeeded; "
-                     f"constant-bias correction kept")
-        ok1 = ~np.isnan(zs1).any(axis=1)
-        return fallback, zs1[ok1].std(axis=0, ddof=1), np.ones(len(names)), int(ok1.sum()), notes
+    if int(both.sum()) < 3:
+        return None
     n2 = int(ok2.sum())
     mu2 = zs2[ok2].mean(axis=0)
     spread = zs2[ok2].std(axis=0, ddof=1)
