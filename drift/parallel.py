@@ -2,7 +2,12 @@
 
 Runs of different seeds are independent, so they are submitted to an ``Executor``: local
 processes by default (``jobs`` of them, each with one BLAS thread, started with the ``spawn``
-method so that the thread setting takes effect), or serially when ``jobs == 1``. Any
+method so that the thread setting takes effect), or serially when ``jobs == 1``. The local
+processes are kept for the next call (starting them and importing drift takes about a second,
+and Algorithm 1 calls this once per line it runs in parallel) as long as the caller's
+environment variables, working directory and ``sys.path`` are the ones they were started with;
+otherwise new ones are started, so a worker always sees what a fresh one would. They ignore
+SIGINT: an interrupt reaches the caller, which then stops them. Any
 ``concurrent.futures.Executor`` may be passed instead; :func:`dask_executor` gives one for an
 existing Dask cluster (``dask.distributed``, the optional extra ``drift[dask]``), named by its
 scheduler address — or a throwaway local cluster with ``"local"``. A progress bar (tqdm) on
@@ -13,6 +18,8 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
+import sys
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from typing import Callable, Sequence
@@ -69,11 +76,52 @@ def map_runs(fn: Callable, items: Sequence, *, jobs: int | None = None,
         if bar is not None:
             bar.close()
         return out
-    # one BLAS thread per worker: inherited by the spawned workers before numpy loads
-    with environment({k: "1" for k in _THREAD_VARS}):
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(jobs, len(items)), mp_context=ctx) as pool:
+    pool = _local_pool(jobs)
+    try:
+        # one BLAS thread per worker: inherited by workers spawned now, before numpy loads
+        with environment({k: "1" for k in _THREAD_VARS}):
             return _collect(pool, fn, items, progress)
+    except BaseException as exc:
+        if not isinstance(exc, Exception):        # KeyboardInterrupt, SystemExit: stop the runs
+            _close_local_pool(kill=True)
+        raise
+
+
+# The kept local worker processes: (pool, the environment they were started in).
+_LOCAL: list = [None, None]
+
+
+def _ignore_sigint() -> None:
+    """Worker initializer: interrupts are the caller's (a notebook kernel's interrupt or
+    shutdown signals its whole process group; idle workers would print tracebacks)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _local_pool(jobs: int) -> ProcessPoolExecutor:
+    """The kept pool of ``jobs`` spawned workers, or a new one when there is none, it broke, or
+    the caller's environment, working directory or ``sys.path`` changed since it started."""
+    started_in = (jobs, tuple(sorted(os.environ.items())), os.getcwd(), tuple(sys.path))
+    pool, key = _LOCAL
+    if pool is not None and (key != started_in or getattr(pool, "_broken", False)):
+        _close_local_pool()
+        pool = None
+    if pool is None:
+        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_ignore_sigint)
+        _LOCAL[:] = [pool, started_in]
+    return pool
+
+
+def _close_local_pool(kill: bool = False) -> None:
+    """Shut the kept workers down (``kill``: at once, abandoning their runs)."""
+    pool = _LOCAL[0]
+    _LOCAL[:] = [None, None]
+    if pool is None:
+        return
+    if kill:
+        for proc in list(getattr(pool, "_processes", {}).values()):
+            proc.terminate()
+    pool.shutdown(wait=not kill, cancel_futures=True)
 
 
 @contextmanager

@@ -14,6 +14,13 @@ def square_with_threads(x):
     return x * x, os.environ.get("OPENBLAS_NUM_THREADS")
 
 
+def worker_view(name):
+    """The worker's process id, the variable ``name`` and its SIGINT handler."""
+    import signal
+
+    return os.getpid(), os.environ.get(name), signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+
+
 def fails_on_three(x):
     if x == 3:
         raise ValueError("run 3 failed")
@@ -30,6 +37,28 @@ def test_serial_and_failure_is_raised():
     assert [v for v, _ in map_runs(square_with_threads, [2, 5], jobs=1)] == [4, 25]
     with pytest.raises(ValueError, match="run 3 failed"):
         map_runs(fails_on_three, [1, 3, 4], jobs=2)
+
+
+def test_workers_are_kept_while_the_environment_is_unchanged(monkeypatch):
+    """A second call reuses the workers of the first (no new start-up); a changed environment
+    variable gives new workers that see it; workers ignore SIGINT (the caller handles it)."""
+    monkeypatch.setenv("DRIFT_T_WORKER", "a")
+    first = map_runs(worker_view, ["DRIFT_T_WORKER"] * 4, jobs=2)
+    second = map_runs(worker_view, ["DRIFT_T_WORKER"] * 4, jobs=2)
+    assert {v for _, v, _ in first + second} == {"a"}
+    assert all(ignored for _, _, ignored in first + second)
+    assert {pid for pid, _, _ in second} <= {pid for pid, _, _ in first}
+    assert os.getpid() not in {pid for pid, _, _ in first}
+    monkeypatch.setenv("DRIFT_T_WORKER", "b")
+    third = map_runs(worker_view, ["DRIFT_T_WORKER"] * 4, jobs=2)
+    assert {v for _, v, _ in third} == {"b"}
+    assert not {pid for pid, _, _ in third} & {pid for pid, _, _ in first}
+
+
+def test_a_failed_run_keeps_the_workers_usable():
+    with pytest.raises(ValueError, match="run 3 failed"):
+        map_runs(fails_on_three, [1, 3, 4], jobs=2)
+    assert map_runs(fails_on_three, [1, 2, 4], jobs=2) == [1, 2, 4]
 
 
 def test_tiny_sweep_on_a_local_dask_cluster(monkeypatch):
