@@ -3,11 +3,11 @@
 Runs of different seeds are independent, so they are submitted to an ``Executor``: local
 processes by default (``jobs`` of them, each with one BLAS thread, started with the ``spawn``
 method so that the thread setting takes effect), or serially when ``jobs == 1``. The local
-processes are kept for the next call (starting them and importing drift takes about a second,
-and Algorithm 1 calls this once per line it runs in parallel) as long as the caller's
-environment variables, working directory and ``sys.path`` are the ones they were started with;
-otherwise new ones are started, so a worker always sees what a fresh one would. They ignore
-SIGINT: an interrupt reaches the caller, which then stops them. Any
+processes are kept for the next call (starting them and importing drift's learning code takes
+most of a second, and Algorithm 1 calls this once per line it runs in parallel) as long as the
+caller's environment variables, working directory and ``sys.path`` are the ones they were
+started with; otherwise new ones are started, so a worker always sees what a fresh one would.
+They ignore SIGINT: an interrupt reaches the caller, which then stops them. Any
 ``concurrent.futures.Executor`` may be passed instead; :func:`dask_executor` gives one for an
 existing Dask cluster (``dask.distributed``, the optional extra ``drift[dask]``), named by its
 scheduler address — or a throwaway local cluster with ``"local"``. A progress bar (tqdm) on
