@@ -290,14 +290,19 @@ def rank_problem(c: Mapping, effect: str, partner_set: set[str] | None = None) -
     return None
 
 
+def _interval_calibration(c: Mapping, effect: str):
+    """The case's chain calibration (new drives) of ``effect``'s fit, or None (not calibrated)."""
+    cal = c.get("interval")
+    return cal if cal is not None and cal.fit is c["ranking"].fits[effect] else None
+
+
 def main_fit(c: Mapping, effect: str):
     """(flat name, truth, fitted value, lower95, upper95) of ``effect``'s main parameter; the
     interval is the chain-calibrated one (new drives) where the case has it, else the fit's own."""
     name = MAIN[effect]
     res = c["ranking"].fits[effect]
     flat = f"{effect}.{name}"
-    cal = c.get("interval")
-    src = cal if cal is not None and cal.fit is res else res
+    src = _interval_calibration(c, effect) or res
     return flat, HIDDEN[effect][name], res.values[flat], src.lower[flat], src.upper[flat]
 
 
@@ -305,8 +310,8 @@ def family_interval(c: Mapping, effect: str) -> tuple[float, float]:
     """(lower, upper) of ``effect``'s main parameter at :data:`FAMILY_LEVEL`: the chain-calibrated
     interval (new drives) where the case has it, else the fit's noise-only 95 % interval."""
     flat, _, _, lo, hi = main_fit(c, effect)
-    cal = c.get("interval")
-    if cal is not None and cal.fit is c["ranking"].fits[effect]:
+    cal = _interval_calibration(c, effect)
+    if cal is not None:
         lower, upper = cal.interval(FAMILY_LEVEL)
         return lower[flat], upper[flat]
     return lo, hi
