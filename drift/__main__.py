@@ -21,6 +21,7 @@ COMMANDS = {
     "simulate": ("drift.lab.simulate_cli",
                  "simulate a car with chosen effects; write DART-format raw logs and the truth"),
     "diagnose": ("drift.lab.cli", "compare a model with logs and rank the physical effect that is missing"),
+    "results": ("drift.results_cli", "check, verify and re-make the stored results (data/results/)"),
 }
 
 

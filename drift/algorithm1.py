@@ -22,6 +22,8 @@ from typing import Callable
 
 import numpy as np
 
+from drift import records
+
 from drift.parallel import map_runs
 from drift.pilco import PilcoConfig, PilcoRun, moment_dynamics, pilco
 from drift.mm.propagate import value_and_grad
@@ -64,6 +66,20 @@ class Stage:
     scores: tuple = ()
     rw_model: object = None
 
+    def to_data(self) -> dict:
+        """The stage as a data tree (:mod:`drift.records`); :meth:`from_data` is the inverse."""
+        return {"line": int(self.line), "world": self.world,
+                "run": records.pilco_run_data(self.run),
+                "candidates": [records.pilco_run_data(c) for c in self.candidates],
+                "scores": [float(v) for v in self.scores],
+                "rw_model": records.gp_data(self.rw_model)}
+
+    @classmethod
+    def from_data(cls, d: dict) -> "Stage":
+        return cls(line=d["line"], world=d["world"], run=records.pilco_run_from(d["run"]),
+                   candidates=tuple(records.pilco_run_from(c) for c in d["candidates"]),
+                   scores=tuple(d["scores"]), rw_model=records.gp_from(d["rw_model"]))
+
 
 @dataclass(frozen=True)
 class Alg1Result:
@@ -73,6 +89,17 @@ class Alg1Result:
 
     def stage(self, line: int, k: int = 0) -> Stage:
         return [s for s in self.stages if s.line == line][k]
+
+    def to_data(self) -> dict:
+        """The run as a data tree (every stage, :meth:`Stage.to_data`); :meth:`from_data` is
+        the inverse."""
+        return {"stages": [s.to_data() for s in self.stages], "converged": bool(self.converged),
+                "policy_steps": [float(v) for v in self.policy_steps]}
+
+    @classmethod
+    def from_data(cls, d: dict) -> "Alg1Result":
+        return cls(stages=tuple(Stage.from_data(s) for s in d["stages"]),
+                   converged=d["converged"], policy_steps=tuple(d["policy_steps"]))
 
 
 # ----- instance functions (module level so that they can run in worker processes) ------------

@@ -26,13 +26,15 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from drift.algorithm1 import Alg1Config, algorithm1, instance_seeds, line4
-from drift.cache import cached
+from drift import records
+from drift.cache import CannotRecompute, Study
 from drift.car_study import CarStudyConfig, make_task, ocp_policy, random_rbf_policy, sigma_c_world
 from drift.domains.car import DT, CarWorld, DriftTask
 from drift.domains.live_car import LiveCarWorld
 from drift.pilco import PilcoConfig, pilco
 
-#: the package files these runs depend on (their cache key; see :mod:`drift.cache`).
+#: the package files these runs depend on (their hash is recorded with each stored result, for
+#: information; the key is :data:`NUMERICS`, see :mod:`drift.cache`).
 DEPENDS = ("mm", "gp", "pilco.py", "algorithm1.py", "vehicle", "domains", "ocp", "car_study.py",
            "car_realworld.py", "realworld/car.py", "realworld/sensors.py", "logs",
            "lab/model_io.py")
@@ -152,6 +154,25 @@ class RealWorldRun:
         """Σrw seconds driven by each episode (short when the car left the arena)."""
         return np.array([(len(e.x) - 1) * DT for e in self.episodes])
 
+    def to_data(self) -> dict:
+        """The run as a data tree (:mod:`drift.records`; ``info``'s tuples become lists);
+        :meth:`from_data` is the inverse."""
+        return {"method": self.method, "seed": int(self.seed),
+                "episodes": records.episodes_data(self.episodes),
+                "sim_policy": records.policy_data(self.sim_policy),
+                "final_policy": records.policy_data(self.final_policy),
+                "sim_eval": records.episodes_data(self.sim_eval),
+                "final_eval": records.episodes_data(self.final_eval),
+                "info": records.plain(self.info)}
+
+    @classmethod
+    def from_data(cls, d: dict) -> "RealWorldRun":
+        return cls(method=d["method"], seed=d["seed"], episodes=records.episodes_from(d["episodes"]),
+                   sim_policy=records.policy_from(d["sim_policy"]),
+                   final_policy=records.policy_from(d["final_policy"]),
+                   sim_eval=records.episodes_from(d["sim_eval"]),
+                   final_eval=records.episodes_from(d["final_eval"]), info=d["info"])
+
 
 def _evaluate(cfg, seed, policies):
     world = rw_world(cfg, seed, stream=99)
@@ -201,9 +222,8 @@ class _RandomInit:
 
 
 def alg1_run(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
-    """Algorithm 1 on the car for one seed (cached in the committed results store)."""
-    return cached("car_alg1", _key(seed, cfg), lambda: _alg1(int(seed), cfg),
-                  depends=DEPENDS, store="results")
+    """Algorithm 1 on the car for one seed (stored in the committed results store)."""
+    return ALG1_RUN.get(_key(seed, cfg), lambda: _alg1(int(seed), cfg))
 
 
 def _forward_only(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
@@ -229,8 +249,7 @@ def _forward_only(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
 
 def forward_only_run(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
     """PILCO on Σrw from the Σc policy with the Σc GP as prior mean, no re-planning (cached)."""
-    return cached("car_forward_only", _key(seed, cfg),
-                  lambda: _forward_only(int(seed), cfg), depends=DEPENDS, store="results")
+    return FORWARD_ONLY_RUN.get(_key(seed, cfg), lambda: _forward_only(int(seed), cfg))
 
 
 def _scratch(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
@@ -246,8 +265,55 @@ def _scratch(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
 
 def scratch_run(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
     """PILCO on Σrw from random actions and a random policy, no simulator (cached)."""
-    return cached("car_scratch", _key(seed, cfg),
-                  lambda: _scratch(int(seed), cfg), depends=DEPENDS, store="results")
+    return SCRATCH_RUN.get(_key(seed, cfg), lambda: _scratch(int(seed), cfg))
+
+
+def _file_with_sha256(digest: str) -> str:
+    """The committed file of ``data/calibration/`` whose content has sha256 ``digest``."""
+    import hashlib
+
+    from drift.paths import DATA_DIR
+
+    for path in sorted((DATA_DIR / "calibration").glob("*")):
+        if path.is_file() and hashlib.sha256(path.read_bytes()).hexdigest() == digest:
+            return str(path)
+    raise CannotRecompute(f"no file of data/calibration/ has the content (sha256 {digest[:12]}...) "
+                          f"its parameters name")
+
+
+def _from_params(run):
+    """``compute(params)`` of a study of :func:`_key`'s parameters: ``run(seed, cfg)``, with the
+    calibration and model files that the key names by content found in ``data/calibration/``."""
+
+    def compute(p: dict) -> RealWorldRun:
+        d = dict(p["cfg"], arena=tuple(p["cfg"]["arena"]))
+        for name in ("calibration", "sim_model"):
+            if d.get(name) is not None:
+                d[name] = _file_with_sha256(d[name])
+        return run(int(p["seed"]), RealWorldConfig(**d))
+
+    return compute
+
+
+#: numerics version of these runs: bump it when a change alters their numbers (a change that
+#: alters none keeps the committed results; docs/results-store.md).
+NUMERICS = "1"
+#: the configuration of the canaries (the Fig 8 notebook's smoke sizes).
+CANARY_CONFIG = RealWorldConfig(H=20, sim_iter=1, real_iter=1, replan_iter=1, opt_iter=3,
+                                max_points=60, n_basis=10, n_sim_instances=1,
+                                n_replan_instances=1, max_outer=1, forward_iter=1,
+                                scratch_iter=1, n_eval=2)
+
+
+def _study(name: str, run) -> Study:
+    return Study(name, NUMERICS, RealWorldRun.to_data, RealWorldRun.from_data,
+                 compute=_from_params(run), store="results", depends=DEPENDS,
+                 canaries=(_key(0, CANARY_CONFIG),))
+
+
+ALG1_RUN = _study("car_alg1", _alg1)
+FORWARD_ONLY_RUN = _study("car_forward_only", _forward_only)
+SCRATCH_RUN = _study("car_scratch", _scratch)
 
 
 METHODS = {"algorithm1": alg1_run, "forward only": forward_only_run,

@@ -16,7 +16,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from drift.cache import cached
+from drift import records
+from drift.cache import Study
 from drift.domains.car import DT, CarWorld, DriftTarget, DriftTask, TurnTask
 from drift.mm.policy import RBF_LOG_SF, RBF_LOG_SN, RBFPolicy
 from drift.parallel import map_runs
@@ -24,7 +25,8 @@ from drift.pilco import PilcoConfig, pilco
 from drift.vehicle import NoisyModel, sigma_c, sigma_s
 
 
-#: the package files a learning run depends on (its cache key; see :mod:`drift.cache`).
+#: the package files a learning run depends on (their hash is recorded with each stored result,
+#: for information; the key is :data:`NUMERICS`, see :mod:`drift.cache`).
 DEPENDS = ("mm", "gp", "pilco.py", "vehicle", "domains/car.py", "ocp", "car_study.py")
 
 
@@ -156,12 +158,46 @@ class LearningRun:
         return np.array([e.total_cost for e in self.learned])
 
 
+    def to_data(self) -> dict:
+        """The run as a data tree (:mod:`drift.records`); :meth:`from_data` is the inverse."""
+        return {"task": self.task, "init": self.init, "seed": int(self.seed),
+                "costs": self.costs, "predicted": self.predicted,
+                "initial_policy": records.policy_data(self.initial_policy),
+                "learned_policy": records.policy_data(self.learned_policy),
+                "initial": records.episodes_data(self.initial),
+                "learned": records.episodes_data(self.learned)}
+
+    @classmethod
+    def from_data(cls, d: dict) -> "LearningRun":
+        return cls(task=d["task"], init=d["init"], seed=d["seed"], costs=d["costs"],
+                   predicted=d["predicted"],
+                   initial_policy=records.policy_from(d["initial_policy"]),
+                   learned_policy=records.policy_from(d["learned_policy"]),
+                   initial=records.episodes_from(d["initial"]),
+                   learned=records.episodes_from(d["learned"]))
+
+
+def _learning_run_from_params(p: dict) -> LearningRun:
+    return _learning_run(int(p["seed"]), CarStudyConfig(**p["cfg"]), p["init"])
+
+
+#: numerics version of a learning run: bump it when a change alters its numbers (a change that
+#: alters none keeps the committed results; docs/results-store.md).
+NUMERICS = "1"
+#: the stored learning runs (committed, ``data/results/``), keyed by seed, init and configuration.
+LEARNING_RUN = Study(
+    "car_learning_run", NUMERICS, LearningRun.to_data, LearningRun.from_data,
+    compute=_learning_run_from_params, store="results", depends=DEPENDS,
+    canaries=({"seed": 0, "init": "ocp",
+               "cfg": asdict(CarStudyConfig(H=20, n_iter=1, opt_iter=3, max_points=60,
+                                            n_basis=10, n_eval=1))},))
+
+
 def learning_run(seed: int, cfg: CarStudyConfig, init: str = "ocp") -> LearningRun:
-    """PILCO in Σc from the ``init`` policy (``"ocp"`` or ``"random"``) for one seed (cached)."""
+    """PILCO in Σc from the ``init`` policy (``"ocp"`` or ``"random"``) for one seed (stored)."""
     if init not in ("ocp", "random"):
         raise ValueError(f"init must be 'ocp' or 'random', got {init!r}")
-    return cached("car_learning_run", {"seed": int(seed), "init": init, "cfg": asdict(cfg)},
-                  lambda: _learning_run(int(seed), cfg, init), depends=DEPENDS, store="results")
+    return LEARNING_RUN.get({"seed": int(seed), "init": init, "cfg": asdict(cfg)})
 
 
 def _learning_run(seed: int, cfg: CarStudyConfig, init: str) -> LearningRun:

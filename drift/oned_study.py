@@ -13,7 +13,7 @@ from dataclasses import asdict
 import numpy as np
 
 from drift.algorithm1 import Alg1Config, Alg1Result, algorithm1
-from drift.cache import cached
+from drift.cache import Study
 from drift.domains import oned
 from drift.mm.propagate import value_and_grad
 from drift.parallel import map_runs
@@ -21,8 +21,8 @@ from drift.pilco import PilcoConfig, moment_dynamics, optimize_policy
 
 X_START = np.array([oned.X0])
 
-#: Package files an Algorithm 1 run on the 1-D domain depends on (the cache key hashes only these;
-#: the run's configuration is in the key's parameters, so this module's summaries are not).
+#: Package files an Algorithm 1 run on the 1-D domain depends on (their hash is recorded with each
+#: stored run, for information; the key is :data:`NUMERICS`, see :mod:`drift.cache`).
 DEPENDS = ("mm", "gp", "pilco.py", "algorithm1.py", "domains/oned.py")
 
 
@@ -41,12 +41,36 @@ def _config_key(cfg: Alg1Config) -> dict:
     return d
 
 
+def _config_from_key(d: dict) -> Alg1Config:
+    """Inverse of :func:`_config_key`."""
+    lines = {k: PilcoConfig(**d[k]) for k in ("sim", "real", "replan")}
+    return Alg1Config(**{**d, **lines})
+
+
+def _run(seed: int, cfg: Alg1Config, jobs: int = 1) -> Alg1Result:
+    return algorithm1(oned.sim_world(), oned.real_world(), oned.random_linear_policy, cfg, seed,
+                      jobs=jobs)
+
+
+#: numerics version of an Algorithm 1 run on the 1-D domain: bump it when a change alters its
+#: numbers (a change that alters none keeps the committed runs; docs/results-store.md).
+NUMERICS = "1"
+#: the stored runs (committed, ``data/results/``: the seed table's and Fig 4's), keyed by seed and
+#: configuration; the canary has the Fig 4 notebook's smoke sizes.
+ALG1_RUN = Study(
+    "oned_alg1", NUMERICS, Alg1Result.to_data, Alg1Result.from_data,
+    compute=lambda p: _run(int(p["seed"]), _config_from_key(p["cfg"])), store="results",
+    depends=DEPENDS,
+    canaries=({"seed": 0, "cfg": _config_key(make_config(H=20, sim_iter=1, real_iter=1,
+                                                         replan_iter=1, opt_iter=4,
+                                                         n_sim_instances=2,
+                                                         n_replan_instances=2))},))
+
+
 def run_seed(seed: int, cfg: Alg1Config, jobs: int = 1) -> Alg1Result:
-    """Algorithm 1 on the 1-D domain for one seed (cached by code version, config and seed)."""
-    return cached("oned_alg1", {"seed": seed, "cfg": _config_key(cfg)},
-                  lambda: algorithm1(oned.sim_world(), oned.real_world(),
-                                     oned.random_linear_policy, cfg, seed, jobs=jobs),
-                  depends=DEPENDS)
+    """Algorithm 1 on the 1-D domain for one seed (stored by numerics version, config and seed)."""
+    return ALG1_RUN.get({"seed": int(seed), "cfg": _config_key(cfg)},
+                        lambda: _run(int(seed), cfg, jobs))
 
 
 def _run_seed_job(args):

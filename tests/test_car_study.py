@@ -43,7 +43,7 @@ def test_random_policy_shapes():
 def test_learning_run_is_cached_and_resumes(tmp_path, monkeypatch):
     monkeypatch.setenv("DRIFT_RESULTS", str(tmp_path))
     a = car_study.learning_run(0, TINY, "random")
-    assert len(list(tmp_path.glob("car_learning_run-*.pkl"))) == 1
+    assert len(list(tmp_path.glob("car_learning_run-*.json"))) == 1
     b = car_study.learning_run(0, TINY, "random")
     np.testing.assert_array_equal(a.costs, b.costs)
     assert len(a.costs) == TINY.n_iter + 1 and len(a.learned) == TINY.n_eval

@@ -143,7 +143,7 @@ def test_bad_input_is_refused_with_a_clear_error(call, match):
 
 
 def test_one_real_case_row_and_its_cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("DRIFT_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("DRIFT_RESULTS", str(tmp_path / "cache"))
     row = run_case(("servo_lag",), 0, "low", TINY)
     assert len(pickle.dumps(row)) < 20_000                     # plain data, no big objects
     assert row["hidden"] == "servo_lag" and row["noise"] == "low" and row["seed"] == 0
@@ -170,7 +170,7 @@ def test_one_real_case_row_and_its_cache(tmp_path, monkeypatch):
     assert set(row["similarity"]) == set(row["identifiable"]) - {"servo_lag"}
     assert all(abs(v) <= 1 + 1e-9 for v in row["similarity"].values())
     assert row["seconds"] > 0
-    files = list((tmp_path / "cache").glob("lab_confusion_case-*.pkl"))
+    files = list((tmp_path / "cache").glob("lab_confusion_case-*.json"))
     assert len(files) == 1
     t0 = time.perf_counter()
     again = run_cases([("servo_lag",)], [0], ["low"], TINY, jobs=1)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drift import cache, oned_study
+from drift import oned_study
 from drift.domains import oned
 from drift.mm.policy import LinearPolicy
 from drift.pilco import PilcoConfig, pilco, transitions
@@ -46,7 +46,7 @@ def test_pilco_improves_a_bad_policy_in_the_simulator():
 
 
 def test_algorithm1_runs_its_lines_in_order(tmp_path, monkeypatch):
-    monkeypatch.setenv("DRIFT_CACHE", str(tmp_path))
+    monkeypatch.setenv("DRIFT_RESULTS", str(tmp_path))
     cfg = oned_study.make_config(H=15, sim_iter=1, real_iter=1, replan_iter=1, opt_iter=3,
                                  n_sim_instances=2, n_replan_instances=2, max_outer=2, eps=1e9)
     res = oned_study.run_seed(3, cfg, jobs=1)
@@ -56,7 +56,7 @@ def test_algorithm1_runs_its_lines_in_order(tmp_path, monkeypatch):
     # the Σrw GP of line 6 has the Σc GP as its prior mean (forward transfer)
     assert res.stage(6).run.model.prior_mean is not None
     # cached: a second call reads the stored result (same object contents, no recomputation)
-    files = list(tmp_path.glob("oned_alg1-*.pkl"))
+    files = list(tmp_path.glob("oned_alg1-*.json"))
     assert len(files) == 1
     monkeypatch.setattr(oned_study, "algorithm1", lambda *a, **k: pytest.fail("recomputed"))
     again = oned_study.run_seed(3, cfg, jobs=1)
@@ -68,18 +68,6 @@ def test_algorithm1_runs_its_lines_in_order(tmp_path, monkeypatch):
     pooled = oned_study.restart_baseline(res.stage(6).run.model, 15, 2, 5, 3, jobs=2)
     assert serial[1] == pooled[1]
     np.testing.assert_array_equal(serial[0].params, pooled[0].params)
-
-
-def test_cache_key_depends_on_parameters_and_code(tmp_path, monkeypatch):
-    monkeypatch.setenv("DRIFT_CACHE", str(tmp_path))
-    calls = []
-    f = lambda: calls.append(1) or len(calls)
-    assert cache.cached("t", {"a": 1}, f) == 1
-    assert cache.cached("t", {"a": 1}, f) == 1          # read back
-    assert cache.cached("t", {"a": 2}, f) == 2          # new parameters
-    monkeypatch.setattr(cache, "code_version", lambda *depends: "other")
-    assert cache.cached("t", {"a": 1}, f) == 3          # new code
-    assert not list(tmp_path.glob("*.tmp*"))
 
 
 def test_policy_optimizer_without_any_finite_cost_is_an_error():

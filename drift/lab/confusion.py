@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from drift.cache import cached
+from drift.cache import Study
 from drift.lab.calibrate import Chain, calibrate_adopted
 from drift.lab.fit import DEFAULT_BASE
 from drift.lab.generate import hidden_effect_dataset
@@ -122,7 +122,8 @@ FULL_MISSES = {
 NOTHING = "(none)"
 #: the checks of a row, in the order of the lab issue.
 CHECKS = ("ranks_first", "parameter_ok", "interval_ok", "error_ok")
-#: package files a case depends on (what generate and rank import), for the result cache.
+#: package files a case depends on (what generate and rank import; their hash is recorded with each
+#: stored case, for information; the key is :data:`NUMERICS`, see :mod:`drift.cache`).
 DEPENDS = ("lab/confusion.py", "lab/generate.py", "lab/excitation.py", "lab/rank.py",
            "lab/fit.py", "lab/calibrate.py", "lab/predict.py", "lab/identify.py", "vehicle", "logs",
            "realworld")
@@ -455,7 +456,7 @@ def _compute_row(effects, seed, noise, size) -> dict:
 
 
 def run_case(effects: tuple, seed: int, noise: str, size: dict) -> dict:
-    """One case: generate, rank, score; a plain-data row (cached on disk, store ``"cache"``).
+    """One case: generate, rank, score; a plain-data row (stored: :data:`CASE`, committed).
 
     Row keys: ``hidden`` (effect name or :data:`NOTHING`), ``seed``, ``noise``, ``top`` (ranked
     first), ``adopted`` (or None), ``verdict``; the main parameter ``main`` (flat name or None),
@@ -485,9 +486,37 @@ def run_case(effects: tuple, seed: int, noise: str, size: dict) -> dict:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     params = {"effects": list(effects), "seed": int(seed), "noise": noise, "size": size,
               "hidden": {e: HIDDEN[e] for e in effects}}
-    return cached("lab_confusion_case", params,
-                  lambda: _compute_row(effects, int(seed), noise, size),
-                  depends=DEPENDS, store="cache")
+    return CASE.get(params, lambda: _compute_row(effects, int(seed), noise, size))
+
+
+def row_to_data(row: dict) -> dict:
+    """A case's row as a data tree: it is plain data already (lists for its tuples)."""
+    return dict(row)
+
+
+def row_from_data(tree: dict) -> dict:
+    """Inverse of :func:`row_to_data`."""
+    return dict(tree)
+
+
+def _case_from_params(p: dict) -> dict:
+    if p["hidden"] != {e: HIDDEN[e] for e in p["effects"]}:
+        raise ValueError(f"the stored strengths {p['hidden']} are not today's {HIDDEN}")
+    return _compute_row(tuple(p["effects"]), int(p["seed"]), p["noise"], p["size"])
+
+
+#: numerics version of a case: bump it when a change alters a row's numbers (a change that alters
+#: none keeps the committed cases; docs/results-store.md).
+NUMERICS = "1"
+#: the stored cases (committed, ``data/results/``), keyed by effects, seed, noise and size; the
+#: canary is one case at the notebook's smoke size; ``seconds`` (a measured time) is not compared.
+CASE = Study("lab_confusion_case", NUMERICS, row_to_data, row_from_data,
+             compute=_case_from_params, store="results", depends=DEPENDS,
+             canaries=({"effects": ["servo_lag"], "seed": 0, "noise": "low",
+                        "size": {"n_train": 2, "n_held": 1, "duration_s": 10.0, "horizon": 5,
+                                 "fit_params": ["tire_d_rear"]},
+                        "hidden": {"servo_lag": HIDDEN["servo_lag"]}},),
+             volatile=("seconds",))
 
 
 def _run_item(item) -> dict:
