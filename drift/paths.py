@@ -18,13 +18,17 @@ Directories outside the checkout can be moved with environment variables:
 mirror of the registered datasets).
 
 The module also holds the atomic file writers that the rest of drift uses:
-a reader never sees a half-written file, and a crash leaves the old file.
+a reader never sees a half-written file, and a crash leaves the old file;
+:func:`atomic_write_files` replaces several files as one unit, and
+:func:`fresh_output_directory` a whole run's output directory.
 """
 
 from __future__ import annotations
 
 import os
 import secrets
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 REPO_ROOT: Path = Path(__file__).resolve().parent.parent
@@ -113,3 +117,178 @@ def atomic_write_text(path: str | os.PathLike[str], text: str, encoding: str = "
     if not isinstance(text, str):
         raise TypeError(f"atomic_write_text({path}): text must be str, not {type(text).__name__}")
     return atomic_write_bytes(path, text.encode(encoding))
+
+
+def atomic_write_files(files: Mapping[str | os.PathLike[str], bytes]) -> list[Path]:
+    """Write several files as one unit: every target is replaced, or none is; returns the paths.
+
+    Steps: (1) write and ``fsync`` a temporary file beside each target (a full disk or an
+    unwritable directory fails here, before any target changes); (2) keep a hard link (or a
+    copy) of each existing target; (3) ``os.replace`` each temporary file onto its target; on
+    an error (a target that is a directory, say) the targets already replaced are put back
+    from step 2 (or removed when they did not exist) and the error is raised; (4) remove the
+    step-2 links. Only a crash inside step 3 can leave a mixed set; a reader that must know
+    checks a hash one file holds of the other (:func:`drift.logs.read_tidy` does).
+    """
+    import shutil
+
+    targets = [Path(p) for p in files]
+    if len(set(targets)) != len(targets):
+        raise ValueError(f"atomic_write_files: a target repeats: {[str(p) for p in targets]}")
+    temps: list[Path] = []
+    backups: dict[Path, Path | None] = {}
+    done: list[Path] = []
+    try:
+        for path, data in zip(targets, files.values()):                              # 1
+            if not isinstance(data, (bytes, bytearray, memoryview)):
+                raise TypeError(f"atomic_write_files({path}): data must be bytes")
+            tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+                temps.append(tmp)
+                with os.fdopen(fd, "wb") as handle:
+                    handle.write(data)
+                    handle.flush()
+                    os.fsync(handle.fileno())
+            except OSError as exc:      # name the file asked for, not the temporary one
+                raise type(exc)(exc.errno, exc.strerror, str(path)) from None
+        for path in targets:                                                          # 2
+            backups[path] = None
+            if path.is_file():
+                keep = path.with_name(f".{path.name}.{secrets.token_hex(6)}.keep")
+                try:
+                    os.link(path, keep)
+                except OSError:
+                    shutil.copy2(path, keep)
+                backups[path] = keep
+        for path, tmp in zip(targets, temps):                                         # 3
+            os.replace(tmp, path)
+            done.append(path)
+    except BaseException:
+        for path in done:
+            if backups.get(path) is not None:
+                os.replace(backups.pop(path), path)
+            else:
+                path.unlink(missing_ok=True)
+        for tmp in temps:
+            tmp.unlink(missing_ok=True)
+        for keep in backups.values():
+            if keep is not None:
+                keep.unlink(missing_ok=True)
+        raise
+    for keep in backups.values():                                                     # 4
+        if keep is not None:
+            keep.unlink(missing_ok=True)
+    return targets
+
+
+MANIFEST_NAME = "manifest.json"
+
+
+def output_directory_state(target: str | os.PathLike[str], command: str) -> str:
+    """What ``target`` is, for a command that writes a whole output directory:
+
+    ``"absent"``, ``"empty"``, ``"previous"`` (a directory that :func:`fresh_output_directory`
+    wrote for the same ``command``, holding nothing but the files its manifest lists) or
+    ``"foreign"`` (anything else: a non-empty directory of other files, or a file).
+    """
+    import json
+
+    target = Path(target)
+    if not target.exists() and not target.is_symlink():
+        return "absent"
+    if not target.is_dir():
+        return "foreign"
+    entries = {p.name for p in target.iterdir()}
+    if not entries:
+        return "empty"
+    try:
+        manifest = json.loads((target / MANIFEST_NAME).read_text(encoding="utf-8"))
+        listed = set(manifest["files"]) | {MANIFEST_NAME}
+        same = manifest["command"] == command
+    except (OSError, ValueError, KeyError, TypeError):
+        return "foreign"
+    tops = {Path(name).parts[0] for name in listed}
+    return "previous" if same and entries <= tops else "foreign"
+
+
+def _manifest(directory: Path, command: str) -> bytes:
+    """``manifest.json`` of ``directory``: the command and every file's SHA-256 (relative paths)."""
+    import hashlib
+    import json
+
+    files = {p.relative_to(directory).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+             for p in sorted(directory.rglob("*")) if p.is_file()}
+    return (json.dumps({"command": command, "files": files}, indent=1) + "\n").encode()
+
+
+@contextmanager
+def fresh_output_directory(target: str | os.PathLike[str], command: str, *,
+                           force: bool = False, inputs: Sequence[str | os.PathLike[str]] = ()
+                           ) -> Iterator[Path]:
+    """A run's output directory written as one unit.
+
+    Yields a new empty directory beside ``target``; the caller writes every output there.
+    When the block ends without an error, ``manifest.json`` (the command and each file's
+    SHA-256) is added and the directory takes ``target``'s place: a previous ``target`` is
+    renamed aside, the new one renamed in, the old one removed. On an error the new directory
+    is removed and ``target`` is left as it was. So a reader never sees new files mixed with
+    old ones, and a failed run leaves no partial output.
+
+    ``target`` may be absent, empty, or the previous output of the same ``command``
+    (:func:`output_directory_state`); anything else raises ``FileExistsError`` naming it,
+    unless ``force`` (then it is replaced; its old contents are removed). Whatever ``force``
+    says, a directory that holds one of ``inputs`` is refused (``ValueError``), and so is a
+    ``target`` that is a file (``NotADirectoryError``). Errors are raised before the block runs.
+    """
+    import errno
+    import shutil
+    import tempfile
+
+    target = Path(target)
+    state = output_directory_state(target, command)
+    if target.exists() and not target.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, "exists and is not a directory", str(target))
+    if state == "foreign" and not force:
+        raise FileExistsError(errno.EEXIST, f"is not empty and not a previous output of "
+                                            f"{command} (no matching {MANIFEST_NAME}); choose "
+                                            f"another directory or pass --force to replace it",
+                              str(target))
+    if target.is_dir():
+        root = target.resolve()
+        for p in inputs:
+            if root in Path(p).resolve().parents:
+                raise ValueError(f"{target}: the output directory holds the input {p}; "
+                                 f"it would be replaced: choose another output directory")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fresh = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".new", dir=target.parent))
+    except OSError as exc:              # name the directory asked for, not the temporary one
+        raise type(exc)(exc.errno, f"cannot create the output directory ({exc.strerror})",
+                        str(target)) from None
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(fresh, 0o777 & ~umask)                 # as a plain mkdir would make it
+    try:
+        yield fresh
+        atomic_write_bytes(fresh / MANIFEST_NAME, _manifest(fresh, command))
+        old = None
+        if target.is_dir():
+            old = target.with_name(f".{target.name}.{secrets.token_hex(6)}.old")
+            os.replace(target, old)
+        os.replace(fresh, target)
+    except BaseException:
+        shutil.rmtree(fresh, ignore_errors=True)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def describe_os_error(exc: OSError) -> str:
+    """One line for a failed file operation: ``PATH: problem`` (e.g. ``out: Permission denied``)."""
+    where = exc.filename if exc.filename is not None else ""
+    problem = exc.strerror or (exc.args[0] if exc.args else type(exc).__name__)
+    if exc.filename2 is not None:
+        where = f"{where} -> {exc.filename2}"
+    return f"{where}: {problem}" if where else str(problem)

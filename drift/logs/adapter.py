@@ -32,8 +32,9 @@ Processing steps (the code's comments carry the same numbers):
    than ``max_stamp_jitter_s`` from it is an error);
    no pose step faster than ``max_pose_speed_mps`` nor a yaw step (after
    unwrapping) over ``max_yaw_step_rad``; commands in [-1, 1]; dead-man 0/1;
-   wheel speed >= 0 for an unsigned encoder; packet clock as below. A
-   violation is a :class:`LogFormatError` naming file, row and column.
+   wheel speed >= 0 for an unsigned encoder; packet clock as below; the
+   control rate not above the log's pose rate. A violation is a
+   :class:`LogFormatError` naming file, row and column.
 2. **Unwrap the yaw** (``numpy.unwrap``, steps over pi are wraps).
 3. **Shift the pose to the centre of mass**: with the motion-capture point at
    (f, l) = (``pose_point_forward_m``, ``pose_point_left_m``) in the
@@ -79,7 +80,14 @@ Processing steps (the code's comments carry the same numbers):
    rows, and set in ``flag_mask``): dead-man released (``deadman``), on-board
    packet gaps over ``max_packet_gap_s`` (``packet_gap``: commands and
    measurements there are stale holds/interpolations), clock residual
-   outliers (``clock``).
+   outliers (``clock``), pose glitches (``pose_outlier``: a frame step of x,
+   y or the unwrapped yaw that departs from the running median of the steps
+   around it by more than ``outlier_factor`` times the log's own 99th
+   percentile step of that signal, and by more than ``outlier_floor_m`` /
+   ``outlier_floor_rad``; the rows whose filter window holds such a frame
+   are flagged, the frames are kept as recorded; a yaw step the signal keeps
+   flags the rest of the log, whose heading it offsets), and a file whose last
+   line has no newline (``truncated``: the last row may be cut short).
 
 Nothing here invents a sample outside the measured span or drops one without
 saying so, and the raw table is never modified.
@@ -87,6 +95,8 @@ saying so, and the raw table is never modified.
 
 from __future__ import annotations
 
+import errno
+import io
 import json
 import math
 import os
@@ -102,7 +112,8 @@ from drift.logs.formats import LogFormat
 from drift.logs.raw import RawLog, missing_column_error
 
 # bit of the ``flag_mask`` column per segment kind
-FLAGS: dict[str, int] = {"deadman": 1, "packet_gap": 2, "clock": 4}
+FLAGS: dict[str, int] = {"deadman": 1, "packet_gap": 2, "clock": 4, "pose_outlier": 8,
+                         "truncated": 16}
 
 COLUMN_UNITS: dict[str, str] = {
     "t": "s since the episode's first row",
@@ -135,11 +146,17 @@ class ConvertOptions:
     max_yaw_step_rad: float = 0.5
     max_clock_residual_s: float = 0.05
     max_stamp_jitter_s: float = 0.004
+    # pose glitches (step 9). On the 14 DART Vicon logs the largest departure of a frame step
+    # from its running median is 0.5 (x, y) and 1.45 (yaw) times the log's 99th-percentile step.
+    outlier_factor: float = 4.0
+    outlier_floor_m: float = 0.005
+    outlier_floor_rad: float = 0.02
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "sg_window_s", "max_pose_gap_s", "max_packet_gap_s",
                      "max_pose_speed_mps", "max_yaw_step_rad", "max_clock_residual_s",
-                     "max_stamp_jitter_s"):
+                     "max_stamp_jitter_s", "outlier_factor", "outlier_floor_m",
+                     "outlier_floor_rad"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"ConvertOptions.{name} must be a positive number, got {value!r}")
@@ -216,7 +233,7 @@ def _pose_clock(raw: RawLog, t: np.ndarray, options: ConvertOptions) -> tuple[np
     if (dt <= 0).any():
         row = _first(dt <= 0) + 1
         what = "repeats" if dt[row - 1] == 0 else "goes back from"
-        raise raw.error(f"time stamp {t[row]!r} {what} the previous row's {t[row - 1]!r} "
+        raise raw.error(f"time stamp {float(t[row])!r} {what} the previous row's {float(t[row - 1])!r} "
                         f"(stamps must increase strictly)", row=row, role="pose_time")
     if (dt > options.max_pose_gap_s).any():
         row = _first(dt > options.max_pose_gap_s) + 1
@@ -252,7 +269,7 @@ def _unwrapped_yaw(raw: RawLog, t: np.ndarray, x: np.ndarray, y: np.ndarray, yaw
                         f"(max_pose_speed_mps = {options.max_pose_speed_mps})", row=row, role=role)
     if raw.fmt.yaw_wrapped and (np.abs(yaw) > math.pi + 1e-9).any():
         row = _first(np.abs(yaw) > math.pi + 1e-9)
-        raise raw.error(f"yaw {yaw[row]!r} rad is outside [-pi, pi] although the format wraps it",
+        raise raw.error(f"yaw {float(yaw[row])!r} rad is outside [-pi, pi] although the format wraps it",
                         row=row, role="yaw")
     unwrapped = np.unwrap(yaw)
     step = np.abs(np.diff(unwrapped))
@@ -295,7 +312,7 @@ def _packets(raw: RawLog, t: np.ndarray, values: dict[str, np.ndarray],
     back[:placeholder] = False                       # placeholders and the first packet
     if back.any():
         row = _first(back) + 1
-        raise raw.error(f"packet clock goes back from {clock[row - 1]!r} to {clock[row]!r}",
+        raise raw.error(f"packet clock goes back from {float(clock[row - 1])!r} to {float(clock[row])!r}",
                         row=row, role="packet_time")
     for role in data_roles:
         v = values[role]
@@ -423,6 +440,78 @@ def _align_clocks(raw: RawLog, chk: _Checked,
         "residual_max_abs_s": float(np.max(np.abs(residual))), "drift_ppm": drift_ppm}
 
 
+#: frame steps in the running median that a pose step is compared with (step 9)
+OUTLIER_MEDIAN_STEPS = 9
+
+
+def pose_outliers(values: np.ndarray, factor: float, floor: float) -> list[tuple[int, int, bool]]:
+    """Step 9, pose glitches of one signal ``values`` [N] (x, y or the unwrapped yaw).
+
+    A frame step ``d_j = values[j + 1] - values[j]`` is an outlier when its departure
+    ``e_j = d_j - median(d_{j-4..j+4})`` exceeds ``max(factor q99(|d|), floor)``, with
+    ``q99(|d|)`` the 99th percentile of the log's own step sizes: the threshold follows the
+    log's motion (a fast log moves further per frame), and a glitch in under 1 % of the frames
+    does not move it. Consecutive outlier steps form one glitch until their departures sum
+    back to within the threshold (a spike: out and back), else the glitch is a step the
+    signal keeps. Returns ``(first frame, last frame, returned)`` per glitch, frames as rows.
+    """
+    from scipy.ndimage import median_filter
+
+    d = np.diff(values)
+    if d.size < 2:
+        return []
+    departure = d - median_filter(d, size=OUTLIER_MEDIAN_STEPS, mode="nearest")
+    threshold = max(factor * float(np.quantile(np.abs(d), 0.99)), floor)
+    glitches, first, offset, last = [], None, 0.0, None
+    for j in np.flatnonzero(np.abs(departure) > threshold):
+        first = j if first is None else first
+        offset, last = offset + departure[j], j
+        if j > first and abs(offset) <= threshold:
+            glitches.append((int(first), int(j + 1), True))
+            first, offset = None, 0.0
+    if first is not None:
+        glitches.append((int(first), int(last + 1), False))
+    return glitches
+
+
+def _raw_segments(raw: RawLog, chk: _Checked, packet_t: np.ndarray, tau: np.ndarray,
+                  options: ConvertOptions) -> list[Segment]:
+    """Step 9, segments of raw frames: pose glitches and an unterminated last line, each
+    mapped to the output rows whose filter window holds one of its frames."""
+    t, half, segments = chk.t, 0.5 * options.sg_window_s, []
+
+    def add(kind: str, first: int, last: int, t_from: float, note: str) -> None:
+        segments.append(Segment(kind=kind, t_start=float(t[first] - tau[0]),
+                                t_end=float(t[last] - tau[0]), raw_rows=(int(first), int(last)),
+                                rows=_rows_within(tau, t_from, np.nextafter(t[last] + half, np.inf)),
+                                note=note))
+
+    signals = (("x", chk.x, options.outlier_floor_m, "m"), ("y", chk.y, options.outlier_floor_m, "m"),
+               ("yaw", chk.yaw, options.outlier_floor_rad, "rad"))
+    for role, values, floor, unit in signals:
+        for first, last, returned in pose_outliers(values, options.outlier_factor, floor):
+            step = float(values[last] - values[first])
+            what = (f"{raw.fmt.column(role)} leaves its course at raw row {first + 1} and comes "
+                    f"back at row {last}" if returned else
+                    f"{raw.fmt.column(role)} steps by {step:+.4g} {unit} at raw row {first + 1} "
+                    f"and keeps the step")
+            if role == "yaw" and not returned:   # the heading stays off: vx, vy rotate by it
+                last = len(t) - 1
+                what += " (psi, vx and vy carry it to the end of the log)"
+            add("pose_outlier", first, last, t[first] - half,
+                f"{what}: a frame step off the running median of the steps by more than "
+                f"max({options.outlier_factor:g} x the log's 99th-percentile step, {floor:g} {unit}), "
+                f"a motion-capture glitch; the frames are kept as recorded")
+    if raw.unterminated:
+        last = len(t) - 1
+        t_from = t[last] - half
+        if chk.starts[-1] == last and chk.starts.size >= 2:   # the last packet starts there
+            t_from = min(t_from, packet_t[-2] - 0.5 * raw.fmt.wheel_speed_window_s)
+        add("truncated", last, last, t_from,
+            "the file's last line has no newline: the file may be cut short inside its last row")
+    return segments
+
+
 def _segments(chk: _Checked, packet_t: np.ndarray, late: np.ndarray, deadman: np.ndarray | None,
               tau: np.ndarray, options: ConvertOptions) -> list[Segment]:
     """Step 9: flagged segments from the raw packets (dead-man runs, gaps, late packets), mapped to rows."""
@@ -462,6 +551,10 @@ def convert(raw: RawLog, *, episode: int = 0, options: ConvertOptions = ConvertO
     # 1, 2, 4: validate, unwrap the yaw, detect the packets
     chk = validate(raw, options)
     t = chk.t
+    pose_rate = 1.0 / chk.pose_clock["stamp_dt_median_s"]
+    if options.rate_hz > pose_rate * (1 + 1e-3):
+        raise raw.error(f"control rate {options.rate_hz:g} Hz is above the log's pose rate "
+                        f"({pose_rate:.4g} Hz): rows between the frames would be invented")
     # 3: motion-capture point -> centre of mass, in the motion-capture body frame
     f, l = fmt.pose_point_forward_m, fmt.pose_point_left_m
     x_com = chk.x - (f * np.cos(chk.yaw) - l * np.sin(chk.yaw))
@@ -509,7 +602,8 @@ def convert(raw: RawLog, *, episode: int = 0, options: ConvertOptions = ConvertO
     columns["throttle_cmd"] = per_packet["throttle"][held] * gate + 0.0
 
     # 9: flagged segments
-    segments = _segments(chk, packet_t, late, deadman, tau, options)
+    segments = (_segments(chk, packet_t, late, deadman, tau, options)
+                + _raw_segments(raw, chk, packet_t, tau, options))
     flag_mask = np.zeros(n_rows, dtype=np.int64)
     for seg in segments:
         if seg.rows is not None:
@@ -556,12 +650,18 @@ def sidecar(logs: Sequence[TidyLog]) -> dict[str, Any]:
 
 def write_tidy(logs: Sequence[TidyLog], out_dir: str | os.PathLike[str],
                name: str = "dataset") -> tuple[Path, Path]:
-    """Write ``out_dir/<name>.csv`` (all episodes) and ``out_dir/<name>.json`` (sidecar), atomically.
+    """Write ``out_dir/<name>.csv`` (all episodes) and ``out_dir/<name>.json`` (sidecar) as one unit.
 
-    The CSV holds float64 values in round-trip precision. Raises ``ValueError``
-    for no logs, repeated episode numbers or episodes with different columns.
+    The CSV holds float64 values in round-trip precision; the sidecar holds the
+    CSV's SHA-256 (``csv_sha256``), which :func:`read_tidy` checks, and both are
+    replaced together (:func:`drift.paths.atomic_write_files`: either both or
+    neither). Raises ``ValueError`` for no logs, repeated episode numbers,
+    episodes with different columns, or an output file that is one of the
+    episodes' raw files (the raw file is never written).
     """
-    from drift.paths import atomic_write_text
+    import hashlib
+
+    from drift.paths import atomic_write_files
     if not logs:
         raise ValueError("write_tidy: no episodes to write")
     episodes = [int(log.data["episode"].iloc[0]) for log in logs]
@@ -578,18 +678,50 @@ def write_tidy(logs: Sequence[TidyLog], out_dir: str | os.PathLike[str],
         if episode["from_file"]:  # written relative to the sidecar, so the dataset can move
             episode["source"] = Path(os.path.relpath(Path(episode["source"]).resolve(),
                                                      out_dir.resolve())).as_posix()
+    if out_dir.exists() and not out_dir.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, "is a file, not a directory", str(out_dir))
+    csv_path, json_path = out_dir / f"{name}.csv", out_dir / f"{name}.json"
+    for log in logs:
+        source = Path(log.provenance["source"])
+        if log.provenance["from_file"] and source.exists():
+            for target in (csv_path, json_path):
+                if target.exists() and os.path.samefile(source, target):
+                    raise ValueError(f"{target}: the output would overwrite the raw input "
+                                     f"{log.provenance['source']}; choose another --out or --name")
     table = pd.concat([log.data for log in logs], ignore_index=True)
-    csv_path = atomic_write_text(out_dir / f"{name}.csv", table.to_csv(index=False))
-    json_path = atomic_write_text(out_dir / f"{name}.json", json.dumps(meta, indent=2) + "\n")
+    csv_bytes = table.to_csv(index=False).encode("utf-8")
+    meta = {"csv_sha256": hashlib.sha256(csv_bytes).hexdigest(), **meta}
+    atomic_write_files({csv_path: csv_bytes,
+                        json_path: (json.dumps(meta, indent=2) + "\n").encode("utf-8")})
     return csv_path, json_path
 
 
 def read_tidy(csv_path: str | os.PathLike[str]) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """Read a dataset written by :func:`write_tidy`: (table, sidecar). The sidecar sits beside the CSV."""
+    """Read a dataset written by :func:`write_tidy`: (table, sidecar). The sidecar sits beside the CSV.
+
+    The pair is checked: ``ValueError`` when the sidecar is not valid JSON, lacks
+    the CSV's hash (an older writer) or records another hash than the CSV's
+    (the two files are not from one conversion).
+    """
+    import hashlib
+
     csv_path = Path(csv_path)
-    with open(csv_path.with_suffix(".json"), encoding="utf-8") as handle:
-        meta = json.load(handle)
-    table = pd.read_csv(csv_path, dtype={"episode": np.int64, "flag_mask": np.int64})
+    json_path = csv_path.with_suffix(".json")
+    try:
+        meta = json.loads(json_path.read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{json_path}: the sidecar of {csv_path.name} is not valid JSON: {exc}") from None
+    data = csv_path.read_bytes()
+    recorded = meta.get("csv_sha256") if isinstance(meta, dict) else None
+    if recorded is None:
+        raise ValueError(f"{json_path}: the sidecar records no csv_sha256, so it cannot be matched "
+                         f"with {csv_path.name}; convert the raw logs again")
+    actual = hashlib.sha256(data).hexdigest()
+    if recorded != actual:
+        raise ValueError(f"{csv_path}: does not match its sidecar {json_path.name} (sidecar: "
+                         f"sha256 {recorded[:12]}..., CSV: {actual[:12]}...): the pair was not "
+                         f"written together; convert the raw logs again")
+    table = pd.read_csv(io.BytesIO(data), dtype={"episode": np.int64, "flag_mask": np.int64})
     return table, meta
 
 

@@ -10,7 +10,11 @@ order given); ``DIR/<name>.csv`` holds them all and ``DIR/<name>.json`` the
 provenance (processing steps and parameters, clock alignment, flagged
 segments). ``--format`` is a built-in format name or a format JSON file
 (:class:`drift.logs.LogFormat`). Every file is converted before anything is
-written, so a bad file leaves no partial dataset; the exit status is 2 then.
+written, so a bad file leaves no partial dataset; the CSV and its sidecar are
+replaced together; a raw file is only read, and an output that would land on
+one is refused. Bad input (a bad or unreadable log, a binary file, an ``--out``
+that is a file or cannot be written) prints one line ``error: FILE: problem``
+and the exit status is 2.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from pathlib import Path
 
 from drift.logs.adapter import ConvertOptions, TidyLog, convert_file, write_tidy
 from drift.logs.formats import FORMATS, LogFormatError, get_format
+from drift.paths import describe_os_error
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -75,7 +80,14 @@ def main(args: argparse.Namespace) -> int:
         except (LogFormatError, FileNotFoundError, IsADirectoryError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
-    csv_path, json_path = write_tidy(logs, args.out, args.name)
+    try:
+        csv_path, json_path = write_tidy(logs, args.out, args.name)
+    except OSError as exc:
+        print(f"error: cannot write the dataset: {describe_os_error(exc)}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     print(summary(logs))
     print(f"wrote {csv_path} and {json_path}")
     return 0

@@ -260,6 +260,9 @@ def get_format(name_or_path: str | os.PathLike[str]) -> LogFormat:
     if key in FORMATS:
         return FORMATS[key]
     if Path(key).is_file():
-        return LogFormat.from_json(key)
+        try:
+            return LogFormat.from_json(key)
+        except (OSError, ValueError, TypeError) as exc:    # unreadable, not JSON, wrong fields
+            raise ValueError(f"format file {key}: {' '.join(str(exc).split())}") from None
     raise ValueError(f"unknown log format {key!r}: not a built-in ({sorted(FORMATS)}) "
                      f"and not a format JSON file")

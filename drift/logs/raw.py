@@ -35,6 +35,8 @@ class RawLog:
     if nobody said). ``registry_path``: the file's path in the dataset registry
     when its hash is registered. ``first_line``: file line number of table row
     0 (2 for a CSV with one header line), used in error messages.
+    ``unterminated``: the file's last line has no newline, so the file may have
+    been cut short inside its last row (the conversion flags that row).
     """
 
     table: pd.DataFrame
@@ -45,6 +47,7 @@ class RawLog:
     surface: str = "unknown"
     registry_path: str | None = None
     first_line: int | None = None
+    unterminated: bool = False
 
     def line(self, row: int) -> int | None:
         """File line number of data row ``row`` (``None`` when not from a file)."""
@@ -88,21 +91,28 @@ def read_raw(path: str | os.PathLike[str], fmt: LogFormat = DART, *,
     ``surface`` defaults to the registry's surface when the file's SHA-256 is
     registered, else ``"unknown"``.
 
-    Raises :class:`LogFormatError` for an empty file, a header without data
-    rows, a missing column (naming it, with similar names found) or a value
-    that is not a number (naming row and column).
+    Raises :class:`LogFormatError` for a file that cannot be read (naming the
+    reason), is not UTF-8 text (a binary file, NUL bytes), is empty, has a
+    header without data rows, a missing column (naming it, with similar names
+    found) or a value that is not a number (naming row and column).
     """
     path = Path(path)
     source = str(path)
-    data = path.read_bytes()
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise LogFormatError(source, f"cannot read the file: {exc.strerror or exc}") from None
     if not data.strip():
         raise LogFormatError(source, "file is empty")
+    text_problem = _not_text(data)
+    if text_problem is not None:
+        raise LogFormatError(source, text_problem)
     try:
         table = pd.read_csv(io.BytesIO(data))
     except pd.errors.EmptyDataError:
         raise LogFormatError(source, "file is empty (no header)") from None
-    except pd.errors.ParserError as exc:
-        raise LogFormatError(source, f"not a valid CSV: {exc}") from None
+    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
+        raise LogFormatError(source, f"not a valid CSV: {' '.join(str(exc).split())}") from None
     sha = hashlib.sha256(data).hexdigest()
     entry = _registry_match(sha)
     header = [str(c) for c in table.columns]
@@ -131,7 +141,22 @@ def read_raw(path: str | os.PathLike[str], fmt: LogFormat = DART, *,
         surface = entry.surface if entry is not None else "unknown"
     return RawLog(table=table, fmt=fmt, source=source, sha256=sha, bytes=len(data),
                   surface=surface, registry_path=entry.path if entry is not None else None,
-                  first_line=2)
+                  first_line=2, unterminated=not data.endswith((b"\n", b"\r")))
+
+
+def _not_text(data: bytes) -> str | None:
+    """Why ``data`` is not a UTF-8 text file (a NUL byte, an invalid byte), or None."""
+    nul = data.find(b"\0")
+    if nul >= 0:
+        line = data.count(b"\n", 0, nul) + 1
+        return f"not a text file: NUL byte at byte {nul} (line {line})"
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        return (f"not a UTF-8 text file: byte 0x{data[exc.start]:02x} at byte {exc.start} "
+                f"(line {line}) ({exc.reason})")
+    return None
 
 
 def write_raw_csv(raw: RawLog, path: str | os.PathLike[str]) -> Path:
