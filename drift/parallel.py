@@ -7,7 +7,9 @@ processes are kept for the next call (starting them and importing drift's learni
 most of a second, and Algorithm 1 calls this once per line it runs in parallel) as long as the
 caller's environment variables, working directory and ``sys.path`` are the ones they were
 started with; otherwise new ones are started, so a worker always sees what a fresh one would.
-They ignore SIGINT: an interrupt reaches the caller, which then stops them. Any
+They ignore SIGINT: an interrupt reaches the caller, which then stops them; and each watches
+its parent, exiting as soon as the caller dies (even by ``kill -9``) instead of finishing the
+queue and then waiting forever. Any
 ``concurrent.futures.Executor`` may be passed instead; :func:`dask_executor` gives one for an
 existing Dask cluster (``dask.distributed``, the optional extra ``drift[dask]``), named by its
 scheduler address — or a throwaway local cluster with ``"local"``. A progress bar (tqdm) on
@@ -93,8 +95,31 @@ _LOCAL: list = [None, None]
 
 def _ignore_sigint() -> None:
     """Worker initializer: interrupts are the caller's (a notebook kernel's interrupt or
-    shutdown signals its whole process group; idle workers would print tracebacks)."""
+    shutdown signals its whole process group; idle workers would print tracebacks); and the
+    worker exits when its parent dies (:func:`_exit_with_parent`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _exit_with_parent()
+
+
+def _exit_with_parent() -> None:
+    """Start a daemon thread that ends this (worker) process when its parent process ends.
+
+    A spawned child holds its parent's *sentinel*, a pipe that becomes readable when the parent
+    exits however it exits; the thread waits on it and then calls ``os._exit``: the parent is
+    gone, so no result could be delivered, and a killed caller leaves no idle workers behind.
+    """
+    import threading
+    from multiprocessing.connection import wait
+
+    parent = multiprocessing.parent_process()
+    if parent is None or parent.sentinel is None:
+        return
+
+    def watch() -> None:
+        wait([parent.sentinel])
+        os._exit(1)
+
+    threading.Thread(target=watch, name="drift-exit-with-parent", daemon=True).start()
 
 
 def _local_pool(jobs: int) -> ProcessPoolExecutor:

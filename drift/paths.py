@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import os
 import secrets
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -186,81 +186,68 @@ def atomic_write_files(files: Mapping[str | os.PathLike[str], bytes]) -> list[Pa
 MANIFEST_NAME = "manifest.json"
 
 
-def output_directory_state(target: str | os.PathLike[str], command: str) -> str:
-    """What ``target`` is, for a command that writes a whole output directory:
-
-    ``"absent"``, ``"empty"``, ``"previous"`` (a directory that :func:`fresh_output_directory`
-    wrote for the same ``command``, holding nothing but the files its manifest lists) or
-    ``"foreign"`` (anything else: a non-empty directory of other files, or a file).
-    """
-    import json
-
-    target = Path(target)
-    if not target.exists() and not target.is_symlink():
-        return "absent"
-    if not target.is_dir():
-        return "foreign"
-    entries = {p.name for p in target.iterdir()}
-    if not entries:
-        return "empty"
-    try:
-        manifest = json.loads((target / MANIFEST_NAME).read_text(encoding="utf-8"))
-        listed = set(manifest["files"]) | {MANIFEST_NAME}
-        same = manifest["command"] == command
-    except (OSError, ValueError, KeyError, TypeError):
-        return "foreign"
-    tops = {Path(name).parts[0] for name in listed}
-    return "previous" if same and entries <= tops else "foreign"
-
-
-def _manifest(directory: Path, command: str) -> bytes:
-    """``manifest.json`` of ``directory``: the command and every file's SHA-256 (relative paths)."""
+def write_manifest(directory: str | os.PathLike[str], command: str) -> Path:
+    """Write ``directory/manifest.json``: ``command`` and the SHA-256 of every file below it."""
     import hashlib
     import json
 
+    directory = Path(directory)
     files = {p.relative_to(directory).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-             for p in sorted(directory.rglob("*")) if p.is_file()}
-    return (json.dumps({"command": command, "files": files}, indent=1) + "\n").encode()
+             for p in sorted(directory.rglob("*")) if p.is_file() and p.name != MANIFEST_NAME}
+    return atomic_write_text(directory / MANIFEST_NAME,
+                             json.dumps({"command": command, "files": files}, indent=1) + "\n")
+
+
+def manifest_lists(directory: str | os.PathLike[str], command: str) -> bool:
+    """Whether ``directory`` is what :func:`write_manifest` described for ``command``: its
+    manifest names that command and the directory holds no file the manifest does not list."""
+    import json
+
+    directory = Path(directory)
+    try:
+        manifest = json.loads((directory / MANIFEST_NAME).read_text(encoding="utf-8"))
+        listed = {Path(name).parts[0] for name in manifest["files"]} | {MANIFEST_NAME}
+        return manifest["command"] == command and {p.name for p in directory.iterdir()} <= listed
+    except (OSError, ValueError, KeyError, TypeError, IndexError):
+        return False
 
 
 @contextmanager
-def fresh_output_directory(target: str | os.PathLike[str], command: str, *,
-                           force: bool = False, inputs: Sequence[str | os.PathLike[str]] = ()
-                           ) -> Iterator[Path]:
+def fresh_output_directory(target: str | os.PathLike[str], previous: Callable[[Path], bool],
+                           what: str, *, force: bool = False,
+                           inputs: Sequence[str | os.PathLike[str]] = ()) -> Iterator[Path]:
     """A run's output directory written as one unit.
 
     Yields a new empty directory beside ``target``; the caller writes every output there.
-    When the block ends without an error, ``manifest.json`` (the command and each file's
-    SHA-256) is added and the directory takes ``target``'s place: a previous ``target`` is
-    renamed aside, the new one renamed in, the old one removed. On an error the new directory
-    is removed and ``target`` is left as it was. So a reader never sees new files mixed with
-    old ones, and a failed run leaves no partial output.
+    When the block ends without an error the directory takes ``target``'s place: a previous
+    ``target`` is renamed aside, the new one renamed in, the old one removed. On an error the
+    new directory is removed and ``target`` is left as it was. So a reader never sees new
+    files mixed with old ones, and a failed run leaves no partial output.
 
-    ``target`` may be absent, empty, or the previous output of the same ``command``
-    (:func:`output_directory_state`); anything else raises ``FileExistsError`` naming it,
-    unless ``force`` (then it is replaced; its old contents are removed). Whatever ``force``
-    says, a directory that holds one of ``inputs`` is refused (``ValueError``), and so is a
-    ``target`` that is a file (``NotADirectoryError``). Errors are raised before the block runs.
+    ``target`` may be absent, empty, or a previous output of the command (``previous(target)``
+    says so; ``what`` names the command in messages); any other directory raises
+    ``FileExistsError`` naming it, unless ``force`` (then it is replaced: its old contents are
+    removed). Whatever ``force`` says, a directory that holds one of ``inputs`` is refused
+    (``ValueError``), and so is a ``target`` that is a file (``NotADirectoryError``). These
+    errors, and one creating the directory, are raised before the block runs.
     """
     import errno
     import shutil
     import tempfile
 
     target = Path(target)
-    state = output_directory_state(target, command)
     if target.exists() and not target.is_dir():
         raise NotADirectoryError(errno.ENOTDIR, "exists and is not a directory", str(target))
-    if state == "foreign" and not force:
-        raise FileExistsError(errno.EEXIST, f"is not empty and not a previous output of "
-                                            f"{command} (no matching {MANIFEST_NAME}); choose "
-                                            f"another directory or pass --force to replace it",
-                              str(target))
     if target.is_dir():
         root = target.resolve()
         for p in inputs:
             if root in Path(p).resolve().parents:
-                raise ValueError(f"{target}: the output directory holds the input {p}; "
-                                 f"it would be replaced: choose another output directory")
+                raise ValueError(f"{target}: the output directory holds the input {p}, which "
+                                 f"would be replaced; choose another output directory")
+        if any(target.iterdir()) and not previous(target) and not force:
+            raise FileExistsError(errno.EEXIST, f"is not empty and not a previous output of "
+                                                f"{what}; choose another directory or pass "
+                                                f"--force to replace it", str(target))
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         fresh = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".new", dir=target.parent))
@@ -272,7 +259,6 @@ def fresh_output_directory(target: str | os.PathLike[str], command: str, *,
     os.chmod(fresh, 0o777 & ~umask)                 # as a plain mkdir would make it
     try:
         yield fresh
-        atomic_write_bytes(fresh / MANIFEST_NAME, _manifest(fresh, command))
         old = None
         if target.is_dir():
             old = target.with_name(f".{target.name}.{secrets.token_hex(6)}.old")

@@ -214,7 +214,9 @@ def wide_table(table: pd.DataFrame, value: str = "rmse") -> pd.DataFrame:
     wide = table.pivot_table(index=["model", "horizon"], columns="state", values=value,
                              sort=False)
     states = [s for s in dict.fromkeys(table.state)]
-    return wide[states].reset_index().rename_axis(columns=None)
+    # reindex, not select: a state whose values are all NaN (fit % of a constant state) has no
+    # pivot column, and stays as a column of NaN
+    return wide.reindex(columns=states).reset_index().rename_axis(columns=None)
 
 
 def horizon_figure(table: pd.DataFrame, value: str = "rmse", states: Sequence[str] | None = None):

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -65,9 +66,23 @@ def _numbers(where: str, name: str, values) -> dict[str, float]:
     return out
 
 
+def _plain(where: str, exc: Exception) -> str:
+    """``where: message`` of a refused entry, said once, with numbers as plain numbers."""
+    text = exc.args[0] if exc.args else str(exc)
+    text = re.sub(r"np\.(?:float|int)\d*\(([^()]*)\)", r"\1", str(text))
+    return text if text.startswith(f"{where}:") else f"{where}: {text}"
+
+
 def model_from_dict(data: Mapping, where: str = "model mapping") -> Model | NoisyModel:
     """The model of a :func:`model_dict` mapping: a :class:`NoisyModel` when it has
-    ``process_noise`` or ``perturbation``, else a :class:`Model`."""
+    ``process_noise`` or ``perturbation``, else a :class:`Model`.
+
+    Refused (``ValueError``/``KeyError``/``TypeError``, the message starting with ``where``
+    and naming the entry): unknown keys, an effect listed twice or unknown, a parameter
+    missing (every parameter of the model must be given: a default would silently stand in
+    for a value the file was meant to hold), unknown or out of its bounds, noise or
+    perturbation entries that are unknown or not finite non-negative numbers.
+    """
     if not isinstance(data, Mapping):
         raise TypeError(f"{where} must hold a JSON object")
     unknown = sorted(set(data) - _KEYS)
@@ -79,29 +94,53 @@ def model_from_dict(data: Mapping, where: str = "model mapping") -> Model | Nois
     effects = data["effects"]
     if not isinstance(effects, list) or not all(isinstance(e, str) for e in effects):
         raise ValueError(f"{where}: 'effects' must be a list of effect names, got {effects!r}")
+    repeated = sorted({e for e in effects if effects.count(e) > 1})
+    if repeated:
+        raise ValueError(f"{where}: effect(s) {repeated} listed more than once in 'effects'")
     model = Model()
     for name in effects:
         try:
             model = model.with_effect(name)
-        except KeyError as exc:
-            raise KeyError(f"{where}: {exc.args[0] if exc.args else exc}") from None
+        except (KeyError, ValueError) as exc:
+            raise type(exc)(_plain(where, exc)) from None
+    values = _numbers(where, "parameters", data["parameters"])
+    missing = [n for n in model.parameters() if n not in values]
+    if missing:
+        shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
+        raise ValueError(f"{where}: 'parameters' lacks {len(missing)} of the model's "
+                         f"{len(model.parameters())} parameters ({shown}); every parameter must be "
+                         f"given")
     try:
-        model = model.with_parameters(_numbers(where, "parameters", data["parameters"]))
+        model = model.with_parameters(values)
     except (KeyError, ValueError) as exc:
-        raise type(exc)(f"{where}: {exc.args[0] if exc.args else exc}") from None
+        raise type(exc)(_plain(where, exc)) from None
     if "process_noise" not in data and "perturbation" not in data:
         return model
-    return NoisyModel(model, _numbers(where, "process_noise", data.get("process_noise", {})),
-                      _numbers(where, "perturbation", data.get("perturbation", {})))
+    try:
+        return NoisyModel(model, _numbers(where, "process_noise", data.get("process_noise", {})),
+                          _numbers(where, "perturbation", data.get("perturbation", {})))
+    except (KeyError, ValueError, TypeError) as exc:
+        raise type(exc)(_plain(where, exc)) from None
 
 
 def load_model(path: str | os.PathLike[str]) -> Model | NoisyModel:
-    """The model written by :func:`save_model` to ``path``."""
+    """The model written by :func:`save_model` to ``path``.
+
+    Raises ``FileNotFoundError`` or ``ValueError``/``KeyError``/``TypeError`` with a
+    one-line message that starts ``model file PATH:`` (unreadable, not UTF-8 JSON, or
+    refused by :func:`model_from_dict`).
+    """
     path = Path(path)
+    where = f"model file {path}"
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = json.loads(path.read_bytes().decode("utf-8"))
     except FileNotFoundError:
-        raise FileNotFoundError(f"model file {path} does not exist") from None
+        raise FileNotFoundError(f"{where}: does not exist") from None
+    except OSError as exc:
+        raise ValueError(f"{where}: cannot be read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{where}: is not a text (UTF-8 JSON) file: byte 0x{exc.object[exc.start]:02x} "
+                         f"at byte {exc.start}") from None
     except json.JSONDecodeError as exc:
-        raise ValueError(f"model file {path} is not valid JSON: {exc}") from None
-    return model_from_dict(data, where=f"model file {path.name}")
+        raise ValueError(f"{where}: is not valid JSON: {exc}") from None
+    return model_from_dict(data, where=where)

@@ -283,6 +283,11 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
         return float(np.sqrt(np.mean(vv[valid]))), vv
 
     errors = {name: total(v)[0] for name, v in sq.items()}
+    if not all(e > 0 for e in errors.values()):
+        still = ", ".join(f"{s} {np.ptp(held_df[s].to_numpy()):.3g}" for s in STATES)
+        raise ValueError(f"a model predicts the held-out logs without error (normalized error 0; "
+                         f"range of each state there: {still}): the car does not move in them, "
+                         f"so no effect can be ranked; hold out logs where it drives")
     nominal_error = float(np.sqrt(np.mean(np.where(np.isfinite(nominal_sq), nominal_sq, 100.0)[valid])))
 
     # 6. none of the above: residual model on top of the best candidate

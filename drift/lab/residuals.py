@@ -19,6 +19,9 @@ model assumes: an unmodelled input delay of about ``d`` steps (``d * 0.05`` s). 
 which cannot have caused it: the commands react to the state (feedback, e.g. a driver or
 controller in the loop), not a model error in itself.
 
+An input that is constant over the rows tested has nothing to correlate with: its test is
+reported as not done (a stated limitation, never a significant verdict).
+
 Sums run inside each episode only (no pair spans two episodes) and skip rows where a value is
 NaN. The 99% confidence bound of a white residual is ``+-2.58 / sqrt(N)`` (``N`` usable
 residual rows), as ``resid`` draws it; at 99% about 1 lag in 100 crosses it by chance.
@@ -186,6 +189,18 @@ def resid(measured: pd.DataFrame, predicted: pd.DataFrame, inputs: Sequence[str]
                 values[j] = sab / np.sqrt(saa * sbb) if saa > 0 and sbb > 0 else np.nan
             ccf_rows += [{"state": s, "input": name, "lag": int(lag), "value": v}
                          for lag, v in zip(lags, values)]
+            if not np.isfinite(values).any():
+                # a constant command has no variation for the residual to follow: the test
+                # cannot say anything about this input (a limitation, stated in the verdict)
+                ccf_bound_rows.append({"state": s, "input": name, "n": n, "bound_white": bound,
+                                       "bound": np.nan, "bound_verdict": np.nan})
+                verdicts.append({"state": s, "test": f"cross-correlation with {name}",
+                                 "significant": False, "peak_lag": 0, "peak_value": np.nan,
+                                 "bound": np.nan,
+                                 "verdict": f"not tested: {name} is constant in these logs, so "
+                                            f"the cross-correlation cannot tell whether the "
+                                            f"residual depends on it"})
+                continue
             # Bartlett: var r_eu ~ (1 + 2 sum_k rho_e(k) rho_u(k)) / N
             rho_u = np.empty(max_lag + 1)
             for lag in range(max_lag + 1):

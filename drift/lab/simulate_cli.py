@@ -5,7 +5,7 @@ Command::
     python -m drift simulate [--model NAME] [--effect NAME[:param=value,...]]...
                              [--noise LEVEL] [--seed S] [--duration SECONDS] [--logs N]
                              [--mix RECIPE] [--dt SECONDS] [--arena A,B]
-                             [--calibration JSON] --out DIR
+                             [--calibration JSON] --out DIR [--force]
 
 ``--model``: ``sigma_s`` (default), ``sigma_c``, ``sigma_rw`` or ``bare`` (the
 single-track model without effects). Each ``--effect`` switches an effect on
@@ -16,12 +16,19 @@ single-track model without effects). Each ``--effect`` switches an effect on
 of ``--duration`` s from rest (:func:`drift.lab.generate.drive_logs`),
 written atomically as ``DIR/log_000.csv``... in the DART recorder's layout;
 ``DIR/truth.json`` holds the model, its effects and every parameter, the
-noise preset, seed, recipe, each log's manoeuvres and the drift version. The
-logs are simulated, never real data; convert them with
+noise preset, seed, recipe, each log's manoeuvres and SHA-256, and the drift
+version. The logs are simulated, never real data; convert them with
 ``python -m drift logs convert DIR/log_*.csv --format dart --out TIDY``.
 
+``DIR`` is written as one unit (:func:`drift.paths.fresh_output_directory`): a
+fresh directory takes its place when every file is written, so it never holds
+logs that its ``truth.json`` does not describe. ``DIR`` may be absent, empty or
+a previous ``simulate`` output (its ``truth.json`` lists everything in it);
+another non-empty directory (or a file) is refused unless ``--force``.
+
 Bad input (an unknown model, effect, parameter or recipe, a value that is no
-number or out of bounds) prints ``error: ...`` naming it and exits with 2.
+number or out of bounds, an ``--out`` that cannot be written) prints
+``error: ...`` naming it and exits with 2.
 """
 
 from __future__ import annotations
@@ -34,6 +41,8 @@ from pathlib import Path
 from typing import Any
 
 MODELS = ("sigma_s", "sigma_c", "sigma_rw", "bare")
+#: the name a simulate output directory's manifest gives its command.
+COMMAND = "drift simulate"
 
 
 def parse_effect(text: str) -> tuple[str, dict[str, float]]:
@@ -102,6 +111,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calibration", default=None, type=Path,
                         help="Σrw calibration JSON (with --model sigma_rw)")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
+    parser.add_argument("--force", action="store_true",
+                        help="replace --out even when it is not a previous simulate output")
 
 
 def _arena(text: str | None):
@@ -118,14 +129,11 @@ def _arena(text: str | None):
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    """Simulate and write; returns the truth record. Raises ``ValueError``/``KeyError`` on bad input."""
-    import drift
+    """Simulate and write; returns the truth record. Raises ``ValueError``/``KeyError`` on bad
+    input, ``OSError`` (``FileExistsError``...) for an ``--out`` that cannot be written."""
     from drift.lab.excitation import get_recipe
-    from drift.lab.generate import drive_logs
-    from drift.logs.raw import write_raw_csv
-    from drift.paths import atomic_write_text
+    from drift.paths import fresh_output_directory
     from drift.realworld.sensors import get_sensor
-    from drift.vehicle import NoisyModel
 
     effects = [parse_effect(e) for e in args.effect]
     world, nominal = build_world(args.model, effects, args.calibration)
@@ -136,13 +144,42 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.seed < 0:
         raise ValueError(f"--seed must be >= 0, got {args.seed}")
     label = "Σrw" if args.model == "sigma_rw" else f"{args.model} model"
+    out = Path(args.out)
+    inputs = [] if args.calibration is None else [args.calibration]
+    with fresh_output_directory(out, previous_output, COMMAND, force=getattr(args, "force", False),
+                                inputs=inputs) as work:
+        return _write(args, work, world, nominal, effects, sensor, recipe, label)
+
+
+def previous_output(directory: Path) -> bool:
+    """Whether ``directory`` holds a ``simulate`` run and nothing else: a ``truth.json`` of this
+    command that lists every other file in it."""
+    try:
+        truth = json.loads((directory / "truth.json").read_text(encoding="utf-8"))
+        listed = {e["file"] for e in truth["logs"]} | {"truth.json"}
+        ours = str(truth["generated_by"]).startswith("python -m drift simulate")
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    return ours and {p.name for p in directory.iterdir()} <= listed
+
+
+def _write(args, out, world, nominal, effects, sensor, recipe, label) -> dict[str, Any]:
+    """Simulate the logs and write them and ``truth.json`` into ``out``; returns the truth."""
+    import hashlib
+
+    import drift
+    from drift.lab.generate import drive_logs
+    from drift.logs.raw import write_raw_csv
+    from drift.paths import atomic_write_text
+    from drift.vehicle import NoisyModel
+
     logs = drive_logs(world, [recipe.name] * args.logs, seed=args.seed, noise=sensor,
                       duration_s=args.duration, dt=args.dt, label=label, arena=_arena(args.arena))
-    out = Path(args.out)
     entries = []
     for i, (raw, info, schedule) in enumerate(logs):
         path = write_raw_csv(raw, out / f"log_{i:03d}.csv")
-        entry = {"file": path.name, "source": raw.source, "left_arena": info.left_arena,
+        entry = {"file": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+                 "source": raw.source, "left_arena": info.left_arena,
                  "steps_done": info.steps_done, "t_exit_s": info.t_exit, "schedule": schedule}
         if isinstance(world, NoisyModel) and world.perturbation:
             entry["episode_parameters"] = info.model.parameters()
@@ -169,7 +206,13 @@ def main(args: argparse.Namespace) -> int:
     """Run the command; prints one line per log; 2 on bad input."""
     try:
         truth = run(args)
-    except (ValueError, KeyError, TypeError, FileNotFoundError) as exc:
+    except OSError as exc:
+        from drift.paths import describe_os_error
+
+        message = describe_os_error(exc) if exc.errno is not None else exc
+        print(f"error: {message}", file=sys.stderr)
+        return 2
+    except (ValueError, KeyError, TypeError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"error: {message}", file=sys.stderr)
         return 2
