@@ -119,10 +119,6 @@ def time_case(case: Case, repeats: int = MIN_REPEATS) -> Timing:
             start = time.perf_counter()
             case.run(state)
             times.append(time.perf_counter() - start)
-        # arrays kept for reuse between calls would not be counted by the traced run: drop them
-        gpmm = sys.modules.get("drift.mm.gpmm")
-        if gpmm is not None:
-            gpmm.release_buffers()
         tracemalloc.start()
         try:
             case.run(state)

@@ -81,7 +81,8 @@ class GPDynamics:
 
     def __post_init__(self):
         if self.biK is None:
-            object.__setattr__(self, "biK", np.einsum("ia,ja->aij", self.beta, self.beta) - self.iK)
+            biK = np.einsum("ia,ja->aij", self.beta, self.beta) - self.iK
+            object.__setattr__(self, "biK", np.ascontiguousarray(biK))
 
     @classmethod
     def from_data(cls, X, Y, hyp) -> "GPDynamics":

@@ -210,12 +210,13 @@ class MixedDynamics:
         r, vjp_ratio = self.ratio(m, s)
         p, dp = generalized_logistic(r, self.Q, self.B, self.x0)
         p, dp = float(p), float(dp)
-        M = Ms + p * (Mr - Ms)                                     # eq 1
+        # convex combinations, so that p = 0 and p = 1 give each world's prediction exactly
+        M = (1.0 - p) * Ms + p * Mr                                # eq 1
         ds_, dr_ = Ms - M, Mr - M
         bs = np.outer(ds_, ds_) + Ss                              # eq 2
         br = np.outer(dr_, dr_) + Sr
-        S = sym(bs + p * (br - bs))
-        V = Vs + p * (Vr - Vs)                                     # eq 3
+        S = sym((1.0 - p) * bs + p * br)
+        V = (1.0 - p) * Vs + p * Vr                                # eq 3
 
         def vjp(M_bar, S_bar, V_bar):
             M_bar = np.asarray(M_bar, float)

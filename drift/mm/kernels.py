@@ -1,0 +1,490 @@
+"""Compiled inner loops of the moment matching (numba): the cross matrices ``Q_ab`` of
+:mod:`drift.mm.gpmm`, entry by entry, fused with every product of them that the moments and the
+backward sweep need, so that no ``n_a x n_b`` matrix is ever stored.
+
+For one pair of outputs ``(a, b)`` and a row ``i`` of ``Q_ab``,
+``log Q_ab,ij = ga_i + gb_j + (P_a T)_i . (P_b)_j`` (see :func:`drift.mm.gpmm.gp_moments`). The row
+is built in a buffer of length ``n_b`` (in L1 cache), exponentiated by :func:`_exp_row`, then reduced
+at once into the products:
+
+* ``QZ[i, c] = sum_j Q_ij Z_b[j, c]`` (``Z_b = [beta_b, beta_b P_b]``: ``Q beta_b`` and ``Q diag(beta_b) P_b``);
+* ``QtZaT[c, j] += Q_ij Z_a[i, c]`` (``Q^T Z_a``, off-diagonal pairs only);
+* with the latent-variance term (``a == b``), ``G = (beta_a beta_a^T - iK_a) * Q_aa``: its row sums
+  and ``G P_a``.
+
+Why compiled. numpy's ``exp`` on float64 is glibc's scalar ``exp`` on AVX2 machines (≈ 5.7 ns an
+entry measured here), and a roll-out of bench-car takes ≈ 16 M of them; the products then read
+the stored ``Q`` again from memory, pair by pair. :func:`_exp_row` is a polynomial ``exp`` that the
+compiler vectorises (measured max error ≤ 1 ulp against glibc on [−745, 709], 0 below ``-708``:
+values under 1e-307 are flushed to zero, far below every sum they enter; inf above 709).
+
+Summation order differs from the BLAS products these loops replace: results agree with
+:func:`drift.mm.gpmm.gp_moments_reference` to rounding (≈ 1e-15 relative), not bit for bit.
+All loops release the GIL (``nogil``), so :func:`drift.mm.gpmm._over_pairs` can split pairs over
+threads; each pair is still computed whole by one thread, in the same order, so the split
+changes no result. Compiled code is cached next to this file (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+# FMA contraction only: the range reduction of exp must not be reassociated.
+_EXACT = {"contract"}
+# Reductions over j may be reordered (vectorised sums); the order is fixed at compile time.
+_SUMS = {"contract", "reassoc", "nsz"}
+
+_LOG2E = 1.4426950408889634
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+_X_MIN = -708.0
+_X_MAX = 709.0
+_BLOCK = 4                              # rows of Q per pass of pair_products
+_SHIFT = 6755399441055744.0            # 1.5 * 2^52
+_SHIFT_BITS = 0x4338000000000000        # its bits
+
+
+@nb.njit(fastmath=_EXACT, cache=True, nogil=True)
+def _exp_row(e, kb, n):
+    """``e[:n] = exp(e[:n])`` in place; ``kb`` an int64 scratch array of length ``>= 2 n``.
+
+    ``x = k ln 2 + r`` with ``k = round(x / ln 2)`` (Cody-Waite, two-part ln 2), ``exp(r)`` by its
+    Taylor polynomial of degree 13 (``|r| <= ln 2 / 2``: truncation error < 2e-17), and ``2^k``
+    built from its exponent bits. ``k`` is rounded by adding ``1.5 * 2^52`` (its low bits are then
+    ``k``), since AVX2 has no vector conversion of float64 to int64. Three loops, each of which
+    the compiler vectorises; the row is short (one row of ``Q``), so all of it stays in L1."""
+    kf = kb.view(np.float64)
+    for j in range(n):                       # 1. k (as the bits of t) and the polynomial
+        x = e[j]
+        xc = min(max(x, _X_MIN), _X_MAX)
+        t = xc * _LOG2E + _SHIFT
+        k = t - _SHIFT
+        r = (xc - k * _LN2_HI) - k * _LN2_LO
+        p = 1.0 / 6227020800.0
+        p = p * r + 1.0 / 479001600.0
+        p = p * r + 1.0 / 39916800.0
+        p = p * r + 1.0 / 3628800.0
+        p = p * r + 1.0 / 362880.0
+        p = p * r + 1.0 / 40320.0
+        p = p * r + 1.0 / 5040.0
+        p = p * r + 1.0 / 720.0
+        p = p * r + 1.0 / 120.0
+        p = p * r + 1.0 / 24.0
+        p = p * r + 1.0 / 6.0
+        p = p * r + 0.5
+        p = p * r + 1.0
+        p = p * r + 1.0
+        kf[j] = t
+        kf[n + j] = p
+    for j in range(n):                       # 2. the bits of 2^k
+        kb[j] = (kb[j] - _SHIFT_BITS + 1023) << 52
+    for j in range(n):                       # 3. exp(x) = 2^k exp(r); the ends of the range
+        x = e[j]
+        v = kf[n + j] * kf[j] + (x - x)      # (x - x): NaN stays NaN, 0 otherwise
+        v = np.inf if x > _X_MAX else v
+        e[j] = 0.0 if x < _X_MIN else v
+
+
+def vexp(x):
+    """``exp`` of an array with :func:`_exp_row` (a new array; for tests and benchmarks)."""
+    x = np.ascontiguousarray(x, dtype=float)
+    out = x.ravel().copy()
+    _exp_flat(out)
+    return out.reshape(x.shape)
+
+
+@nb.njit(fastmath=_EXACT, cache=True, nogil=True)
+def _exp_flat(out):
+    kb = np.empty(2 * out.shape[0], np.int64)
+    _exp_row(out, kb, out.shape[0])
+
+
+@nb.njit(fastmath=_SUMS, cache=True, nogil=True)
+def _row(e, kb, PT, ga, PbT, gb, i):
+    """``e[j] = Q_ij`` for row ``i``: ``exp(ga_i + gb_j + PT[i] . PbT[:, j])``."""
+    n = gb.shape[0]
+    g = ga[i]
+    for j in range(n):
+        e[j] = g + gb[j]
+    for d in range(PT.shape[1]):
+        c = PT[i, d]
+        for j in range(n):
+            e[j] += c * PbT[d, j]
+    _exp_row(e, kb, n)
+
+
+@nb.njit(fastmath=_SUMS, cache=True, nogil=True)
+def pair_products(PT, ga, PbT, gb, ZbT, Za, QZ, QtZaT, transpose):
+    """One pair without the latent term: ``QZ = Q Z_b`` ``(n_a, C)`` and, when ``transpose``,
+    ``QtZaT = (Q^T Z_a)^T`` ``(C, n_b)``.
+
+    ``PT (n_a, D)`` = ``P_a T``, ``ga (n_a,)``, ``PbT (D, n_b)`` = ``P_b^T``, ``gb (n_b,)``,
+    ``ZbT (C, n_b)``, ``Za (n_a, C)`` (unused unless ``transpose``). Rows are taken four at a
+    time, so that each pass over ``QtZaT`` adds four rows of ``Q``."""
+    na = PT.shape[0]
+    n = gb.shape[0]
+    C = ZbT.shape[0]
+    e = np.empty((_BLOCK, n))
+    kb = np.empty(2 * n, np.int64)
+    if transpose:
+        QtZaT[:, :] = 0.0
+    for i0 in range(0, na, _BLOCK):
+        nr = min(_BLOCK, na - i0)
+        for r in range(nr):
+            row = e[r]
+            _row(row, kb, PT, ga, PbT, gb, i0 + r)
+            for c in range(C):
+                s = 0.0
+                for j in range(n):
+                    s += row[j] * ZbT[c, j]
+                QZ[i0 + r, c] = s
+        if not transpose:
+            continue
+        if nr == _BLOCK:
+            e0, e1, e2, e3 = e[0], e[1], e[2], e[3]
+            for c in range(C):
+                z0, z1, z2, z3 = Za[i0, c], Za[i0 + 1, c], Za[i0 + 2, c], Za[i0 + 3, c]
+                acc = QtZaT[c]
+                for j in range(n):
+                    acc[j] += (e0[j] * z0 + e1[j] * z1) + (e2[j] * z2 + e3[j] * z3)
+        else:
+            for r in range(nr):
+                row = e[r]
+                for c in range(C):
+                    z = Za[i0 + r, c]
+                    acc = QtZaT[c]
+                    for j in range(n):
+                        acc[j] += row[j] * z
+
+
+@nb.njit(fastmath=_SUMS, cache=True, nogil=True)
+def pair_latent(PT, ga, PaT, gb, beta, biK, Qb, Gr, GP):
+    """One diagonal pair ``(a, a)`` with the latent term: ``Qb = Q beta_a``, ``Gr`` the row sums
+    of ``G = biK_a * Q`` and ``GP = G P_a`` ``(n, D)``; returns ``sum(G)``.
+
+    ``biK (n, n)`` = ``beta_a beta_a^T - iK_a``, ``PaT (D, n)`` = ``P_a^T``."""
+    n = gb.shape[0]
+    D = PaT.shape[0]
+    e = np.empty(n)
+    kb = np.empty(2 * n, np.int64)
+    total = 0.0
+    for i in range(n):
+        _row(e, kb, PT, ga, PaT, gb, i)
+        s = 0.0
+        for j in range(n):
+            s += e[j] * beta[j]
+        Qb[i] = s
+        s = 0.0
+        for j in range(n):
+            v = e[j] * biK[i, j]
+            e[j] = v
+            s += v
+        Gr[i] = s
+        total += s
+        for d in range(D):
+            s = 0.0
+            for j in range(n):
+                s += e[j] * PaT[d, j]
+            GP[i, d] = s
+    return total
+
+
+# ---- the moments, whole (see drift.mm.gpmm for the formulas) --------------------------------
+# Every output a has its own training set, rows off[a] .. off[a+1] of the stacked arrays (a GP
+# with one training set for all outputs, gp_moments, stacks it E times). Per-pair arrays are
+# stacked likewise: pair p owns rows oa[p] .. oa[p] + n_a of the arrays with the rows of a
+# (PT, ga, QZ, Gr, GP) and rows ob[p] .. ob[p] + n_b of those with the rows of b (PTb, gb, QtZaT).
+# Transposed blocks ((D, n_a) and (D+1, n_a)) are stored flat, block a at D * off[a].
+
+
+@nb.njit(fastmath=_SUMS, cache=True, nogil=True)
+def sets_prepare(X, beta, off, log_l, log_sf2, m, s, pa, pb, oa, ob):
+    """Everything but the n_a x n_b pair work: ``M``, ``V`` and the factors of ``log Q_ab``.
+
+    ``X (N, D)``, ``beta (N,)`` stacked; returns ``(zeta, A, zA, q, M, V, P, PtT, Z, ZT, Sig,
+    Rinv, T, PT, PTb, ga, gb)``: ``A (E, D, D) = (Lambda_a + s)^-1``, ``zA = zeta A_a``,
+    ``q (N,)``, ``P (N, D) = zeta Lambda_a^-1`` (``PtT`` its blocks transposed, flat),
+    ``Z (N, D+1) = [beta, beta P]`` (``ZT`` transposed blocks, flat), per pair ``Sig (npair, D)``
+    the diagonal of ``Lambda_a^-1 + Lambda_b^-1``, ``Rinv``, ``T = R^-1 s`` (symmetrised),
+    ``PT = P_a T``, ``PTb = P_b T``, ``ga``, ``gb`` (the row and column terms of ``log Q_ab``;
+    ``-log|R|/2`` is in ``ga``)."""
+    N, D = X.shape
+    E = off.shape[0] - 1
+    npair = pa.shape[0]
+    C = D + 1
+    ell2 = np.exp(2.0 * log_l)
+    zeta = np.empty((N, D))
+    A = np.empty((E, D, D))
+    zA = np.empty((N, D))
+    q = np.empty(N)
+    M = np.zeros(E)
+    V = np.zeros((D, E))
+    P = np.empty((N, D))
+    PtT = np.empty(D * N)
+    Z = np.empty((N, C))
+    ZT = np.empty(C * N)
+    kq = np.empty(N)
+    for a in range(E):
+        B = s.copy()
+        logdetL = 0.0
+        for d in range(D):
+            B[d, d] += ell2[d, a]
+            logdetL += 2.0 * log_l[d, a]
+        Ainv = np.linalg.inv(B)
+        Aa = 0.5 * (Ainv + Ainv.T)
+        A[a] = Aa
+        logc = log_sf2[a] - 0.5 * (np.linalg.slogdet(B)[1] - logdetL)
+        o0, na = off[a], off[a + 1] - off[a]
+        PtTa = PtT[D * o0:D * (o0 + na)].reshape((D, na))
+        ZTa = ZT[C * o0:C * (o0 + na)].reshape((C, na))
+        for r in range(na):
+            i = o0 + r
+            for d in range(D):
+                zeta[i, d] = X[i, d] - m[d]
+            quad = 0.0
+            kk = 0.0
+            for d in range(D):
+                v = 0.0
+                for k in range(D):
+                    v += zeta[i, k] * Aa[k, d]
+                zA[i, d] = v
+                quad += v * zeta[i, d]
+                pv = zeta[i, d] / ell2[d, a]
+                P[i, d] = pv
+                PtTa[d, r] = pv
+                Z[i, d + 1] = beta[i] * pv
+                ZTa[d + 1, r] = beta[i] * pv
+                kk += pv * zeta[i, d]
+            Z[i, 0] = beta[i]
+            ZTa[0, r] = beta[i]
+            kq[i] = log_sf2[a] - 0.5 * kk
+            qi = np.exp(logc - 0.5 * quad)
+            q[i] = qi
+            wi = beta[i] * qi
+            M[a] += wi
+            for d in range(D):
+                V[d, a] += zA[i, d] * wi
+    Sig = np.empty((npair, D))
+    Rinv = np.empty((npair, D, D))
+    T = np.empty((npair, D, D))
+    PT = np.empty((oa[npair], D))
+    PTb = np.empty((ob[npair], D))
+    ga = np.empty(oa[npair])
+    gb = np.empty(ob[npair])
+    eye = np.eye(D)
+    for p in range(npair):
+        a, b = pa[p], pb[p]
+        for d in range(D):
+            Sig[p, d] = 1.0 / ell2[d, a] + 1.0 / ell2[d, b]
+        R = eye.copy()
+        for i in range(D):
+            for k in range(D):
+                R[i, k] += s[i, k] * Sig[p, k]
+        Ri = np.linalg.inv(R)
+        Rinv[p] = Ri
+        Tp = Ri @ s
+        Tp = 0.5 * (Tp + Tp.T)
+        T[p] = Tp
+        half_logdetR = 0.5 * np.linalg.slogdet(R)[1]
+        for side in range(2):
+            c = a if side == 0 else b
+            o0, nc = off[c], off[c + 1] - off[c]
+            base = oa[p] if side == 0 else ob[p]
+            for r in range(nc):
+                i = o0 + r
+                qq = 0.0
+                for d in range(D):
+                    v = 0.0
+                    for k in range(D):
+                        v += P[i, k] * Tp[k, d]
+                    qq += v * P[i, d]
+                    if side == 0:
+                        PT[base + r, d] = v
+                    else:
+                        PTb[base + r, d] = v
+                if side == 0:
+                    ga[base + r] = kq[i] + 0.5 * qq - half_logdetR
+                else:
+                    gb[base + r] = kq[i] + 0.5 * qq
+    return zeta, A, zA, q, M, V, P, PtT, Z, ZT, Sig, Rinv, T, PT, PTb, ga, gb
+
+
+@nb.njit(fastmath=_SUMS, cache=True, nogil=True)
+def sets_pairs(p0, p1, off, pa, pb, oa, ob, PT, ga, PtT, gb, Z, ZT, beta, biK, boff, QZ, QtZaT,
+               Gr, GP, Gsum):
+    """The n_a x n_b work of pairs ``p0 .. p1 - 1``: ``QZ`` rows of pair p = ``Q_ab Z_b``;
+    off-diagonal pairs also ``QtZaT`` (flat, block ``(D+1, n_b)`` at ``(D+1) ob[p]``) =
+    ``(Q_ab^T Z_a)^T``; diagonal pairs of an output with the latent term (``boff[a] >= 0``: its
+    ``biK_a = beta_a beta_a^T - iK_a`` flat at ``biK[boff[a]:]``) ``Gr``, ``GP`` and ``Gsum[p]``
+    of ``G = biK_a * Q_aa``, and then ``QZ[:, 0]`` is ``Q beta_a``."""
+    D = PT.shape[1]
+    C = D + 1
+    for p in range(p0, p1):
+        a, b = pa[p], pb[p]
+        na, nb_ = off[a + 1] - off[a], off[b + 1] - off[b]
+        ra = slice(oa[p], oa[p] + na)
+        PtTb = PtT[D * off[b]:D * off[b + 1]].reshape((D, nb_))
+        ZTb = ZT[C * off[b]:C * off[b + 1]].reshape((C, nb_))
+        Za = Z[off[a]:off[a + 1]]
+        QtT = QtZaT[C * ob[p]:C * (ob[p] + nb_)].reshape((C, nb_))
+        if a != b:
+            pair_products(PT[ra], ga[ra], PtTb, gb[ob[p]:ob[p] + nb_], ZTb, Za, QZ[ra], QtT, True)
+        elif boff[a] >= 0:
+            biKa = biK[boff[a]:boff[a] + na * na].reshape((na, na))
+            Gsum[p] = pair_latent(PT[ra], ga[ra], PtTb, gb[ob[p]:ob[p] + nb_], beta[off[a]:off[a + 1]],
+                                  biKa, QZ[ra, 0], Gr[ra], GP[ra])
+        else:
+            pair_products(PT[ra], ga[ra], PtTb, gb[ob[p]:ob[p] + nb_], ZTb, Za, QZ[ra], QtT, False)
+
+
+@nb.njit(fastmath=_SUMS, cache=True, nogil=True)
+def _side_backward(r, L, PTs, base, o0, nrows, c, Tp, zeta, P, iL, g_zeta, g_iL, gT, cross):
+    """One side (the rows of output ``c``) of a pair's backward sweep: with ``r`` the row (or
+    column) sums of ``L_bar`` and ``L = L_bar P_b`` (or ``L_bar^T P_a``), the cotangents of
+    ``P_c`` (``g_P = L T + r * P_c T``) into ``zeta`` and ``Lambda_c^-1``, and of ``T`` into
+    ``gT`` (``P_a^T L_bar P_b`` only once, from the side with ``cross``). Returns ``sum(r)``."""
+    total = 0.0
+    D = PTs.shape[1]
+    for i in range(nrows):
+        total += r[i]
+        for d in range(D):
+            g = r[i] * PTs[base + i, d]
+            for k in range(D):
+                g += L[i, k] * Tp[k, d]
+            z = zeta[o0 + i, d]
+            pv = P[o0 + i, d]
+            g_zeta[o0 + i, d] += -r[i] * pv + g * iL[d, c]
+            g_iL[d, c] += -0.5 * r[i] * z * z + g * z
+            for k in range(D):
+                gT[d, k] += pv * ((L[i, k] if cross else 0.0) + 0.5 * r[i] * P[o0 + i, k])
+    return total
+
+
+@nb.njit(fastmath=_SUMS, cache=True, nogil=True)
+def sets_backward(M_bar, S_bar, V_bar, beta, off, log_l, log_sf2, pa, pb, oa, ob, boff, zeta, A,
+                  zA, q, M, P, Sig, Rinv, T, PT, PTb, QZ, QtZaT, Gr, GP):
+    """The vjp of the moments (the derivation is in :func:`drift.mm.gpmm.gp_moments`' comments):
+    ``(g_X (N, D), g_beta (N,), g_log_l, g_log_sf2, g_m, g_s)``, ``g_s`` not yet symmetrised."""
+    N, D = zeta.shape
+    E = off.shape[0] - 1
+    npair = pa.shape[0]
+    C = D + 1
+    ell2 = np.exp(2.0 * log_l)
+    iL = 1.0 / ell2
+    sf2 = np.exp(log_sf2)
+    Mb = M_bar - (S_bar + S_bar.T) @ M                # S = raw - M M^T
+    g_zeta = np.zeros((N, D))
+    g_beta = np.zeros(N)
+    g_iL = np.zeros((D, E))
+    g_ell2 = np.zeros((D, E))
+    g_logsf2 = np.zeros(E)
+    g_s = np.zeros((D, D))
+    nmax = 0
+    for a in range(E):
+        nmax = max(nmax, off[a + 1] - off[a])
+    ra = np.empty(nmax)
+    rb = np.empty(nmax)
+    LPb = np.empty((nmax, D))
+    LtPa = np.empty((nmax, D))
+    gT = np.empty((D, D))
+    # ---- covariance pairs: L_bar = Q_bar * Q, through the products of the forward pass ----
+    for p in range(npair):
+        a, b = pa[p], pb[p]
+        w = S_bar[a, a] if a == b else S_bar[a, b] + S_bar[b, a]
+        if w == 0.0:
+            continue
+        oa0, ob0 = off[a], off[b]
+        na, nb_ = off[a + 1] - oa0, off[b + 1] - ob0
+        qz = QZ[oa[p]:oa[p] + na]
+        if a != b:
+            qt = QtZaT[C * ob[p]:C * (ob[p] + nb_)].reshape((C, nb_))
+            for i in range(na):
+                wa = w * beta[oa0 + i]
+                ra[i] = wa * qz[i, 0]
+                for d in range(D):
+                    LPb[i, d] = wa * qz[i, d + 1]
+                g_beta[oa0 + i] += w * qz[i, 0]
+            for j in range(nb_):
+                wb = w * beta[ob0 + j]
+                rb[j] = wb * qt[0, j]
+                for d in range(D):
+                    LtPa[j, d] = wb * qt[d + 1, j]
+                g_beta[ob0 + j] += w * qt[0, j]
+        else:
+            latent = boff[a] >= 0
+            for i in range(na):
+                g_beta[oa0 + i] += 2.0 * w * qz[i, 0]     # d(beta^T Q beta) = 2 Q beta
+                if latent:                              # G = (beta beta^T - iK) * Q_aa
+                    ra[i] = w * Gr[oa[p] + i]
+                    for d in range(D):
+                        LPb[i, d] = w * GP[oa[p] + i, d]
+                else:
+                    wa = w * beta[oa0 + i]
+                    ra[i] = wa * qz[i, 0]
+                    for d in range(D):
+                        LPb[i, d] = wa * qz[i, d + 1]
+                rb[i] = ra[i]
+                for d in range(D):
+                    LtPa[i, d] = LPb[i, d]
+            if latent:
+                g_logsf2[a] += w * sf2[a]
+        # log Q_ab = ga + gb + (P_a T) P_b^T: the cotangents of P_a, P_b, T and log|R|
+        Tp = T[p]
+        gT[:, :] = 0.0
+        sra = _side_backward(ra, LPb, PT, oa[p], oa0, na, a, Tp, zeta, P, iL, g_zeta, g_iL, gT,
+                             True)
+        srb = _side_backward(rb, LtPa, PTb, ob[p], ob0, nb_, b, Tp, zeta, P, iL, g_zeta, g_iL, gT,
+                             False)
+        g_logsf2[a] += sra
+        g_logsf2[b] += srb
+        # T = (s Sigma + I)^-1 s: dT = N ds N^T - T dSigma T, N = (I + s Sigma)^-1;
+        # log|R|: d = tr(R^-1 (ds Sigma + s dSigma))
+        g_logdetR = -0.5 * sra
+        Ri = Rinv[p]
+        g_s += Ri.T @ gT @ Ri
+        TgT = Tp @ gT @ Tp
+        for d in range(D):
+            gsig = -TgT[d, d] + g_logdetR * Tp[d, d]
+            g_iL[d, a] += gsig
+            g_iL[d, b] += gsig
+            for k in range(D):
+                g_s[d, k] += g_logdetR * Ri[k, d] * Sig[p, k]
+    # ---- mean and V: M_a = beta_a^T q_a, V_a = A_a zeta^T (beta_a * q_a) ----
+    for a in range(E):
+        Aa = A[a]
+        AVb = Aa @ V_bar[:, a].copy()
+        g_A = np.zeros((D, D))
+        zw = np.zeros(D)
+        rsum = 0.0
+        for i in range(off[a], off[a + 1]):
+            wi = beta[i] * q[i]
+            wbar = Mb[a]
+            for d in range(D):
+                wbar += zeta[i, d] * AVb[d]
+            g_beta[i] += wbar * q[i]
+            rho = wbar * wi                           # q_bar * q
+            rsum += rho
+            for d in range(D):
+                g_zeta[i, d] += wi * AVb[d] - rho * zA[i, d]
+                zw[d] += wi * zeta[i, d]
+                for k in range(D):
+                    g_A[d, k] -= 0.5 * rho * zeta[i, d] * zeta[i, k]
+        for d in range(D):
+            for k in range(D):
+                g_A[d, k] += V_bar[d, a] * zw[k]
+        # log c = log sf2 - (log|Lambda + s| - log|Lambda|)/2 ;  A = B^-1: dA = -A dB A
+        g_logsf2[a] += rsum
+        g_B = -0.5 * rsum * Aa - Aa @ g_A @ Aa
+        for d in range(D):
+            g_ell2[d, a] += 0.5 * rsum / ell2[d, a] + g_B[d, d]
+        g_s += g_B
+    # Lambda^-1 -> Lambda: d(1/L) = -dL / L^2;  Lambda = exp(2 log l)
+    g_log_l = 2.0 * ell2 * (g_ell2 - g_iL * iL * iL)
+    g_m = np.zeros(D)
+    for i in range(N):
+        for d in range(D):
+            g_m[d] -= g_zeta[i, d]
+    return g_zeta, g_beta, g_log_l, g_logsf2, g_m, g_s
