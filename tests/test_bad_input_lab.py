@@ -9,8 +9,10 @@ line naming the file and the problem.
 
 from __future__ import annotations
 
+import functools
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -20,12 +22,10 @@ from hypothesis import strategies as st
 
 from drift.__main__ import main
 from drift.lab import residuals
-from drift.lab.cli import leave_out_flagged
 from drift.lab.model_io import load_model, save_model
 from drift.logs import DART, FLAGS, convert_file, read_raw, write_raw_csv
 from drift.logs.synthetic import steady_motion
-from drift.vehicle import sigma_c, sigma_s
-from lab_helpers import simulated_log
+from drift.vehicle import sigma_c
 from test_bad_input_logs import _one_error_line, read_only_dir
 
 FAST = settings(max_examples=20, deadline=None,
@@ -55,8 +55,11 @@ def test_a_constant_command_is_a_stated_limitation_of_the_residual_test():
     """The steering-ramp logs hold the steering constant: the cross-correlation with it cannot be
     computed (it stopped diagnose with 'All-NaN slice encountered'); it is reported as not tested."""
     rng = np.random.default_rng(0)
-    measured = simulated_log(sigma_s(), 200, rng, steer_max=0.0)
-    assert measured.delta_cmd.nunique() == 1
+    n = 300
+    measured = pd.DataFrame({"t": 0.05 * np.arange(n), "episode": 0, "delta_cmd": 0.3,
+                             "throttle_cmd": np.repeat(rng.uniform(0.1, 0.7, n // 20), 20)})
+    for s in residuals.STATES:                                   # smooth state traces
+        measured[s] = np.cumsum(rng.standard_normal(n)) * 0.05
     predicted = measured.copy()
     for s in residuals.STATES:
         predicted[s] = measured[s] + 0.01 * rng.standard_normal(len(measured))
@@ -69,6 +72,7 @@ def test_a_constant_command_is_a_stated_limitation_of_the_residual_test():
     residuals.resid_figure(res)
 
 
+@pytest.mark.slow
 def test_a_failed_diagnose_leaves_the_previous_output_whole(sim, tmp_path, capsys, monkeypatch):
     """A run that fails after the ranking (as the All-NaN one did) used to leave a new
     ranking.csv beside the old report.md; now the previous output stays exactly as it was."""
@@ -90,7 +94,7 @@ def test_a_failed_diagnose_leaves_the_previous_output_whole(sim, tmp_path, capsy
     assert sorted(p.name for p in tmp_path.iterdir()) == ["diag"]     # no temporary left
 
 
-def test_diagnose_refuses_a_foreign_directory_and_replaces_its_own_output(sim, tmp_path, capsys):
+def test_diagnose_refuses_a_foreign_directory(sim, tmp_path, capsys):
     foreign = tmp_path / "mine"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("keep me\n")
@@ -101,7 +105,12 @@ def test_diagnose_refuses_a_foreign_directory_and_replaces_its_own_output(sim, t
     shutil.copyfile(_logs(sim)[0], inside)
     assert _diagnose(inside, _logs(sim)[1], *QUICK, "--force", "--out", foreign) == 2
     _one_error_line(capsys, "holds the input")
-    # a previous output with a file this run does not write: replaced whole, the stale file gone
+
+
+@pytest.mark.slow
+def test_diagnose_replaces_its_previous_output_whole(sim, tmp_path, capsys):
+    """A previous output with a file this run does not write: replaced whole, the stale file
+    gone, the manifest listing exactly what is there."""
     out = tmp_path / "diag"
     out.mkdir()
     (out / "lab_resid_old_model.png").write_bytes(b"stale")
@@ -114,10 +123,46 @@ def test_diagnose_refuses_a_foreign_directory_and_replaces_its_own_output(sim, t
     assert "lab_resid_old_model.png" not in manifest["files"] and "report.md" in manifest["files"]
 
 
+@FAST
+@given(old=st.sets(st.sampled_from(["report.md", "ranking.csv", "a.png", "b.png"]), max_size=4),
+       new=st.sets(st.sampled_from(["report.md", "ranking.csv", "c.png"]), min_size=1, max_size=3),
+       fails=st.booleans())
+def test_an_output_directory_is_replaced_as_one_unit(tmp_path, old, new, fails):
+    """The mechanism under diagnose and simulate (:func:`drift.paths.fresh_output_directory`):
+    a run that fails leaves the previous output exactly as it was and nothing else behind; a
+    run that succeeds leaves exactly its own files, never one of the old run's."""
+    import tempfile
+
+    from drift.paths import fresh_output_directory, manifest_lists, write_manifest
+
+    with tempfile.TemporaryDirectory(dir=tmp_path) as root:
+        out = Path(root) / "out"
+        out.mkdir()
+        for name in old:
+            (out / name).write_text(f"old {name}\n")
+        write_manifest(out, "drift diagnose")
+        before = {p.name: p.read_bytes() for p in out.iterdir()}
+        previous = functools.partial(manifest_lists, command="drift diagnose")
+        try:
+            with fresh_output_directory(out, previous, "drift diagnose") as work:
+                for name in sorted(new):
+                    (work / name).write_text(f"new {name}\n")
+                    if fails:
+                        raise ValueError("the run fails after writing a file")
+                write_manifest(work, "drift diagnose")
+        except ValueError:
+            assert fails
+            assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+        else:
+            assert sorted(p.name for p in out.iterdir()) == sorted(new | {"manifest.json"})
+            assert all((out / n).read_text() == f"new {n}\n" for n in new)
+        assert sorted(p.name for p in Path(root).iterdir()) == ["out"]
+
+
 @pytest.mark.slow
 def test_diagnose_on_the_registered_steering_ramp_logs(tmp_path, capsys):
     """The case of the issue: the 81_circles_tape_and_tiles ramps, whose held-out log holds the
-    steering constant, give a report (about a minute)."""
+    steering constant, give a report (about 15 s)."""
     from test_logs_real import REGISTRY, _local
 
     ramps = [_local(p) for p in REGISTRY if "/81_circles_tape_and_tiles/" in p]
@@ -184,7 +229,7 @@ def test_a_bad_entry_is_named_once_with_its_file(tmp_path, model_entries, entry,
 def test_a_binary_model_file_is_refused(tmp_path):
     path = tmp_path / "model.json"
     path.write_bytes(b"\x89PNG\r\n\x1a\n\xff\x00")
-    with pytest.raises(ValueError, match=r"model file .*model.json: is not a text"):
+    with pytest.raises(ValueError, match=r"model file .*model.json is not a text"):
         load_model(path)
 
 
@@ -246,6 +291,8 @@ def _with_packet_gap(src, dst, start: int = 200, rows: int = 200):
 
 
 def test_flagged_rows_are_split_out(sim, tmp_path):
+    from drift.lab.cli import leave_out_flagged, left_out_text
+
     gap = _with_packet_gap(_logs(sim)[0], tmp_path / "gap.csv")
     tidy = convert_file(gap, DART).data
     flagged = (tidy.flag_mask & FLAGS["packet_gap"]) != 0
@@ -257,8 +304,11 @@ def test_flagged_rows_are_split_out(sim, tmp_path):
     assert kept.episode.nunique() == 2                    # cut in two at the gap
     _, none_left = leave_out_flagged([("gap.csv", tidy)], include=("packet_gap", "deadman"))
     assert none_left["rows"] == 0
+    text = left_out_text(left)
+    assert f"{left['rows']} of {len(tidy)} rows" in text and "stale" in text and "deadman" in text
 
 
+@pytest.mark.slow
 def test_diagnose_leaves_the_packet_gap_out_and_says_so(sim, tmp_path, capsys):
     gap = _with_packet_gap(_logs(sim)[0], tmp_path / "gap.csv")
     n = int(((convert_file(gap, DART).data.flag_mask & FLAGS["packet_gap"]) != 0).sum())

@@ -127,7 +127,7 @@ def load_model(path: str | os.PathLike[str]) -> Model | NoisyModel:
     """The model written by :func:`save_model` to ``path``.
 
     Raises ``FileNotFoundError`` or ``ValueError``/``KeyError``/``TypeError`` with a
-    one-line message that starts ``model file PATH:`` (unreadable, not UTF-8 JSON, or
+    one-line message that starts ``model file PATH`` (unreadable, not UTF-8 JSON, or
     refused by :func:`model_from_dict`).
     """
     path = Path(path)
@@ -135,12 +135,12 @@ def load_model(path: str | os.PathLike[str]) -> Model | NoisyModel:
     try:
         data = json.loads(path.read_bytes().decode("utf-8"))
     except FileNotFoundError:
-        raise FileNotFoundError(f"{where}: does not exist") from None
+        raise FileNotFoundError(f"{where} does not exist") from None
     except OSError as exc:
-        raise ValueError(f"{where}: cannot be read: {exc.strerror or exc}") from None
+        raise ValueError(f"{where} cannot be read: {exc.strerror or exc}") from None
     except UnicodeDecodeError as exc:
-        raise ValueError(f"{where}: is not a text (UTF-8 JSON) file: byte 0x{exc.object[exc.start]:02x} "
+        raise ValueError(f"{where} is not a text (UTF-8 JSON) file: byte 0x{exc.object[exc.start]:02x} "
                          f"at byte {exc.start}") from None
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{where}: is not valid JSON: {exc}") from None
+        raise ValueError(f"{where} is not valid JSON: {exc}") from None
     return model_from_dict(data, where=where)
