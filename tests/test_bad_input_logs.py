@@ -109,6 +109,30 @@ def test_a_failed_rewrite_keeps_the_old_pair(real_path, short_bytes, tmp_path, c
     assert sorted(p.name for p in out.iterdir()) == ["dataset.csv", "dataset.json"]
 
 
+def test_a_full_disk_while_writing_the_pair_changes_nothing(real_path, short_bytes, tmp_path,
+                                                             capsys, monkeypatch):
+    """The second temporary file cannot be written (ENOSPC): neither file is replaced and no
+    temporary file is left."""
+    out = tmp_path / "out"
+    assert _convert(real_path, "--out", out) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    short = tmp_path / "short.csv"
+    short.write_bytes(short_bytes)
+    calls = []
+    real_fsync = os.fsync
+
+    def full(fd):
+        calls.append(fd)
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device")
+        return real_fsync(fd)
+
+    monkeypatch.setattr("drift.paths.os.fsync", full)
+    assert _convert(short, "--out", out) == 2
+    _one_error_line(capsys, "dataset.json", "No space left on device")
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
 def test_read_tidy_refuses_a_csv_that_is_not_its_sidecars(real_path, short_bytes, tmp_path):
     first, second = tmp_path / "a", tmp_path / "b"
     short = tmp_path / "short.csv"

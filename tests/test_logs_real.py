@@ -73,7 +73,8 @@ def test_converting_leaves_the_raw_file_as_registered(rel):
 
 def test_every_vicon_log_converts_with_gyro_and_vicon_yaw_rates_agreeing(converted):
     """Sign conventions and clock alignment: the on-board gyro and the Vicon yaw rate correlate
-    (README, on the raw 100 Hz rows: 0.89-0.98); no packet gaps or clock outliers; the dead-man is
+    (README, on the raw 100 Hz rows: 0.89-0.98); no packet gaps, clock outliers, pose glitches
+    (``pose_outlier``: no false alarm on real Vicon data) or cut-off last lines; the dead-man is
     released only before the run starts and after it ends."""
     for rel, tidy in converted.items():
         d = tidy.data
