@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 import math
 import os
 import shutil
@@ -143,6 +144,14 @@ def test_read_tidy_refuses_a_csv_that_is_not_its_sidecars(real_path, short_bytes
     shutil.copyfile(second / "dataset.csv", first / "dataset.csv")   # a new CSV, the old sidecar
     with pytest.raises(ValueError, match="does not match its sidecar"):
         read_tidy(first / "dataset.csv")
+    sidecar = json.loads((second / "dataset.json").read_text())
+    del sidecar["csv_sha256"]                          # a version-2 sidecar must hold the hash
+    (second / "dataset.json").write_text(json.dumps(sidecar))
+    with pytest.raises(ValueError, match="records no csv_sha256"):
+        read_tidy(second / "dataset.csv")
+    sidecar["schema"] = "drift.logs tidy dataset, version 1"   # written before the hash existed
+    (second / "dataset.json").write_text(json.dumps(sidecar))
+    assert len(read_tidy(second / "dataset.csv")[0]) == sidecar["episodes"][0]["rows"]
 
 
 # -- 4. pose glitches under the hard limits ----------------------------------------------------

@@ -104,8 +104,7 @@ def load_datasets(paths) -> list[tuple[str, "object"]]:
     raw file's SHA-256, which a tidy dataset's sidecar records per episode) is refused with
     ``ValueError`` naming both.
     """
-    import hashlib
-
+    from drift.data.registry import sha256_file
     from drift.logs import DART, convert_file, read_tidy
 
     out, seen = [], {}
@@ -125,12 +124,11 @@ def load_datasets(paths) -> list[tuple[str, "object"]]:
             table, meta = read_tidy(path)
             raw_hash = {int(e["episode"]): e.get("sha256") for e in meta.get("episodes", [])}
             for ep, part in table.groupby("episode", sort=True):
-                key = raw_hash.get(int(ep)) or f"{meta['csv_sha256']}#{ep}"
+                key = raw_hash.get(int(ep)) or f"{sha256_file(path)}#{ep}"
                 add(f"{path.name}#{ep}", part.reset_index(drop=True), key)
         else:
             tidy = convert_file(path, DART)
-            add(path.name, tidy.data, tidy.provenance["sha256"] or hashlib.sha256(
-                path.read_bytes()).hexdigest())
+            add(path.name, tidy.data, tidy.provenance["sha256"] or sha256_file(path))
     renumbered = []
     for i, (name, df) in enumerate(out):
         df = df.copy()

@@ -634,12 +634,18 @@ def convert(raw: RawLog, *, episode: int = 0, options: ConvertOptions = ConvertO
     return TidyLog(data=pd.DataFrame(columns), segments=tuple(segments), provenance=provenance)
 
 
+#: the sidecar's schema; version 2 records the CSV's SHA-256 (``csv_sha256``).
+SCHEMA = "drift.logs tidy dataset, version 2"
+#: sidecars written before the CSV's hash was recorded: read, but the pair cannot be checked.
+SCHEMA_UNCHECKED = "drift.logs tidy dataset, version 1"
+
+
 def sidecar(logs: Sequence[TidyLog]) -> dict[str, Any]:
     """The JSON sidecar of a dataset made of ``logs``: columns, flags, processing, every episode's provenance."""
     steps = __doc__.split("carry the same numbers):", 1)[1].split("Nothing here", 1)[0]
     steps = steps.replace("**", "").replace("``", "")
     return {
-        "schema": "drift.logs tidy dataset, version 1",
+        "schema": SCHEMA,
         "generated_by": f"drift {drift.__version__}, drift.logs.adapter.convert",
         "columns": {name: COLUMN_UNITS[name] for name in logs[0].data.columns},
         "flags": dict(FLAGS),
@@ -700,8 +706,10 @@ def read_tidy(csv_path: str | os.PathLike[str]) -> tuple[pd.DataFrame, dict[str,
     """Read a dataset written by :func:`write_tidy`: (table, sidecar). The sidecar sits beside the CSV.
 
     The pair is checked: ``ValueError`` when the sidecar is not valid JSON, lacks
-    the CSV's hash (an older writer) or records another hash than the CSV's
-    (the two files are not from one conversion).
+    the CSV's hash or records another hash than the CSV's (the two files are not
+    from one conversion). A version-1 sidecar (:data:`SCHEMA_UNCHECKED`, written
+    before the hash was recorded) is read unchecked: convert again for a pair
+    that can be checked.
     """
     import hashlib
 
@@ -712,7 +720,11 @@ def read_tidy(csv_path: str | os.PathLike[str]) -> tuple[pd.DataFrame, dict[str,
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"{json_path}: the sidecar of {csv_path.name} is not valid JSON: {exc}") from None
     data = csv_path.read_bytes()
-    recorded = meta.get("csv_sha256") if isinstance(meta, dict) else None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{json_path}: the sidecar of {csv_path.name} is not a JSON object")
+    recorded = meta.get("csv_sha256")
+    if recorded is None and meta.get("schema") == SCHEMA_UNCHECKED:
+        recorded = hashlib.sha256(data).hexdigest()       # nothing to check it against
     if recorded is None:
         raise ValueError(f"{json_path}: the sidecar records no csv_sha256, so it cannot be matched "
                          f"with {csv_path.name}; convert the raw logs again")
