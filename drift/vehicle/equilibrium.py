@@ -291,3 +291,46 @@ def _candidate(model, zz, names, free, fixed, direction):
     q = model.quantities(State.from_array(names, x), u, NP)
     saturated = abs(float(q.alpha_r)) > saturation_slip_angle(q.tire_r)
     return x, u, float(np.arctan2(vy, vx)), saturated
+
+
+def solve_straight(model: Model, speed: float, tol: float = 1e-10) -> Equilibrium:
+    """The steady straight run of ``model`` at ``speed`` (m/s): the commands that hold it.
+
+    With the steering command 0 the road wheels point straight (the steering map and a servo
+    state both give ``delta = 0``) and, with ``vy = r = 0``, every lateral force vanishes; the
+    unknowns are the wheel speed ``omega`` and the throttle, solved from ``vx_dot = 0`` and
+    ``omega_dot = 0`` (drive force against the tire forces and resistances). Returns an
+    :class:`Equilibrium` with ``branch="straight"``, ``radius=inf``, ``sideslip=0`` and the
+    linearisation (its eigenvalues say whether the straight run holds by itself at fixed
+    commands). Raises :class:`NoEquilibriumError` when the throttle needed lies outside
+    [-1, 1] or no root is found.
+    """
+    import casadi
+
+    if not (np.isfinite(speed) and speed > 0):
+        raise ValueError(f"speed must be a positive number of m/s, got {speed}")
+    names = model.state_names
+    R = model.params.wheel_radius
+    y = casadi.SX.sym("y", 2)                     # wheel surface speed (m/s), throttle
+    start = model.initial_state({"vx": speed, "vy": 0.0, "r": 0.0, "omega": 0.0})
+    x = [y[0] / R if n == "omega" else float(getattr(start, n)) for n in names]
+    f = model.rhs_vector(casadi.vertcat(*x), (0.0, y[1]), CA)
+    G = casadi.vertcat(f[names.index("vx")], R * f[names.index("omega")])
+    fun = casadi.Function("G", [y], [G, casadi.jacobian(G, y)])
+
+    def residual(yy):
+        g, j = fun(yy)
+        return np.array(g, dtype=float).ravel(), np.array(j, dtype=float)
+
+    root = _find_root(residual, np.array([speed, 0.3]), tol)
+    if root is None or abs(root[1]) > 1.0 or root[0] < 0:
+        raise NoEquilibriumError(f"no straight run at {speed} m/s with throttle in [-1, 1] "
+                                 f"(root: {root})")
+    state = start.replace(omega=float(root[0] / R))
+    u = (0.0, float(root[1]))
+    A, Bu = linearize(model, state, u)
+    deriv = model.rhs(state, u, NP).to_array(names)
+    return Equilibrium(model=model, branch="straight", state=state, steering=0.0,
+                       throttle=u[1], delta=float(model.quantities(state, u, NP).delta),
+                       radius=float("inf"), speed=float(speed), sideslip=0.0, A=A, B=Bu,
+                       eigenvalues=np.linalg.eigvals(A), residual=float(np.max(np.abs(deriv))))

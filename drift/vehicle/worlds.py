@@ -3,19 +3,29 @@
 Paper §IV and §V-B: Σs is solved with optimal control, PILCO learns in Σc, and
 "Σs is a deterministic version of Σc". Here:
 
-* **Σs** (:func:`sigma_s`): the DART single-track model with the effects
-  ``motor_curve``, ``rolling_resistance`` and ``combined_slip``: smooth, no
-  internal states, so the optimal-control problem stays small. Without the
-  motor curve or the resistances the wheel speed would grow without bound at
-  full throttle; without combined slip the spinning wheels would keep full
-  lateral grip, and there would be no power-on drift.
-* **Σc** (:func:`sigma_c`): Σs plus ``servo_lag`` (steering actuator), additive
-  process noise after each control step (:data:`SIGMA_C_PROCESS_NOISE`) and a
-  per-episode random perturbation of the physical parameters
-  (:data:`SIGMA_C_PERTURBATION`), drawn from an explicit generator.
+* **Σc** (:func:`sigma_c`): the DART single-track model with the effects
+  :data:`SIGMA_C_EFFECTS` (``motor_curve``, ``rolling_resistance``,
+  ``combined_slip``, ``servo_lag``), additive process noise after each control
+  step (:data:`SIGMA_C_PROCESS_NOISE`) and a per-episode random perturbation of
+  the physical parameters (:data:`SIGMA_C_PERTURBATION`, scaled by
+  ``perturbation_scale``), drawn from an explicit generator. What is random,
+  how much, and which part the paper asks for: ``docs/sigma-c.md``.
+* **Σs** (:func:`sigma_s_world`): Σc with its stochasticity switched off
+  (:meth:`NoisyModel.deterministic`): the same effects, the servo lag
+  included, at the same nominal parameters. Its ``model`` is what the
+  optimal-control problems of :mod:`drift.ocp` are solved on, so their
+  solutions command steering the servo can follow.
+* :func:`sigma_s` is the servo-less base model (:data:`SIGMA_S_EFFECTS`): the
+  nominal model the discrepancy lab (:mod:`drift.lab`) starts from, which
+  treats ``servo_lag`` as a candidate missing effect. It was Σs before Σs
+  became Σc without noise; the name is kept for the lab.
 * Σrw comes later: a simulator calibrated to the real logs, with effects Σc
   lacks (e.g. ``latency``, ``load_transfer``, ``friction_change``,
   ``motor_deadband``).
+
+Without the motor curve or the resistances the wheel speed would grow without
+bound at full throttle; without combined slip the spinning wheels would keep
+full lateral grip, and there would be no power-on drift.
 """
 
 from __future__ import annotations
@@ -30,9 +40,9 @@ from drift.vehicle.model import Model
 from drift.vehicle.params import Values, VehicleParams
 from drift.vehicle.simulate import Trajectory, simulate
 
-#: effects of Σs, in order.
+#: effects of the servo-less base model :func:`sigma_s` (the lab's nominal model), in order.
 SIGMA_S_EFFECTS = ("motor_curve", "rolling_resistance", "combined_slip")
-#: effects of Σc, in order.
+#: effects of Σc, and of Σs (Σc without its stochasticity), in order.
 SIGMA_C_EFFECTS = SIGMA_S_EFFECTS + ("servo_lag",)
 
 #: Σc process noise: standard deviation added to each state after every 0.05 s
@@ -59,7 +69,11 @@ def _with_effects(names, params: VehicleParams | None) -> Model:
 
 
 def sigma_s(params: VehicleParams | None = None) -> Model:
-    """Σs: deterministic DART model with :data:`SIGMA_S_EFFECTS` at their defaults."""
+    """The servo-less base model: the DART car with :data:`SIGMA_S_EFFECTS` at their defaults.
+
+    The lab's nominal model (``servo_lag`` is one of its candidate missing effects). The
+    paper's Σs, Σc without its stochasticity, is :func:`sigma_s_world`.
+    """
     return _with_effects(SIGMA_S_EFFECTS, params)
 
 
@@ -92,6 +106,25 @@ class NoisyModel:
             if not (np.isfinite(s) and s >= 0):
                 raise ValueError(f"process_noise[{name!r}] must be a finite std >= 0, got {s}")
 
+    def deterministic(self) -> "NoisyModel":
+        """The same nominal model without process noise or perturbation (Σs from Σc)."""
+        return NoisyModel(self.model)
+
+    def scaled(self, perturbation: float = 1.0, process_noise: float = 1.0) -> "NoisyModel":
+        """The same world with every perturbation std times ``perturbation`` and every
+        process-noise std times ``process_noise`` (dimensionless factors >= 0; 0 switches
+        that source off, 1 leaves it as it is). Entries scaled to 0 are dropped: they draw no
+        random numbers, so a world scaled to ``(0, 0)`` uses an episode's generator exactly as
+        :meth:`deterministic` does and gives the same episodes."""
+        for name, k in (("perturbation", perturbation), ("process_noise", process_noise)):
+            if not (np.isfinite(k) and k >= 0):
+                raise ValueError(f"{name} scale must be a finite number >= 0, got {k}")
+        return NoisyModel(self.model,
+                          {n: process_noise * s for n, s in self.process_noise.items()
+                           if process_noise * s > 0},
+                          {n: perturbation * s for n, s in self.perturbation.items()
+                           if perturbation * s > 0})
+
     def sample(self, rng: np.random.Generator) -> Model:
         """One episode's model: each perturbed parameter ``theta exp(s xi)``, clipped to bounds."""
         if not isinstance(rng, np.random.Generator):
@@ -114,7 +147,24 @@ class NoisyModel:
                         process_noise=self.process_noise, **kwargs)
 
 
-def sigma_c(params: VehicleParams | None = None) -> NoisyModel:
-    """Σc: :data:`SIGMA_C_EFFECTS`, :data:`SIGMA_C_PROCESS_NOISE`, :data:`SIGMA_C_PERTURBATION`."""
-    return NoisyModel(_with_effects(SIGMA_C_EFFECTS, params), SIGMA_C_PROCESS_NOISE,
-                      SIGMA_C_PERTURBATION)
+def sigma_c(params: VehicleParams | None = None, *, perturbation_scale: float = 1.0,
+            process_noise_scale: float = 1.0) -> NoisyModel:
+    """Σc: :data:`SIGMA_C_EFFECTS`, :data:`SIGMA_C_PROCESS_NOISE` times ``process_noise_scale``
+    and :data:`SIGMA_C_PERTURBATION` times ``perturbation_scale`` (the knob of the sensitivity
+    study in ``docs/sigma-c.md``: 0 switches the per-episode perturbation off, 1 is the
+    default). The scales multiply the standard deviations."""
+    world = NoisyModel(_with_effects(SIGMA_C_EFFECTS, params), SIGMA_C_PROCESS_NOISE,
+                       SIGMA_C_PERTURBATION)
+    if perturbation_scale == 1.0 and process_noise_scale == 1.0:
+        return world
+    return world.scaled(perturbation_scale, process_noise_scale)
+
+
+def sigma_s_world(params: VehicleParams | None = None) -> NoisyModel:
+    """Σs: Σc without its stochasticity (paper §V-B, "a deterministic version of Σc").
+
+    :func:`sigma_c` ``.deterministic()``: the effects :data:`SIGMA_C_EFFECTS`, servo lag
+    included, at the same nominal parameters, no process noise, no perturbation. ``.model``
+    is the model the optimal-control problems are solved on.
+    """
+    return sigma_c(params).deterministic()
