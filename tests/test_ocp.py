@@ -221,3 +221,71 @@ def test_steering_rate_limit_is_respected():
     rates = np.diff(sol.controls[:, 0]) / np.diff(sol.control_times)
     assert np.max(np.abs(rates)) <= 4.0 + 1e-6
     assert np.max(np.abs(rates)) > 3.9  # the limit is active when leaving full lock
+
+
+def test_held_controls_are_a_zero_order_hold():
+    """One control value per step of T / steps: constant within a step, a cost no lower than
+    the smooth optimum's (min energy, J = 12)."""
+    sol = solve(min_energy(), LGR.held(10, 3))
+    assert sol.controls.shape == (10, 1)
+    np.testing.assert_allclose(sol.control_times, np.arange(10) / 10)
+    u = sol.sample(np.array([0.01, 0.05, 0.099, 0.1, 0.55, 1.0]))[1][:, 0]
+    assert u[0] == u[1] == u[2] and u[3] != u[2] and u[-1] == sol.controls[-1, 0]
+    np.testing.assert_array_equal(sol.controls_at_rate(0.1)[:, 0], sol.controls[:, 0])
+    assert 12.0 < sol.objective < 12.5
+    np.testing.assert_allclose(sol.sample([1.0])[0][0], [1.0, 0.0], atol=1e-9)
+    with pytest.raises(ValueError, match="hold"):
+        LGR(10, 3, hold=3)
+
+
+def test_turn_held_at_20_hz_ends_in_the_straight_run_its_final_commands_hold():
+    from drift.ocp import episode, solve_min_time_held
+
+    problem = turning_task()
+    smooth = solve(problem, LGR(20, 3))
+    held = solve_min_time_held(problem, 0.05)
+    k = int(round(held.t_final / 0.05))
+    assert held.t_final == pytest.approx(0.05 * k, abs=1e-12) and held.t_final >= smooth.t_final
+    assert held.t_final < smooth.t_final + 0.1 and held.controls.shape == (k, 2)
+    run = problem.info["straight"]
+    for sol in (smooth, held):
+        end = dict(zip(problem.state_names, sol.states[-1]))
+        assert end["omega"] == pytest.approx(run.state.omega, rel=1e-6)
+        assert abs(end["delta"]) < 1e-8 and end["psi"] == pytest.approx(np.pi, abs=1e-8)
+        np.testing.assert_allclose(sol.sample([sol.t_final])[1][0], problem.info["final_commands"],
+                                   atol=1e-8)
+    t, x, u = episode(held, 0.05, 60)
+    assert x.shape == (61, problem.n_states) and u.shape == (60, 2)
+    after = t > held.t_final + 1e-9
+    moving = [problem.index("x"), problem.index("y")]
+    still = [i for i in range(problem.n_states) if i not in moving]
+    np.testing.assert_allclose(x[after][:, still], np.tile(held.states[-1, still], (after.sum(), 1)))
+    np.testing.assert_allclose(np.diff(x[after][:, problem.index("x")]), -3.0 * 0.05, atol=1e-6)
+    np.testing.assert_allclose(u[k:], np.tile(problem.info["final_commands"], (60 - k, 1)),
+                               atol=1e-12)
+    with pytest.raises(ValueError, match="fixed final time"):
+        solve_min_time_held(drift_task(), 0.05)
+
+
+def test_an_episode_past_an_unsteady_end_is_refused(drift_solution):
+    """The drift solution ends close to, not on, its equilibrium: holding its final commands is
+    not the solution, and the episode says so instead of inventing a steady state."""
+    from drift.ocp import episode
+
+    t, x, u = episode(drift_solution, 0.05)
+    assert len(t) == 61 and len(u) == 60
+    with pytest.raises(ValueError, match="does not hold x"):
+        episode(drift_solution, 0.05, 70)
+
+
+def test_a_terminal_constraint_may_pin_the_final_control():
+    g = casadi.Function("g", [X2, U1], [casadi.vertcat(X2 - casadi.DM([1.0, 0.0]), U1 + 2.0)])
+    problem = OCProblem(DOUBLE_INTEGRATOR, ("pos", "vel"), ("u",), [0.0, 0.0], [-100.0], [100.0],
+                        running_cost=casadi.Function("L", [X2, U1], [U1 ** 2]),
+                        terminal_constraint=g, t_final=1.0)
+    assert problem.terminal_control
+    for transcription in (LGR(8, 3), Trapezoid(40)):
+        sol = solve(problem, transcription)
+        assert sol.sample([1.0])[1][0, 0] == pytest.approx(-2.0, abs=1e-8)
+        np.testing.assert_allclose(sol.states[-1], [1.0, 0.0], atol=1e-8)
+    assert not min_energy().terminal_control

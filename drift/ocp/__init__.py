@@ -6,7 +6,7 @@ Layers: :mod:`~drift.ocp.problem` (the problem on its own),
 drift and turning problems, open-loop replay) and :mod:`~drift.ocp.rbf_init` (k-means +
 evidence RBF fit). Typical use::
 
-    solution = solve(drift_task(), LGR.graded(30, 4))
+    solution = solve(drift_task(), LGR.held(60, 4))       # 3 s of commands held at 20 Hz
     policy = rbf_from_solution(solution, ("vx", "vy", "r", "omega"), ("steering",), 20, rng)
 """
 
@@ -22,13 +22,17 @@ from drift.ocp.tasks import (
                              Replay,
                              drift_target,
                              drift_task,
+                             episode,
                              equilibrium_family,
                              replay,
+                             sigma_s_model,
+                             solve_min_time_held,
                              turning_task,
 )
 from drift.ocp.transcription import LGR, Trapezoid, lagrange_basis, radau_nodes
 
 __all__ = ["ACCEPTED", "LGR", "OCPDefinitionError", "OCPSolution", "OCPSolveError", "OCProblem",
            "Replay", "Trapezoid", "as_controller", "discretize", "drift_target", "drift_task",
-           "equilibrium_family", "lagrange_basis", "policy_actions", "radau_nodes",
-           "rbf_from_samples", "rbf_from_solution", "replay", "solve", "turning_task"]
+           "episode", "equilibrium_family", "lagrange_basis", "policy_actions", "radau_nodes",
+           "rbf_from_samples", "rbf_from_solution", "replay", "sigma_s_model", "solve",
+           "solve_min_time_held", "turning_task"]

@@ -6,18 +6,21 @@ The problem (paper §III: the step GPOPS solves on Σs) is::
                 + sum_j w . ((u_{j+1} - u_j) / (t_{j+1} - t_j))^2 (t_{j+1} - t_j)
     subject to  x_dot = f(x, u),           x(0) = x0
                 x_lower <= x(t) <= x_upper, u_lower <= u(t) <= u_upper
-                g(x(T)) = 0                (terminal equality constraints)
+                g(x(T)) = 0  or  g(x(T), u(T)) = 0   (terminal equality constraints)
                 |u_{j+1} - u_j| <= rate_max (t_{j+1} - t_j)
                 T fixed, or T in [T_min, T_max] (free final time)
 
 The last sum is a control-rate regulariser and the rate limit acts on successive
 control nodes ``u_j`` of whatever transcription is used (a finite difference of
-the discretized control); both are off by default.
+the discretized control); both are off by default. A terminal constraint that also
+takes the control acts on the control at ``t = T`` (both transcriptions have a
+control node there): ``g(x(T), u(T)) = 0`` can pin the final commands, e.g. to the
+ones that hold a steady state after ``T``.
 
 ``f``, ``L``, ``phi`` and ``g`` are CasADi functions: ``f(x, u) -> x_dot``
 (the same equations as the simulator, e.g.
 :meth:`drift.vehicle.Model.casadi_function`), ``L(x, u) -> scalar``,
-``phi(x, T) -> scalar``, ``g(x) -> (p,)``.
+``phi(x, T) -> scalar``, ``g(x) -> (p,)`` or ``g(x, u) -> (p,)``.
 """
 
 from __future__ import annotations
@@ -73,7 +76,8 @@ class OCProblem:
     u_lower, u_upper : (m,) control bounds (finite); equal bounds fix a control.
     running_cost : ``L(x, u) -> (1,1)``, or None (no integral term).
     terminal_cost : ``phi(x (n,1), T (1,1)) -> (1,1)``, or None.
-    terminal_constraint : ``g(x (n,1)) -> (p,1)``, imposed ``g(x(T)) = 0``, or None.
+    terminal_constraint : ``g(x (n,1)) -> (p,1)``, imposed ``g(x(T)) = 0``, or
+        ``g(x (n,1), u (m,1)) -> (p,1)``, imposed ``g(x(T), u(T)) = 0``; or None.
     t_final : fixed horizon T (s), or None for a free final time in ``t_bounds``.
     t_bounds : (T_min, T_max) (s) for a free final time.
     t_guess : initial guess of a free T (s).
@@ -125,7 +129,10 @@ class OCProblem:
         _check_function("dynamics", self.dynamics, 2, [(n, 1), (m, 1)], n)
         _check_function("running_cost", self.running_cost, 2, [(n, 1), (m, 1)], 1)
         _check_function("terminal_cost", self.terminal_cost, 2, [(n, 1), (1, 1)], 1)
-        _check_function("terminal_constraint", self.terminal_constraint, 1, [(n, 1)], None)
+        g = self.terminal_constraint
+        with_u = g is not None and getattr(g, "n_in", lambda: 1)() == 2
+        _check_function("terminal_constraint", g, 2 if with_u else 1,
+                        [(n, 1), (m, 1)] if with_u else [(n, 1)], None)
         set_(self, "x0", _vector("x0", self.x0, n))
         inf = np.full(n, np.inf)
         set_(self, "x_lower", _vector("x_lower", -inf if self.x_lower is None else self.x_lower,
@@ -179,6 +186,11 @@ class OCProblem:
     @property
     def n_controls(self) -> int:
         return len(self.control_names)
+
+    @property
+    def terminal_control(self) -> bool:
+        """Whether the terminal constraint also takes the final control ``u(T)``."""
+        return self.terminal_constraint is not None and self.terminal_constraint.n_in() == 2
 
     @property
     def free_time(self) -> bool:

@@ -24,6 +24,12 @@ parameters are then found using evidence maximization." Here, in steps
    + lam |beta|^2`` (``lam = ridge * mean diag(K_XC^T K_XC)``) and ``targets =
    (K_CC + sn^2 I) beta``.
 
+:func:`rbf_from_samples` can fit steps 4–5 to other samples than the ones k-means
+clusters (``fit=(X, U, weights)``, a weighted least squares in step 5): the car
+priors cluster the discretized trajectory and fit the network to the optimal
+commands at the 20 Hz states plus feedback samples around them
+(:mod:`drift.ocp.feedback`).
+
 The result is :class:`drift.mm.policy.RBFPolicy` ``(inputs=C, targets, hyp,
 max_u, squash="gSin")``, ready for PILCO.
 """
@@ -36,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.cluster.vq import kmeans2
 
-from drift.gp import fit
+from drift.gp import fit as gp_fit
 from drift.mm.policy import RBF_LOG_SN, RBFPolicy, se_gram
 from drift.ocp.solve import OCPSolution
 
@@ -133,10 +139,15 @@ def rbf_from_solution(solution: OCPSolution, state_names: Sequence[str],
 
 
 def rbf_from_samples(X, U, max_u, n_basis: int, rng: np.random.Generator, *, ridge: float = 1e-6,
-                     clip: float = 1e-3, gp_restarts: int = 2) -> RBFPolicy:
+                     clip: float = 1e-3, gp_restarts: int = 2, fit=None) -> RBFPolicy:
     """Steps 2–5 on given samples: states ``X (k, d)`` (any features the policy will see, e.g.
     PILCO's state built from the solution's states) and actions ``U (k, a)`` with bounds
-    ``max_u (a,)``. :func:`rbf_from_solution` is this on the discretized solution."""
+    ``max_u (a,)``. :func:`rbf_from_solution` is this on the discretized solution.
+
+    ``fit``: optional ``(X_fit (k2, d), U_fit (k2, a), weights (k2,))``: the samples the
+    length scales (step 4) and the targets (step 5, least squares weighted by ``weights``
+    >= 0) are fitted to instead of ``(X, U)``, which then only place the centres (step 3).
+    """
     if not isinstance(rng, np.random.Generator):
         raise TypeError("rbf_from_samples needs rng=numpy.random.Generator (no global seeds)")
     X = np.atleast_2d(np.asarray(X, dtype=float))
@@ -149,12 +160,23 @@ def rbf_from_samples(X, U, max_u, n_basis: int, rng: np.random.Generator, *, rid
     if not 0 < clip < 1:
         raise ValueError(f"clip must lie in (0, 1), got {clip}")
     V = np.arcsin(np.clip(U / max_u, -1.0 + clip, 1.0 - clip))
+    if fit is not None:
+        Xf = np.atleast_2d(np.asarray(fit[0], dtype=float))
+        Uf = np.asarray(fit[1], dtype=float).reshape(len(Xf), -1)
+        wf = np.asarray(fit[2], dtype=float).ravel()
+        if Xf.shape[1:] != X.shape[1:] or Uf.shape[1] != U.shape[1] or wf.shape != (len(Xf),):
+            raise ValueError(f"fit must be (X (k2, {X.shape[1]}), U (k2, {U.shape[1]}), weights "
+                             f"(k2,)), got {Xf.shape}, {Uf.shape}, {wf.shape}")
+        if not (np.all(np.isfinite(Xf)) and np.all(np.isfinite(Uf)) and np.all(wf >= 0)):
+            raise ValueError("fit samples must be finite, their weights >= 0")
+        fit = (Xf, np.arcsin(np.clip(Uf / max_u, -1.0 + clip, 1.0 - clip)), wf)
     return _fit_network(X, V, max_u, n_basis, rng, ridge=ridge, gp_restarts=gp_restarts,
-                        where="given")
+                        where="given", fit=fit)
 
 
-def _fit_network(X, V, max_u, n_basis, rng, *, ridge, gp_restarts, where) -> RBFPolicy:
-    """Steps 3–5: k-means centres, evidence length scales, ridge targets."""
+def _fit_network(X, V, max_u, n_basis, rng, *, ridge, gp_restarts, where, fit=None) -> RBFPolicy:
+    """Steps 3–5: k-means centres on ``(X, V)``, evidence length scales and ridge targets on
+    ``fit = (X_fit, V_fit, weights)`` (default ``(X, V)``, equal weights)."""
     k, d = X.shape
     if not (isinstance(n_basis, (int, np.integer)) and 1 <= n_basis <= k):
         raise ValueError(f"n_basis must be an integer in 1..{k} (the number of samples, "
@@ -173,19 +195,20 @@ def _fit_network(X, V, max_u, n_basis, rng, *, ridge, gp_restarts, where) -> RBF
         raise ValueError(f"k-means gave coincident centres for n_basis={n_basis}; use fewer")
 
     # 4. length scales by evidence maximization (GP of v on X)
-    gp = fit(X, V, rng=rng, restarts=gp_restarts)
+    X, V, w = (X, V, np.ones(len(X))) if fit is None else fit
+    gp = gp_fit(X, V, rng=rng, restarts=gp_restarts)
     hyp = np.asarray(gp.log_hyp, dtype=float).copy()
 
-    # 5. targets: ridge least squares of the network output on the samples
+    # 5. targets: (weighted) ridge least squares of the network output on the samples
     sn2 = np.exp(2.0 * RBF_LOG_SN)
     targets = np.empty((n_basis, V.shape[1]))
     for a in range(V.shape[1]):
         ell = np.exp(hyp[:d, a])
         Kxc = np.exp(-0.5 * np.sum(((X[:, None, :] - C[None, :, :]) / ell) ** 2, axis=2))
         Kcc = se_gram(C, hyp[:d, a], 0.0) + sn2 * np.eye(n_basis)
-        G = Kxc.T @ Kxc
+        G = Kxc.T @ (w[:, None] * Kxc)
         lam = ridge * np.mean(np.diag(G))
-        beta = np.linalg.solve(G + lam * np.eye(n_basis), Kxc.T @ V[:, a])
+        beta = np.linalg.solve(G + lam * np.eye(n_basis), Kxc.T @ (w * V[:, a]))
         targets[:, a] = Kcc @ beta
     return RBFPolicy(inputs=C, targets=targets, hyp=hyp, max_u=max_u, squash="gSin")
 

@@ -5,8 +5,9 @@ Steps of :func:`solve`:
 1. decision variables: scaled states ``X / x_scale`` at the transcription's state
    nodes, controls at its control nodes, and ``T`` when the final time is free;
 2. the transcription adds the defect constraints and returns the cost quadrature;
-3. common constraints: ``x(0) = x0``, ``g(x(T)) = 0``, state and control bounds at
-   every node, control-rate limits between successive control nodes;
+3. common constraints: ``x(0) = x0``, ``g(x(T)) = 0`` (or ``g(x(T), u(T)) = 0``, with the
+   control node at ``T``), state and control bounds at every node, control-rate limits
+   between successive control nodes;
 4. cost: quadrature + ``phi(x(T), T)`` + the control-rate regulariser;
 5. IPOPT (through CasADi ``Opti``) from the problem's initial guess; anything but
    an accepted ``return_status`` raises :class:`OCPSolveError`.
@@ -158,7 +159,9 @@ def solve(problem: OCProblem, transcription=None, *, max_iter: int = 3000, tol: 
 
     # 3. boundary conditions, bounds, rate limits
     opti.subject_to(Xs[:, 0] == casadi.DM(problem.x0 / problem.x_scale))
-    if problem.terminal_constraint is not None:
+    if problem.terminal_control:
+        opti.subject_to(problem.terminal_constraint(X[:, -1], U[:, -1]) == 0)
+    elif problem.terminal_constraint is not None:
         opti.subject_to(problem.terminal_constraint(X[:, -1]) == 0)
     for i in range(n):
         lo, hi = problem.x_lower[i] / problem.x_scale[i], problem.x_upper[i] / problem.x_scale[i]

@@ -3,7 +3,10 @@
 Both tasks use the vehicle equations through
 :meth:`drift.vehicle.Model.casadi_function`, the same code the simulator
 integrates, and the command bounds of the car (normalized steering and throttle
-in [-1, 1]).
+in [-1, 1]). The default model is Σs, Σc without its stochasticity
+(:func:`drift.vehicle.sigma_s_world`): the servo lag is in it, so the steering
+angle ``delta`` is a state and the solutions command steering the servo can
+follow.
 
 **Drift** (:func:`drift_task`, paper Fig 6 / Fig 9): from rest (all states 0)
 into the steady drift on a circle of radius ``R`` (default 0.8 m, clockwise as
@@ -24,25 +27,31 @@ and a small steering-rate regulariser (finite differences of the control nodes,
 Units mix m/s and rad/s exactly as in eq 7.
 
 **Turning** (:func:`turning_task`, paper Fig 7): start driving straight at
-``v0`` (default 2 m/s) with the wheels rolling (``omega = v0 / R_wheel``), pose
-at the origin heading along +x; end, in minimum time, moving at ``v1`` (default
-3 m/s) in the opposite world direction, the car turned around and driving
-straight: terminal constraints ``vx = v1, vy = 0, r = 0, psi = turn pi``
-(``turn = +1`` turns left, counter-clockwise; the world velocity is then
-``(-v1, 0)``), with ``x, y, omega`` free. Both commands are free in [-1, 1];
-cost ``J = T + w_rate integral |du/dt|^2 dt`` (``w_rate`` default 1e-3 s per
-(1/s)^2 for each command). A car reversing at ``-v1`` without turning would also
-meet a world-velocity-only condition; fixing ``psi`` excludes it.
+``v0`` (default 2 m/s) with the wheels rolling (``omega = v0 / R_wheel``), the
+servo straight, pose at the origin heading along +x; end, in minimum time, in
+the *steady straight run* at ``v1`` (default 3 m/s) the opposite way
+(:func:`drift.vehicle.solve_straight`): the terminal state is that equilibrium
+(``vx = v1, vy = r = 0``, the wheel speed and servo angle that hold it) with
+``psi = turn pi`` (``turn = +1`` turns left, counter-clockwise; the world
+velocity is then ``(-v1, 0)``), ``x, y`` free, and the final commands are the
+ones that hold it (steering 0, the straight run's throttle). So the problem
+defines the whole episode: after ``T`` the final commands, held, keep the car
+at the target; the paper's "maintaining a velocity of 3 m/s in the opposite
+direction". Both commands are free in [-1, 1] before ``T``; cost
+``J = T + w_rate integral |du/dt|^2 dt`` (``w_rate`` default 1e-3 s per
+(1/s)^2 for each command). A car reversing at ``-v1`` without turning would
+also meet a world-velocity-only condition; fixing ``psi`` excludes it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from drift.ocp.problem import OCProblem
-from drift.ocp.solve import OCPSolution
+from drift.ocp.solve import OCPSolution, OCPSolveError, solve
+from drift.ocp.transcription import LGR
 from drift.vehicle import (
     CA,
     CORE,
@@ -50,19 +59,25 @@ from drift.vehicle import (
     Equilibrium,
     Model,
     Trajectory,
-    sigma_s,
+    sigma_s_world,
     simulate,
     solve_equilibrium,
+    solve_straight,
 )
 from drift.vehicle.model import pose_rates
 
 CONTROLS = ("steering", "throttle")
 
 
+def sigma_s_model() -> Model:
+    """Σs's model, the default of the tasks: Σc's nominal model (servo lag included)."""
+    return sigma_s_world().model
+
+
 def drift_target(model: Model | None = None, radius: float = 0.8, throttle: float = 1.0,
                  direction: int = -1) -> Equilibrium:
     """The steady drift the drift task aims at: drift branch of ``solve_equilibrium``."""
-    model = sigma_s() if model is None else model
+    model = sigma_s_model() if model is None else model
     return solve_equilibrium(model, radius=radius, throttle=throttle, branch="drift",
                              direction=direction)
 
@@ -79,7 +94,7 @@ def drift_task(model: Model | None = None, radius: float = 0.8, horizon: float =
 
     Parameters
     ----------
-    model : vehicle model (default Σs, :func:`drift.vehicle.sigma_s`).
+    model : vehicle model (default Σs, :func:`sigma_s_model`).
     radius : drift circle radius R (m).
     horizon : fixed final time T (s).
     throttle : constant throttle command; the target drift is solved at it.
@@ -94,7 +109,7 @@ def drift_task(model: Model | None = None, radius: float = 0.8, horizon: float =
     """
     import casadi
 
-    model = sigma_s() if model is None else model
+    model = sigma_s_model() if model is None else model
     if not (np.isfinite(horizon) and horizon > 0):
         raise ValueError(f"horizon must be a positive number of seconds, got {horizon}")
     if not (np.isfinite(throttle) and -1.0 <= throttle <= 1.0):
@@ -130,24 +145,27 @@ def drift_task(model: Model | None = None, radius: float = 0.8, horizon: float =
 
 def turning_task(model: Model | None = None, v0: float = 2.0, v1: float = 3.0, turn: int = 1,
                  rate_weight: float = 1e-3, t_bounds: tuple[float, float] = (0.3, 8.0),
-                 t_guess: float = 2.0) -> OCProblem:
-    """Minimum-time turn-around (paper Fig 7; see the module docstring).
+                 t_guess: float = 2.0, t_final: float | None = None) -> OCProblem:
+    """Minimum-time turn-around into the steady straight run (paper Fig 7; module docstring).
 
     Parameters
     ----------
     model : vehicle model (default Σs).
     v0 : initial forward speed (m/s), wheels rolling without slip.
-    v1 : final forward speed (m/s), heading reversed.
+    v1 : forward speed (m/s) of the straight run at the end, heading reversed.
     turn : +1 turn left (``psi(T) = pi``), -1 turn right (``psi(T) = -pi``).
     rate_weight : weight of each command's rate regulariser (s per (1/s)^2).
     t_bounds, t_guess : bounds and guess of the free final time T (s).
+    t_final : a fixed final time T (s) instead (then ``t_bounds`` is not used).
 
     Returns an :class:`OCProblem` with states ``model.state_names + ("x", "y", "psi")``,
-    controls ``("steering", "throttle")``, cost ``T`` + regulariser.
+    controls ``("steering", "throttle")``, cost ``T`` + regulariser, the terminal
+    constraint on ``(x(T), u(T))``; ``info`` holds ``straight`` (the final
+    :class:`~drift.vehicle.Equilibrium`) and ``final_commands``.
     """
     import casadi
 
-    model = sigma_s() if model is None else model
+    model = sigma_s_model() if model is None else model
     if turn not in (-1, 1):
         raise ValueError(f"turn must be +1 (left) or -1 (right), got {turn!r}")
     if not (v0 >= 0 and v1 > 0 and np.isfinite(v0) and np.isfinite(v1)):
@@ -163,12 +181,18 @@ def turning_task(model: Model | None = None, v0: float = 2.0, v1: float = 3.0, t
     T = casadi.SX.sym("T")
     phi = casadi.Function("phi", [x, T], [T], ["x", "T"], ["phi"])
     idx = names.index
-    g = casadi.Function("g", [x], [casadi.vertcat(x[idx("vx")] - v1, x[idx("vy")], x[idx("r")],
-                                                  x[idx("psi")] - turn * np.pi)], ["x"], ["g"])
     x0 = model.initial_state({"vx": v0, "vy": 0.0, "r": 0.0,
                               "omega": v0 / model.params.wheel_radius}).to_array(names)
     scale = np.ones(n)
     scale[idx("omega")] = _omega_scale(model)
+    run = solve_straight(model, v1)
+    x_run = run.state.to_array(model.state_names)
+    u_run = np.array([run.steering, run.throttle])
+    # steady straight run at T (omega in m/s at the wheel surface), heading reversed, and the
+    # commands that hold it
+    g = casadi.Function("g", [x, u], [casadi.vertcat(
+        (x[:n_ode] - x_run) / scale[:n_ode], x[idx("psi")] - turn * np.pi, u - u_run)],
+        ["x", "u"], ["g"])
 
     def guess(t):
         # a half circle of radius rho driven at a speed blending v0 -> v1
@@ -179,7 +203,7 @@ def turning_task(model: Model | None = None, v0: float = 2.0, v1: float = 3.0, t
         xs = np.zeros((len(t), n))
         xs[:, idx("vx")] = speed
         xs[:, idx("r")] = turn * np.pi / t_guess * (a < 1)
-        xs[:, idx("omega")] = speed / model.params.wheel_radius
+        xs[:, idx("omega")] = speed / v1 * run.state.omega
         xs[:, idx("x")] = rho * np.sin(psi * turn)
         xs[:, idx("y")] = turn * rho * (1.0 - np.cos(psi))
         xs[:, idx("psi")] = psi
@@ -188,10 +212,49 @@ def turning_task(model: Model | None = None, v0: float = 2.0, v1: float = 3.0, t
 
     return OCProblem(
         dynamics=f, state_names=names, control_names=CONTROLS, x0=x0, u_lower=[-1.0, -1.0],
-        u_upper=[1.0, 1.0], terminal_cost=phi, terminal_constraint=g, t_bounds=t_bounds,
-        t_guess=t_guess, rate_weight=[rate_weight, rate_weight], x_scale=scale, guess=guess,
-        name=f"turn {v0:g} -> {v1:g} m/s", info={"v0": float(v0), "v1": float(v1), "turn": turn,
-                                                 "model": model})
+        u_upper=[1.0, 1.0], terminal_cost=phi, terminal_constraint=g,
+        t_bounds=None if t_final is not None else t_bounds, t_final=t_final,
+        t_guess=None if t_final is not None else t_guess, rate_weight=[rate_weight, rate_weight], x_scale=scale, guess=guess,
+        name=f"turn {v0:g} -> {v1:g} m/s",
+        info={"v0": float(v0), "v1": float(v1), "turn": turn, "model": model, "straight": run,
+              "final_commands": u_run})
+
+
+def solve_min_time_held(problem: OCProblem, dt: float = 0.05, *, degree: int = 3,
+                        per_step: int = 1, smooth: LGR | None = None, tries: int = 4,
+                        **solve_options) -> OCPSolution:
+    """A free-final-time ``problem`` solved in minimum time with its commands held over control
+    steps of ``dt`` (s): the commands of a ``dt`` controller, which a policy can reproduce.
+
+    1. ``problem`` as given (smooth controls, ``smooth`` transcription, default ``LGR(20, 3)``)
+       gives the minimum time ``T*``;
+    2. the same problem with the fixed horizon ``T = K dt`` for ``K = ceil(T* / dt)``, ``K + 1``,
+       ... (at most ``tries``), each transcribed by :meth:`LGR.held` ``(K, degree, per_step)``
+       from step 1's solution stretched to ``T``; the first horizon IPOPT solves is returned.
+       Held commands can only be slower than smooth ones, so it is the minimum time on the
+       ``dt`` grid.
+
+    Raises :class:`~drift.ocp.OCPSolveError` when no horizon of the ``tries`` is solved.
+    """
+    if not problem.free_time:
+        raise ValueError(f"problem {problem.name!r} has a fixed final time; nothing to minimize")
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive number of seconds, got {dt}")
+    first = solve(problem, LGR(20, 3) if smooth is None else smooth, **solve_options)
+    k0 = int(np.ceil(first.t_final / dt - 1e-9))
+    error = None
+    for k in range(k0, k0 + int(tries)):
+        horizon = k * dt
+        stretch = first.t_final / horizon
+        fixed = replace(problem, t_final=horizon, t_bounds=None, t_guess=None,
+                        guess=lambda t, a=stretch: first.sample(np.clip(np.asarray(t) * a, 0.0,
+                                                                        first.t_final)),
+                        name=f"{problem.name} (held every {dt:g} s, T = {horizon:g} s)")
+        try:
+            return solve(fixed, LGR.held(k, degree, per_step), **solve_options)
+        except OCPSolveError as exc:
+            error = exc
+    raise error
 
 
 @dataclass(frozen=True)
@@ -214,29 +277,69 @@ class Replay:
         return {k: float(np.max(np.abs(self.gap[:, i]))) for i, k in enumerate(self.state_names)}
 
 
-def replay(solution: OCPSolution, model: Model | None = None, dt: float = 0.05,
-           hold: str = "midpoint", substeps: int = 20) -> Replay:
-    """Simulate ``solution.controls_at_rate(dt, hold)`` open loop with :func:`drift.vehicle.simulate`.
+def episode(solution: OCPSolution, dt: float = 0.05, steps: int | None = None,
+            hold: str = "midpoint", moving: tuple[str, ...] = ("x", "y"), tol: float = 1e-6):
+    """The solution as the episode of a ``dt`` controller: ``(t, x, u)``.
 
-    ``model`` defaults to the task's own model (``problem.info["model"]``, else Σs). The
-    problem's controls must be ``("steering", "throttle")`` and its states a subset of the
-    model's states and pose. The gap measures the transcription error plus the
-    zero-order hold of the commands.
+    ``t (steps + 1,)`` = ``k dt`` (s); ``x (steps + 1, n)`` the solution's states there;
+    ``u (steps, m)`` the commands held over ``[t_k, t_k+1)`` (``hold`` as
+    :meth:`OCPSolution.controls_at_rate`; with held controls of step ``dt`` both give the held
+    values). ``steps`` defaults to the whole steps within ``[0, T]``; past ``T`` the final
+    commands ``u(T)`` are held and the state is the final one, the ``moving`` states (positions)
+    advanced at their final rates. That is the solution only if ``x(T)`` is a steady state under
+    ``u(T)``, as the turning task's terminal condition makes it: otherwise (a state derivative
+    other than the ``moving`` ones above ``tol``, in units of ``x_scale`` per s) ``ValueError``.
+    """
+    problem = solution.problem
+    steps = solution.control_steps(dt) if steps is None else int(steps)
+    if steps < 0:
+        raise ValueError(f"steps must be >= 0, got {steps}")
+    if hold not in ("midpoint", "start"):
+        raise ValueError(f"hold must be 'midpoint' or 'start', got {hold!r}")
+    T = solution.t_final
+    t = dt * np.arange(steps + 1)
+    x = solution.sample(np.minimum(t, T))[0]
+    tc = dt * (np.arange(steps) + (0.5 if hold == "midpoint" else 0.0))
+    u = solution.sample(np.minimum(tc, T))[1]
+    after = t > T * (1 + 1e-9)
+    if after.any():
+        xT, uT = solution.states[-1], solution.sample([T])[1][0]
+        rate = np.array(problem.dynamics(xT, uT), dtype=float).ravel()
+        move = np.array([name in moving for name in problem.state_names])
+        unsteady = (np.abs(rate) / problem.x_scale > tol) & ~move
+        if unsteady.any():
+            bad = {problem.state_names[i]: float(rate[i]) for i in np.flatnonzero(unsteady)}
+            raise ValueError(f"{problem.name!r}: holding u(T) = {uT} does not hold x(T) (rates "
+                             f"{bad}); the solution does not define the episode past T = {T:g} s")
+        x[after] = xT + np.outer(t[after] - T, np.where(move, rate, 0.0))
+        u[tc >= T] = uT
+    return t, x, u
+
+
+def replay(solution: OCPSolution, model: Model | None = None, dt: float = 0.05,
+           hold: str = "midpoint", substeps: int = 20, steps: int | None = None) -> Replay:
+    """Simulate the solution's commands at ``dt`` open loop with :func:`drift.vehicle.simulate`.
+
+    The commands and the compared states are :func:`episode`'s (``steps`` control steps,
+    default those within ``[0, T]``; past ``T`` the final commands held). ``model`` defaults to
+    the task's own model (``problem.info["model"]``, else Σs). The problem's controls must be
+    ``("steering", "throttle")`` and its states a subset of the model's states and pose. The
+    gap measures the transcription error plus the zero-order hold of the commands.
     """
     problem = solution.problem
     if problem.control_names != CONTROLS:
         raise ValueError(f"replay needs controls {CONTROLS}, problem has {problem.control_names}")
-    model = problem.info.get("model", sigma_s()) if model is None else model
+    if model is None:
+        model = problem.info["model"] if "model" in problem.info else sigma_s_model()
     known = set(model.state_names) | set(POSE)
     unknown = [s for s in problem.state_names if s not in known]
     if unknown:
         raise KeyError(f"problem states {unknown} are not states of the model "
                        f"{sorted(known)}")
-    commands = solution.controls_at_rate(dt, hold)
+    _, collocated, commands = episode(solution, dt, steps, hold)
     x0 = dict(zip(problem.state_names, solution.states[0]))
     traj = simulate(model, x0, commands, dt=dt, substeps=substeps)
     sim = np.column_stack([getattr(traj, s) for s in problem.state_names])
-    collocated = solution.sample(traj.time)[0]
     return Replay(trajectory=traj, state_names=problem.state_names, collocated=collocated,
                   gap=sim - collocated)
 

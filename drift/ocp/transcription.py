@@ -20,6 +20,11 @@ control-rate terms and the solver are common to all (:mod:`drift.ocp.solve`).
   variable. Controls live on the collocation points (``K N`` nodes) and are
   interpolated by the degree ``N - 1`` polynomial through the interval's ``N``
   values. For a smooth solution the error falls exponentially with ``N``.
+  With ``hold = h >= 1`` the controls are instead *held*: one value per run of
+  ``h`` consecutive mesh intervals, constant over the run (a zero-order hold,
+  ``K / h`` control values). On a uniform mesh of a fixed horizon ``T = (K / h)
+  dt`` this is exactly what a policy sampled every ``dt`` applies, so the solution
+  is a sequence of commands a 20 Hz controller can reproduce.
 * :class:`Trapezoid` — trapezoidal direct collocation on ``M`` intervals:
   ``x_i+1 - x_i = h/2 (f_i + f_i+1)``, cost ``h/2 (L_i + L_i+1)``, controls
   piecewise linear and states piecewise quadratic (``x(t_i + tau) = x_i + f_i tau
@@ -95,17 +100,32 @@ class LGR:
     """Legendre–Gauss–Radau collocation, ``intervals`` (K) mesh intervals of ``degree`` (N).
 
     ``mesh``: optional K+1 increasing fractions of the horizon from 0 to 1 (default uniform).
+    ``hold``: 0 (default) for a control at every collocation point, or ``h >= 1`` to hold each
+    control constant over runs of ``h`` mesh intervals (``K`` a multiple of ``h``; module
+    docstring).
     """
 
     intervals: int = 10
     degree: int = 4
     mesh: tuple | None = None
+    hold: int = 0
     name: str = "lgr"
 
     def __post_init__(self):
         edges = _mesh(self.intervals, self.mesh)
         object.__setattr__(self, "mesh", tuple(float(e) for e in edges))
         radau_nodes(self.degree)  # validates the degree
+        if not (isinstance(self.hold, (int, np.integer)) and self.hold >= 0
+                and (self.hold == 0 or self.intervals % self.hold == 0)):
+            raise ValueError(f"hold must be 0 or a positive divisor of intervals={self.intervals}, "
+                             f"got {self.hold!r}")
+
+    @classmethod
+    def held(cls, steps: int, degree: int = 4, per_step: int = 1) -> LGR:
+        """Zero-order-hold controls on ``steps`` equal control steps, each ``per_step`` uniform
+        mesh intervals of ``degree``: with a fixed horizon ``T = steps dt``, the commands of a
+        ``dt`` controller."""
+        return cls(int(steps) * int(per_step), degree, hold=int(per_step))
 
     @classmethod
     def graded(cls, intervals: int, degree: int, power: float = 1.5) -> LGR:
@@ -127,15 +147,25 @@ class LGR:
         return np.concatenate(inner + [[1.0]])
 
     def control_fractions(self) -> np.ndarray:
-        """Normalised times of the ``K N`` control (collocation) nodes."""
+        """Normalised times of the ``K N`` control (collocation) nodes, or with ``hold`` the
+        starts of the ``K / hold`` runs (each value holds until the next one, the last to 1)."""
         tau, _, _ = radau_nodes(self.degree)
         e = self.edges
+        if self.hold:
+            return e[:-1:self.hold].copy()
         return np.concatenate([e[k] + (e[k + 1] - e[k]) * tau[1:] for k in range(self.intervals)])
+
+    def _collocation_controls(self, U):
+        """``U`` at the ``K N`` collocation points (the held value repeated with ``hold``)."""
+        if not self.hold:
+            return U
+        return U[:, [k // self.hold for k in range(self.intervals) for _ in range(self.degree)]]
 
     def discretize(self, opti, problem, T, X, U):
         """Add the collocation defects to ``opti``; return the running-cost quadrature.
 
-        ``X (n, K N + 1)``, ``U (m, K N)`` CasADi matrices (unscaled), ``T`` the horizon (s).
+        ``X (n, K N + 1)``, ``U (m, K N)`` (``(m, K / hold)`` with ``hold``) CasADi matrices
+        (unscaled), ``T`` the horizon (s).
         """
         import casadi
 
@@ -143,6 +173,7 @@ class LGR:
         _, D, w = radau_nodes(N)
         h = np.diff(self.edges)
         colloc = np.concatenate([k * N + 1 + np.arange(N) for k in range(K)])
+        U = self._collocation_controls(U)
         F = problem.dynamics.map(K * N)(X[:, colloc], U)
         defects = []
         for k in range(K):
@@ -168,7 +199,10 @@ class LGR:
             sel = idx == k
             local = (s[sel] - e[k]) / (e[k + 1] - e[k])
             x[sel] = lagrange_basis(tau, local) @ solution.states[k * N:k * N + N + 1]
-            u[sel] = lagrange_basis(tau[1:], local) @ solution.controls[k * N:(k + 1) * N]
+            if self.hold:
+                u[sel] = solution.controls[k // self.hold]
+            else:
+                u[sel] = lagrange_basis(tau[1:], local) @ solution.controls[k * N:(k + 1) * N]
         return x, u
 
 
