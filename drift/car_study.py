@@ -12,17 +12,17 @@ Everything the Fig 6 and Fig 7 notebooks compute, so that the notebooks only pre
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
 from drift import records
 from drift.cache import Study
-from drift.domains.car import DT, CarWorld, DriftTarget, DriftTask, TurnTask
+from drift.domains.car import DT, CarWorld, DriftTarget, DriftTask, Episode, TurnTask
 from drift.mm.policy import RBF_LOG_SF, RBF_LOG_SN, RBFPolicy
 from drift.parallel import map_runs
 from drift.pilco import PilcoConfig, pilco
-from drift.vehicle import NoisyModel, sigma_c, sigma_s
+from drift.vehicle import sigma_c
 
 
 #: the package files a learning run depends on (their hash is recorded with each stored result,
@@ -36,7 +36,9 @@ class CarStudyConfig:
     episode (20 Hz); ``n_iter`` PILCO updates; ``opt_iter`` L-BFGS iterations per update;
     ``max_points`` training points kept by the dynamics GP; ``n_basis`` RBF centres;
     ``n_eval`` executions of each policy for the figures; drift target ``radius`` (m) and
-    ``throttle``."""
+    ``throttle``; ``perturbation_scale`` multiplies the standard deviations of Σc's
+    per-episode parameter perturbation (0, 0.5, 1 for the sensitivity study of
+    ``docs/sigma-c.md``; 1 is :data:`drift.vehicle.SIGMA_C_PERTURBATION` as it is)."""
 
     task: str = "drift"
     H: int = 60
@@ -49,6 +51,7 @@ class CarStudyConfig:
     radius: float = 0.8
     throttle: float = 1.0
     sigma: float = 1.0
+    perturbation_scale: float = 1.0
 
     def pilco_config(self) -> PilcoConfig:
         return PilcoConfig(H=self.H, n_iter=self.n_iter, opt_iter=self.opt_iter,
@@ -56,8 +59,9 @@ class CarStudyConfig:
 
 
 def drift_target(cfg: CarStudyConfig) -> DriftTarget:
-    """The steady drift of Σs at ``cfg.radius`` with ``cfg.throttle`` (targets of eq 7)."""
-    return DriftTarget.from_model(sigma_s(), cfg.radius, cfg.throttle)
+    """The steady drift of Σs (Σc's nominal model) at ``cfg.radius`` with ``cfg.throttle``
+    (targets of eq 7)."""
+    return DriftTarget.from_model(sigma_c().deterministic().model, cfg.radius, cfg.throttle)
 
 
 def make_task(cfg: CarStudyConfig):
@@ -68,9 +72,19 @@ def make_task(cfg: CarStudyConfig):
     raise ValueError(f"task must be 'drift' or 'turn', got {cfg.task!r}")
 
 
-def sigma_c_world(cfg: CarStudyConfig) -> CarWorld:
-    """Σc as the PILCO world of the configured task."""
-    return CarWorld(sigma_c(), make_task(cfg), name="sigma_c")
+def sigma_c_world(cfg: CarStudyConfig, process_noise_scale: float = 1.0) -> CarWorld:
+    """Σc as the PILCO world of the configured task, its per-episode parameter perturbation
+    scaled by ``cfg.perturbation_scale`` and its process noise by ``process_noise_scale``
+    (:func:`drift.vehicle.sigma_c`)."""
+    world = sigma_c(perturbation_scale=cfg.perturbation_scale,
+                    process_noise_scale=process_noise_scale)
+    return CarWorld(world, make_task(cfg), name="sigma_c")
+
+
+def sigma_s_world(cfg: CarStudyConfig) -> CarWorld:
+    """Σs, Σc without its stochasticity (:func:`drift.vehicle.sigma_s_world`), as the world of
+    the configured task: the model the optimal control is solved on."""
+    return CarWorld(sigma_c().deterministic(), make_task(cfg), name="sigma_s")
 
 
 #: typical spread of each PILCO state entry, for random policies (m/s, m/s, rad/s, m/s, m/s, m/s).
@@ -91,43 +105,168 @@ def random_rbf_policy(task, n_basis: int, rng: np.random.Generator) -> RBFPolicy
 
 
 def ocp_solution(cfg: CarStudyConfig):
-    """The task solved on Σs by collocation (:mod:`drift.ocp`; under a second): the drift from rest over
-    the episode length with the throttle held (LGR on a mesh graded towards t = 0, where the
-    wheels spin up), or the minimum-time turn-around to the left (LGR, 20 x 3)."""
+    """The task solved on Σs by collocation (:mod:`drift.ocp`; about a second), with the commands
+    held over the 20 Hz control steps, so that a policy sampled at 20 Hz can do what the
+    solution does: the drift from rest over the episode with the throttle held
+    (:meth:`~drift.ocp.LGR.held`, degree 4), or the minimum-time turn-around to the left into
+    the steady straight run at 3 m/s (:func:`drift.ocp.solve_min_time_held`), which holding its
+    final commands keeps up to the episode's end."""
     from drift import ocp
 
     if cfg.task == "drift":
         problem = ocp.drift_task(radius=cfg.radius, horizon=cfg.H * DT, throttle=cfg.throttle)
-        return ocp.solve(problem, ocp.LGR.graded(30, 4))
-    return ocp.solve(ocp.turning_task(), ocp.LGR(20, 3))
+        return ocp.solve(problem, ocp.LGR.held(cfg.H, 4))
+    return ocp.solve_min_time_held(ocp.turning_task(), DT)
 
 
-def ocp_samples(solution, cfg: CarStudyConfig, dt: float = DT / 2):
-    """The optimal-control solution discretized every ``dt`` over its duration and every
-    ``DT`` after it up to the episode's end (holding its final state and commands: the turn
-    is over, keep going), as PILCO states ``X (k, D)`` and the task's actions ``U (k, a)``."""
-    task = make_task(cfg)
-    world = CarWorld(NoisyModel(sigma_s()), task)
-    T = solution.t_final
-    t = np.concatenate([np.arange(0.0, T, dt), [T], np.arange(T + DT, cfg.H * DT + 1e-9, DT)])
-    xs, us = solution.sample(np.minimum(t, T))
+def _episode_states(solution, cfg: CarStudyConfig, dt: float, actions_only: bool = True):
+    """Times ``t``, simulator states (pose appended for the drift problem, which has none, with
+    their names) and the task's actions (or with ``actions_only=False`` both commands) of the
+    solution every ``dt`` over the episode (:func:`drift.ocp.episode`: past the final time,
+    its final commands held)."""
+    from drift import ocp
+
+    steps = int(round(cfg.H * DT / dt))
+    t, xs, us = ocp.episode(solution, dt, steps, hold="start")
     names = tuple(solution.problem.state_names)
     if "psi" not in names:                      # the drift problem has no pose: append zeros
         xs = np.hstack([xs, np.zeros((len(t), 3))])
         names = names + ("x", "y", "psi")
-    X = world.observe(names, xs)
-    cols = [solution.problem.control_names.index(a) for a in task.action_names]
-    return X, us[:, cols]
+    if not actions_only:
+        return t, names, xs, us
+    cols = [solution.problem.control_names.index(a) for a in make_task(cfg).action_names]
+    return t, names, xs, us[:, cols]
 
 
-def ocp_policy(cfg: CarStudyConfig, rng: np.random.Generator) -> RBFPolicy:
-    """The optimal-control prior (paper §III): the task solved on Σs, then an RBF network with
-    ``cfg.n_basis`` centres fitted to the discretized solution by k-means and evidence
-    maximization (:func:`drift.ocp.rbf_from_samples`)."""
+def ocp_samples(solution, cfg: CarStudyConfig, dt: float = DT):
+    """The optimal-control solution discretized every ``dt`` over its duration and every ``DT``
+    after it up to the episode's end (the final commands held, the steady state they hold), as
+    PILCO states ``X (k, D)`` and the task's actions ``U (k, a)``. With the default ``dt = DT``
+    these are the states a 20 Hz policy sees along the solution and the commands the solution
+    holds from them; a finer ``dt`` adds the states in between, with the command held there."""
+    t, names, xs, us = _episode_states(solution, cfg, dt)
+    keep = (t[:-1] < solution.t_final - 1e-9) | (np.abs(np.remainder(t[:-1] + 1e-9, DT)) < 2e-9)
+    X = sigma_s_world(cfg).observe(names, xs[:-1][keep])
+    return X, us[keep]
+
+
+def ocp_episode(solution, cfg: CarStudyConfig) -> Episode:
+    """The optimal-control solution as an episode of the task: its PILCO states every ``DT``
+    up to ``H`` steps (past its final time, the steady state its final commands hold), its
+    commands, and the task's cost of its states (eq 7): the cost the prior is measured
+    against."""
+    _, names, xs, us = _episode_states(solution, cfg, DT)
+    world = sigma_s_world(cfg)
+    x = world.observe(names, xs)
+    return Episode(x=x, u=us, cost=world.task.stage_cost(x[1:]))
+
+
+#: the prior's feedback samples (:mod:`drift.ocp.feedback`; our choice, the paper fits the
+#: trajectory alone): the tracked deviation scale of each simulator state (units of the state;
+#: the wheel speed as 0.1 m/s at its surface), the weight of a unit command, the spread of the
+#: neighbour states (about Σc's process noise accumulated over a few steps; the servo angle,
+#: which the policy does not see, is not spread), neighbours per 20 Hz step and the weight of
+#: the optimal samples against a neighbour in the targets' least squares.
+PRIOR_TRACKING = {"vx": 0.1, "vy": 0.1, "r": 0.3, "omega": 0.1, "delta": 0.05, "psi": 0.05}
+PRIOR_COMMAND_WEIGHT = 3.0
+PRIOR_SPREAD = {"vx": 0.05, "vy": 0.05, "r": 0.1, "omega": 0.05, "psi": 0.03}
+PRIOR_NEIGHBOURS = 3
+PRIOR_OPTIMAL_WEIGHT = 10.0
+
+
+def prior_fit_samples(solution, cfg: CarStudyConfig, rng: np.random.Generator):
+    """``(X, U, weights)`` the prior's network is fitted to: the solution's PILCO states every
+    ``DT`` with the commands it holds from them (weight :data:`PRIOR_OPTIMAL_WEIGHT`), and
+    :data:`PRIOR_NEIGHBOURS` states per step spread around them (:data:`PRIOR_SPREAD`)
+    labelled with the time-varying LQR that tracks the solution (:data:`PRIOR_TRACKING`,
+    :data:`PRIOR_COMMAND_WEIGHT`; :func:`drift.ocp.feedback.tracking_gains`), weight 1."""
+    from drift.ocp import feedback
+
+    _, names, xs, us = _episode_states(solution, cfg, DT, actions_only=False)
+    problem = solution.problem
+    model = problem.info["model"]
+    per_rad = model.params.wheel_radius     # omega scales are given in m/s at the wheel surface
+    tracked = [n for n in PRIOR_TRACKING if n in problem.state_names]
+    scale = np.array([PRIOR_TRACKING.get(n, 1.0) / (per_rad if n == "omega" else 1.0)
+                      for n in names])
+    gains = feedback.tracking_gains(model, xs, us, scale, tracked, dt=DT,
+                                    r_weight=PRIOR_COMMAND_WEIGHT)
+    spread = {n: s / (per_rad if n == "omega" else 1.0) for n, s in PRIOR_SPREAD.items()
+              if n in problem.state_names}
+    Xn, Un = feedback.neighbour_samples(xs, us, gains, names, spread, PRIOR_NEIGHBOURS, rng,
+                                        problem.u_lower, problem.u_upper)
+    world = sigma_s_world(cfg)
+    cols = [problem.control_names.index(a) for a in world.task.action_names]
+    X = world.observe(names, np.vstack([xs[:-1], Xn]))
+    U = np.vstack([us, Un])[:, cols]
+    weights = np.concatenate([np.full(len(us), PRIOR_OPTIMAL_WEIGHT), np.ones(len(Un))])
+    return X, U, weights
+
+
+def ocp_policy(cfg: CarStudyConfig, rng: np.random.Generator, solution=None) -> RBFPolicy:
+    """The optimal-control prior (paper §III): the task solved on Σs (or the given ``solution``
+    of :func:`ocp_solution`), then an RBF network with ``cfg.n_basis`` centres placed by
+    k-means on the solution discretized every ``DT / 2`` (:func:`ocp_samples`), its length
+    scales (evidence maximization) and targets fitted to the solution's 20 Hz commands and the
+    feedback around them (:func:`prior_fit_samples`; :func:`drift.ocp.rbf_from_samples`)."""
     from drift import ocp
 
-    X, U = ocp_samples(ocp_solution(cfg), cfg)
-    return ocp.rbf_from_samples(X, U, np.ones(U.shape[1]), cfg.n_basis, rng)
+    solution = ocp_solution(cfg) if solution is None else solution
+    X, U = ocp_samples(solution, cfg, DT / 2)
+    fit = prior_fit_samples(solution, cfg, rng)
+    return ocp.rbf_from_samples(X, U, np.ones(U.shape[1]), cfg.n_basis, rng, fit=fit)
+
+
+#: the worlds of :func:`prior_table`: label -> (per-episode perturbation scale, process-noise
+#: scale) of Σc; (0, 0) is Σs itself, built as Σc without its stochasticity.
+PRIOR_WORLDS = {"Σs": None, "Σc without noise": (0.0, 0.0), "Σc process noise only": (0.0, 1.0),
+                "Σc perturbation only": (1.0, 0.0), "Σc": (1.0, 1.0)}
+
+
+def prior_table(cfg: CarStudyConfig, n_episodes: int = 10, *, seed: int = 0,
+                final_window_s: float = 0.5, solved_cost: float = 0.118,
+                worlds=PRIOR_WORLDS, policy_seed: int = 0, solution=None):
+    """The prior's results before learning: the optimal-control solution's own cost, then the
+    RBF prior (:func:`ocp_policy`, ``default_rng(policy_seed)`` as in a learning run) executed
+    ``n_episodes`` times in each of ``worlds`` (label -> Σc's (perturbation, process-noise)
+    scales, or None for Σs; the perturbation scale multiplies ``cfg.perturbation_scale``);
+    ``solution`` a solution of :func:`ocp_solution` (default: solved here).
+
+    Episode ``i`` of every world draws from ``default_rng([seed, i])`` (common random
+    numbers: Σs and Σc without noise see the same initial states). Columns: ``world``,
+    ``episodes``, ``cost mean`` / ``cost std`` (total eq-7 cost of an episode of ``cfg.H``
+    steps), ``final-window cost`` (mean instantaneous cost over the last ``final_window_s``,
+    averaged over episodes), ``solved`` (episodes whose final-window cost is below
+    ``solved_cost``, Fig 7's test) and ``cost / OCP`` (the mean over the solution's own cost).
+    Returns a ``pandas.DataFrame``, one row per world after the ``"optimal control"`` row.
+    """
+    import pandas as pd
+
+    if not (isinstance(n_episodes, (int, np.integer)) and n_episodes >= 1):
+        raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
+    solution = ocp_solution(cfg) if solution is None else solution
+    policy = ocp_policy(cfg, np.random.default_rng(policy_seed), solution)
+    k = int(round(final_window_s / DT))
+    own = ocp_episode(solution, cfg)
+
+    def row(label, episodes):
+        total = np.array([e.total_cost for e in episodes])
+        final = np.array([e.cost[-k:].mean() for e in episodes])
+        return {"task": cfg.task, "world": label, "episodes": len(episodes),
+                "cost mean": total.mean(), "cost std": total.std(),
+                "final-window cost": final.mean(), "solved": int(np.sum(final < solved_cost)),
+                "cost / OCP": total.mean() / own.total_cost}
+
+    rows = [row("optimal control (Σs, collocated)", [own])]
+    for label, scales in worlds.items():
+        if scales is None:
+            world = sigma_s_world(cfg)
+        else:
+            world = sigma_c_world(replace(cfg, perturbation_scale=cfg.perturbation_scale
+                                          * scales[0]), process_noise_scale=scales[1])
+        rows.append(row(label, [world.rollout(policy, cfg.H, np.random.default_rng([seed, i]))
+                                for i in range(n_episodes)]))
+    return pd.DataFrame(rows)
 
 
 @dataclass(frozen=True)
