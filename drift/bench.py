@@ -35,6 +35,8 @@ FIGS67 = "Figs 6-7 full recomputation (45 learning runs)"
 CASES: list[tuple[str, str]] = [
     ("bench-car J+dJ/dp", "drift.mm.bench_problem:case_bench_car"),
     ("bench-car-small J+dJ/dp", "drift.mm.bench_problem:case_bench_car_small"),
+    ("Σrw forward-transfer J+dJ/dp (240 Σc + 720 Σrw points, H=60)",
+     "drift.bench:case_forward_transfer"),
     ("GP training n=200 D=5 E=4", "drift.gp.regression:bench_case_training"),
     ("OCP drift on Σs (LGR 30x4)", "drift.car_bench:bench_case_ocp_drift"),
     ("OCP turning on Σs (LGR 20x3)", "drift.car_bench:bench_case_ocp_turn"),
@@ -262,3 +264,35 @@ def main(args) -> int:
         atomic_write_text(args.out, text)
     missing = [n for n, r in results if not isinstance(r, Timing)]
     return 1 if args.strict and missing else 0
+
+
+def case_forward_transfer() -> Case:
+    """J + dJ/dp on Σrw with forward transfer, the size of line 6 of a 1-D Algorithm 1 run: the
+    simulator GP on 240 Σc transitions as the prior mean of a GP on 720 Σrw transitions, a random
+    linear policy, H = 60 (the 1-D configuration's horizon)."""
+    import numpy as np
+
+    from drift.domains import oned
+    from drift.pilco import learn_model, moment_dynamics
+    from drift.mm.propagate import value_and_grad
+
+    H = 60
+
+    def setup():
+        rng = np.random.default_rng(0)
+        sim, real = oned.sim_world(), oned.real_world()
+        episodes = lambda world, k: [world.rollout(oned.random_actions(rng), H, rng)
+                                     for _ in range(k)]
+        sim_model = learn_model(episodes(sim, 240 // H), rng, restarts=1)
+        rw_model = learn_model(episodes(real, 720 // H), rng, prior_mean=sim_model, restarts=1)
+        dynamics = moment_dynamics(rw_model)
+        if dynamics.X_sim.shape[0] != 240 or dynamics.X_rw.shape[0] != 720:
+            raise RuntimeError("the forward-transfer benchmark expects 240 + 720 training points")
+        return real, oned.random_linear_policy(rng), dynamics
+
+    def run(state):
+        real, policy, dynamics = state
+        return value_and_grad(policy, real.m0, real.S0, real.plant, dynamics, real.cost, H)[:2]
+
+    return Case(name="Σrw forward-transfer J+dJ/dp (240 Σc + 720 Σrw points, H=60)", setup=setup,
+                run=run)

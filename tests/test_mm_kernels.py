@@ -40,11 +40,16 @@ def test_pair_products_equal_the_dense_matrix(na, nb):
 
 
 def test_pair_latent_equals_the_dense_matrix():
+    """A diagonal pair: Q_aa = exp(ga + gb + P T P^T) with T symmetric and ga - gb constant is
+    symmetric, as is biK; the kernel computes its lower triangle only."""
     rng = np.random.default_rng(1)
     n, D = 41, 4
-    PT, ga = 0.3 * rng.standard_normal((n, D)), rng.standard_normal(n) - 2.0
-    PaT, gb = 0.3 * rng.standard_normal((D, n)), rng.standard_normal(n) - 2.0
-    beta, biK = rng.standard_normal(n), rng.standard_normal((n, n))
+    P, L = 0.5 * rng.standard_normal((n, D)), rng.standard_normal((D, D))
+    PT, PaT = P @ (0.2 * (L + L.T)), np.ascontiguousarray(P.T)
+    gb = rng.standard_normal(n) - 2.0
+    ga = gb - 0.3
+    B = rng.standard_normal((n, n))
+    beta, biK = rng.standard_normal(n), B + B.T
     Qb, Gr, GP = np.empty(n), np.empty(n), np.empty((n, D))
     total = kernels.pair_latent(PT, ga, PaT, gb, beta, biK, Qb, Gr, GP)
     Q = np.exp(ga[:, None] + gb[None, :] + PT @ PaT)

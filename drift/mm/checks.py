@@ -14,10 +14,22 @@ def sym(a: np.ndarray) -> np.ndarray:
     return 0.5 * (a + a.T)
 
 
+def blocks(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """The joint covariance ``[[a, b], [b^T, c]]`` from its blocks."""
+    k, j = a.shape[0], c.shape[0]
+    out = np.empty((k + j, k + j))
+    out[:k, :k] = a
+    out[:k, k:] = b
+    out[k:, :k] = b.T
+    out[k:, k:] = c
+    return out
+
+
 def check_finite(name: str, a) -> np.ndarray:
     """Return ``a`` as a float64 array, raising if it holds NaN or inf (naming the first entry)."""
     a = np.asarray(a, dtype=float)
-    if not np.all(np.isfinite(a)):
+    # the sum is finite when every entry is (one reduction); only then look entry by entry
+    if not (np.isfinite(np.add.reduce(a, axis=None)) or np.all(np.isfinite(a))):
         bad = np.argwhere(~np.isfinite(a))[0]
         raise MomentMatchingError(f"{name} contains a non-finite value {float(a[tuple(bad)])!r} "
                                   f"at index {tuple(int(i) for i in bad)}")

@@ -55,19 +55,28 @@ _CPUS = os.cpu_count() or 1
 _POOL: ThreadPoolExecutor | None = None
 
 
-def _over_pairs(work, npair: int, n: int, min_size: int = 40_000) -> None:
-    """Run ``work(slice)`` over the pair axis, split across :func:`threads` threads when the
-    problem is large enough to gain from it. Each pair is computed whole by one thread, with the
-    same operations whichever thread it is, so the split changes no result."""
+def _over_pairs(work, cost, min_size: int = 40_000) -> None:
+    """Run ``work(slice)`` over the pairs, split across :func:`threads` threads when the problem
+    is large enough to gain from it: contiguous ranges of pairs of about equal ``cost`` (one
+    entry per pair: its number of entries computed). Each pair is computed whole by one thread,
+    with the same operations whichever thread it is, so the split changes no result."""
     global _POOL
+    npair = len(cost)
     k = min(threads(), npair)
-    if k <= 1 or npair * n * n < min_size:
+    total = float(np.sum(cost))
+    if k <= 1 or total < min_size:
         work(slice(0, npair))
         return
     if _POOL is None or _POOL._max_workers < k:
         _POOL = ThreadPoolExecutor(max_workers=k)
-    bounds = np.linspace(0, npair, k + 1).astype(int)
-    list(_POOL.map(work, [slice(bounds[i], bounds[i + 1]) for i in range(k)]))
+    # the i-th boundary before or after the pair where the cumulative cost passes i/k of the
+    # total, whichever is nearer to it
+    cum = np.concatenate([[0.0], np.cumsum(cost)])    # cum[j]: the cost of pairs 0 .. j-1
+    target = total * np.arange(1, k) / k
+    j = np.searchsorted(cum, target, side="left")     # cum[j-1] < target <= cum[j]
+    inner = np.where(target - cum[j - 1] < cum[j] - target, j - 1, j)
+    bounds = np.unique(np.concatenate([[0], inner, [npair]]))
+    list(_POOL.map(work, [slice(int(lo), int(hi)) for lo, hi in zip(bounds[:-1], bounds[1:])]))
 
 
 @lru_cache(maxsize=16)
@@ -100,19 +109,32 @@ class GPMomentGrads:
     s: np.ndarray
 
 
+@lru_cache(maxsize=64)
+def _layout(off: tuple, latent: tuple):
+    """The pairs of outputs with rows ``off`` (``latent[a]``: output a has the latent term):
+    ``(pa, pb, oa, ob, cost)``, ``oa[p]`` / ``ob[p]`` the first row of pair p in the per-pair
+    arrays of its a / b rows, ``cost`` the entries each pair computes (a diagonal pair with the
+    latent term computes half of ``Q_aa``, see :func:`drift.mm.kernels.pair_latent`)."""
+    n = np.diff(off)
+    pa, pb = _pair_index(len(n))[:2]
+    oa = np.concatenate([[0], np.cumsum(n[pa])])
+    ob = np.concatenate([[0], np.cumsum(n[pb])])
+    half = (pa == pb) & np.array(latent)[pa]
+    cost = n[pa] * n[pb] * np.where(half, 0.5, 1.0)
+    for arr in (oa, ob, cost):
+        arr.flags.writeable = False
+    return pa, pb, oa, ob, cost
+
+
 def _moments(X, beta, off, log_l, log_sf2, m, s, biK, boff):
     """The moments of E outputs, output ``a`` on rows ``off[a] .. off[a+1]`` of the stacked
     training inputs ``X (N, D)`` and weights ``beta (N,)``; ``biK`` the flat stack of
     ``beta_a beta_a^T - iK_a`` of the outputs with the latent term (``boff[a]`` its start, -1 for
     none). Returns ``(M, S, V, vjp)``, ``vjp(M_bar, S_bar, V_bar) -> (g_X (N, D), g_beta (N,),
     g_log_l, g_log_sf2, g_m, g_s)``. The work is in :mod:`drift.mm.kernels`."""
-    E = len(off) - 1
     D = len(m)
-    pa, pb = _pair_index(E)[:2]
+    pa, pb, oa, ob, cost = _layout(tuple(off.tolist()), tuple((boff >= 0).tolist()))
     npair = len(pa)
-    n = np.diff(off)
-    oa = np.concatenate([[0], np.cumsum(n[pa])])      # pair p's rows of the arrays of a
-    ob = np.concatenate([[0], np.cumsum(n[pb])])      # ... and of b
     # 1. the mean, V and the factors of log Q_ab (zeta, A_a, P_a, T, the row/column terms)
     (zeta, A, zA, q, M, V, P, PtT, Z, ZT, Sig, Rinv, T, PT, PTb, ga,
      gb) = kernels.sets_prepare(X, beta, off, log_l, log_sf2, m, s, pa, pb, oa, ob)
@@ -129,17 +151,9 @@ def _moments(X, beta, off, log_l, log_sf2, m, s, biK, boff):
         kernels.sets_pairs(sl.start, sl.stop, off, pa, pb, oa, ob, PT, ga, PtT, gb, Z, ZT, beta,
                            biK, boff, QZ, QtZaT, Gr, GP, Gsum)
 
-    _over_pairs(fill, npair, int(n.max()))
+    _over_pairs(fill, cost)
     # 3. S_ab = beta_a^T Q_ab beta_b - M_a M_b (+ sf2_a - tr(iK_a Q_aa): sum(G) + sf2_a)
-    raw = np.add.reduceat(beta[np.concatenate([np.arange(off[a], off[a + 1]) for a in pa])]
-                          * QZ[:, 0], oa[:-1])
-    latent = (pa == pb) & (boff[pa] >= 0)
-    raw[latent] = Gsum[latent] + np.exp(log_sf2)[pa[latent]]
-    S = np.empty((E, E))
-    S[pa, pb] = raw
-    S[pb, pa] = raw
-    S = S - np.outer(M, M)
-    S = 0.5 * (S + S.T)
+    S = kernels.sets_covariance(QZ, beta, off, pa, pb, oa, boff, Gsum, log_sf2, M)
 
     def vjp(M_bar, S_bar, V_bar):
         return kernels.sets_backward(
@@ -192,34 +206,59 @@ def gp_moments(X, beta, log_l, log_sf2, m, s, iK=None, biK=None):
     return M, S, V, vjp
 
 
-def gp_moments_sets(Xs, betas, log_l, log_sf2, m, s, iKs):
-    """:func:`gp_moments` for outputs with their *own* training sets (a list per output).
+@dataclass(frozen=True)
+class StackedSets:
+    """The training sets of E outputs stacked for :func:`gp_moments_stacked`: output ``a`` on rows
+    ``off[a] .. off[a+1]`` of ``X (N, D)`` and ``beta (N,)``; ``biK`` the flat stack of
+    ``beta_a beta_a^T - iK_a`` of the outputs with the latent term, ``boff[a]`` its start (-1: no
+    latent term). It depends on the model only: build it once per model (:meth:`from_sets`)."""
 
-    ``Xs[a] (n_a, D)``, ``betas[a] (n_a,)``, ``iKs[a] (n_a, n_a)`` or ``None`` (no latent-variance
-    term for that output). The cross matrices ``Q_ab`` are ``n_a x n_b``; nothing is padded. Used
-    by the forward-transfer GP, whose outputs sum a simulator expansion and a residual expansion
-    on different data. Returns ``(M, S, V, vjp)``; ``vjp -> (m_bar, s_bar)``.
-    """
+    X: np.ndarray
+    beta: np.ndarray
+    off: np.ndarray
+    biK: np.ndarray
+    boff: np.ndarray
+
+    @classmethod
+    def from_sets(cls, Xs, betas, iKs) -> "StackedSets":
+        """From per-output ``Xs[a] (n_a, D)``, ``betas[a] (n_a,)``, ``iKs[a] (n_a, n_a)`` or None."""
+        n = np.array([len(X) for X in Xs])
+        boff = np.full(len(Xs), -1)
+        biK, start = [], 0
+        for a, iK in enumerate(iKs):
+            if iK is not None:
+                boff[a] = start
+                biK.append((np.outer(betas[a], betas[a]) - iK).ravel())
+                start += n[a] * n[a]
+        return cls(X=np.ascontiguousarray(np.vstack(Xs), dtype=float),
+                   beta=np.ascontiguousarray(np.concatenate(betas), dtype=float),
+                   off=np.concatenate([[0], np.cumsum(n)]),
+                   biK=np.concatenate(biK) if biK else np.empty(0), boff=boff)
+
+
+def gp_moments_stacked(sets: StackedSets, log_l, log_sf2, m, s):
+    """:func:`gp_moments_sets` on training sets stacked once (:class:`StackedSets`).
+    Returns ``(M, S, V, vjp)``; ``vjp -> (m_bar, s_bar)``."""
     m, s = check_gaussian(m, s, "GP input", psd=False)
-    E = len(Xs)
-    n = np.array([len(X) for X in Xs])
-    off = np.concatenate([[0], np.cumsum(n)])
-    boff = np.full(E, -1)
-    biK = []
-    start = 0
-    for a in range(E):
-        if iKs[a] is not None:
-            boff[a] = start
-            biK.append((np.outer(betas[a], betas[a]) - iKs[a]).ravel())
-            start += n[a] * n[a]
-    M, S, V, vjp_sets = _moments(
-        np.ascontiguousarray(np.vstack(Xs), dtype=float),
-        np.ascontiguousarray(np.concatenate(betas), dtype=float), off,
-        np.ascontiguousarray(log_l, dtype=float), np.ascontiguousarray(log_sf2, dtype=float), m, s,
-        np.concatenate(biK) if biK else np.empty(0), boff)
+    M, S, V, vjp_sets = _moments(sets.X, sets.beta, sets.off,
+                                 np.ascontiguousarray(log_l, dtype=float),
+                                 np.ascontiguousarray(log_sf2, dtype=float), m, s, sets.biK,
+                                 sets.boff)
 
     def vjp(M_bar, S_bar, V_bar):
         g = vjp_sets(M_bar, S_bar, V_bar)
         return g[4], sym(g[5])
 
     return M, S, V, vjp
+
+
+def gp_moments_sets(Xs, betas, log_l, log_sf2, m, s, iKs):
+    """:func:`gp_moments` for outputs with their *own* training sets (a list per output).
+
+    ``Xs[a] (n_a, D)``, ``betas[a] (n_a,)``, ``iKs[a] (n_a, n_a)`` or ``None`` (no latent-variance
+    term for that output). The cross matrices ``Q_ab`` are ``n_a x n_b``; nothing is padded. Used
+    by the forward-transfer GP, whose outputs sum a simulator expansion and a residual expansion
+    on different data. Returns ``(M, S, V, vjp)``; ``vjp -> (m_bar, s_bar)``. A caller that
+    evaluates the same sets many times stacks them once (:func:`gp_moments_stacked`).
+    """
+    return gp_moments_stacked(StackedSets.from_sets(Xs, betas, iKs), log_l, log_sf2, m, s)

@@ -103,9 +103,8 @@ def _exp_flat(out):
 
 
 @nb.njit(fastmath=_SUMS, cache=True, nogil=True)
-def _row(e, kb, PT, ga, PbT, gb, i):
-    """``e[j] = Q_ij`` for row ``i``: ``exp(ga_i + gb_j + PT[i] . PbT[:, j])``."""
-    n = gb.shape[0]
+def _row(e, kb, PT, ga, PbT, gb, i, n):
+    """``e[j] = Q_ij`` for row ``i`` and ``j < n``: ``exp(ga_i + gb_j + PT[i] . PbT[:, j])``."""
     g = ga[i]
     for j in range(n):
         e[j] = g + gb[j]
@@ -135,7 +134,7 @@ def pair_products(PT, ga, PbT, gb, ZbT, Za, QZ, QtZaT, transpose):
         nr = min(_BLOCK, na - i0)
         for r in range(nr):
             row = e[r]
-            _row(row, kb, PT, ga, PbT, gb, i0 + r)
+            _row(row, kb, PT, ga, PbT, gb, i0 + r, n)
             for c in range(C):
                 s = 0.0
                 for j in range(n):
@@ -165,30 +164,50 @@ def pair_latent(PT, ga, PaT, gb, beta, biK, Qb, Gr, GP):
     """One diagonal pair ``(a, a)`` with the latent term: ``Qb = Q beta_a``, ``Gr`` the row sums
     of ``G = biK_a * Q`` and ``GP = G P_a`` ``(n, D)``; returns ``sum(G)``.
 
-    ``biK (n, n)`` = ``beta_a beta_a^T - iK_a``, ``PaT (D, n)`` = ``P_a^T``."""
+    ``biK (n, n)`` = ``beta_a beta_a^T - iK_a`` (symmetric), ``PaT (D, n)`` = ``P_a^T``. ``Q_aa``
+    is symmetric, so only its lower triangle is computed: row ``i``'s entries ``j < i`` are added
+    to row ``i`` (a dot product) and to the rows ``j`` (accumulated as columns, ``acc``)."""
     n = gb.shape[0]
     D = PaT.shape[0]
     e = np.empty(n)
     kb = np.empty(2 * n, np.int64)
+    acc = np.zeros((D + 2, n))                # the rows j < i: Q beta, sum G, G P (transposed)
+    for i in range(n):
+        _row(e, kb, PT, ga, PaT, gb, i, i + 1)
+        bi = beta[i]
+        qii = e[i]
+        s = 0.0
+        col = acc[0]
+        for j in range(i):
+            s += e[j] * beta[j]
+            col[j] += e[j] * bi
+        Qb[i] = s + qii * bi
+        Ki = biK[i]
+        for j in range(i + 1):
+            e[j] *= Ki[j]
+        gii = e[i]
+        s = 0.0
+        col = acc[1]
+        for j in range(i):
+            s += e[j]
+            col[j] += e[j]
+        Gr[i] = s + gii
+        for d in range(D):
+            pid = PaT[d, i]
+            prow = PaT[d]
+            col = acc[2 + d]
+            s = 0.0
+            for j in range(i):
+                s += e[j] * prow[j]
+                col[j] += e[j] * pid
+            GP[i, d] = s + gii * pid
     total = 0.0
     for i in range(n):
-        _row(e, kb, PT, ga, PaT, gb, i)
-        s = 0.0
-        for j in range(n):
-            s += e[j] * beta[j]
-        Qb[i] = s
-        s = 0.0
-        for j in range(n):
-            v = e[j] * biK[i, j]
-            e[j] = v
-            s += v
-        Gr[i] = s
-        total += s
+        Qb[i] += acc[0, i]
+        Gr[i] += acc[1, i]
+        total += Gr[i]
         for d in range(D):
-            s = 0.0
-            for j in range(n):
-                s += e[j] * PaT[d, j]
-            GP[i, d] = s
+            GP[i, d] += acc[2 + d, i]
     return total
 
 
@@ -338,6 +357,25 @@ def sets_pairs(p0, p1, off, pa, pb, oa, ob, PT, ga, PtT, gb, Z, ZT, beta, biK, b
                                   biKa, QZ[ra, 0], Gr[ra], GP[ra])
         else:
             pair_products(PT[ra], ga[ra], PtTb, gb[ob[p]:ob[p] + nb_], ZTb, Za, QZ[ra], QtT, False)
+
+
+@nb.njit(fastmath=_SUMS, cache=True, nogil=True)
+def sets_covariance(QZ, beta, off, pa, pb, oa, boff, Gsum, log_sf2, M):
+    """``S_ab = beta_a^T Q_ab beta_b - M_a M_b``; on the diagonal of an output with the latent
+    term ``sum(G) + sf2_a - M_a^2`` (``G = (beta beta^T - iK) * Q_aa``). Symmetric."""
+    E = M.shape[0]
+    S = np.empty((E, E))
+    for p in range(pa.shape[0]):
+        a, b = pa[p], pb[p]
+        if a == b and boff[a] >= 0:
+            v = Gsum[p] + np.exp(log_sf2[a])
+        else:
+            v = 0.0
+            for i in range(off[a + 1] - off[a]):
+                v += beta[off[a] + i] * QZ[oa[p] + i, 0]
+        S[a, b] = v - M[a] * M[b]
+        S[b, a] = S[a, b]
+    return S
 
 
 @nb.njit(fastmath=_SUMS, cache=True, nogil=True)

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from drift.mm.checks import MomentMatchingError, check_finite, sym
-from drift.mm.gpmm import gp_moments
+from drift.mm.checks import MomentMatchingError, blocks, check_finite, sym
+from drift.mm.gpmm import GPMomentGrads, gp_moments
 from drift.mm.squash import SQUASHERS
 
 POLICY_JITTER = 1e-6          # added to the RBF policy's output covariance, as gp2.m
@@ -72,39 +72,53 @@ def gp2_moments(X, Y, hyp, m, s, jitter=POLICY_JITTER, posterior=None):
         raise MomentMatchingError(f"hyp must have shape {(D + 2, E)}, got {hyp.shape}")
     log_l = hyp[:D]
     log_sf2 = 2.0 * hyp[D]
-    sn2 = np.exp(2.0 * hyp[D + 1])
     if posterior is None:
         X = check_finite("policy/GP inputs X", X)
         Y = check_finite("policy/GP targets Y", Y)
         hyp = check_finite("hyperparameters hyp", hyp)
         posterior = se_posterior(X, Y, hyp, "policy/GP")
-    Kse, iKn, beta = posterior
+    beta = posterior[2]
     M, S, V, vjp_mm = gp_moments(X, beta, log_l, log_sf2, m, s, iK=None)
     S = S + jitter * np.eye(E)
 
     def vjp(M_bar=None, S_bar=None, V_bar=None):
         g = vjp_mm(M_bar, S_bar, V_bar)
-        gX = g.X.copy()
-        gY = np.empty((n, E))
-        ghyp = np.zeros((D + 2, E))
-        ghyp[:D] = g.log_l
-        ghyp[D] = 2.0 * g.log_sf2
-        for a in range(E):
-            # beta = Kn^-1 y:  y_bar = Kn^-1 beta_bar,  Kn_bar = -y_bar beta^T
-            ybar = iKn[a] @ g.beta[:, a]
-            gY[:, a] = ybar
-            Kbar = -np.outer(ybar, beta[:, a])
-            ghyp[D + 1, a] = 2.0 * sn2[a] * np.trace(Kbar)
-            G = Kbar * Kse[a]
-            ghyp[D, a] += 2.0 * G.sum()
-            Gs = G + G.T
-            il2 = np.exp(-2.0 * log_l[:, a])
-            gX += -(Gs.sum(axis=1)[:, None] * X - Gs @ X) * il2[None, :]
-            r, c = G.sum(axis=1), G.sum(axis=0)
-            ghyp[:D, a] += (r @ X**2 + c @ X**2 - 2.0 * np.einsum("id,ij,jd->d", X, G, X)) * il2
-        return {"m": g.m, "s": g.s, "X": gX, "Y": gY, "hyp": ghyp}
+        out = gp2_params_bar(g, X, hyp, posterior)
+        out.update(m=g.m, s=g.s)
+        return out
 
     return M, S, V, vjp
+
+
+def gp2_params_bar(g, X, hyp, posterior) -> dict:
+    """The cotangents of a deterministic GP's ``X``, ``Y`` and ``hyp`` from those of
+    :func:`drift.mm.gpmm.gp_moments`' inputs ``g`` (``X, beta, log_l, log_sf2``), through the
+    posterior ``beta = (K + sn^2 I)^-1 Y``. Linear in ``g``: the cotangents of many evaluations
+    can be summed first and mapped once. Returns ``dict(X, Y, hyp)``."""
+    n, D = X.shape
+    Kse, iKn, beta = posterior
+    E = beta.shape[1]
+    log_l = hyp[:D]
+    sn2 = np.exp(2.0 * hyp[D + 1])
+    gX = g.X.copy()
+    gY = np.empty((n, E))
+    ghyp = np.zeros((D + 2, E))
+    ghyp[:D] = g.log_l
+    ghyp[D] = 2.0 * g.log_sf2
+    for a in range(E):
+        # beta = Kn^-1 y:  y_bar = Kn^-1 beta_bar,  Kn_bar = -y_bar beta^T
+        ybar = iKn[a] @ g.beta[:, a]
+        gY[:, a] = ybar
+        Kbar = -np.outer(ybar, beta[:, a])
+        ghyp[D + 1, a] = 2.0 * sn2[a] * np.trace(Kbar)
+        G = Kbar * Kse[a]
+        ghyp[D, a] += 2.0 * G.sum()
+        Gs = G + G.T
+        il2 = np.exp(-2.0 * log_l[:, a])
+        gX += -(Gs.sum(axis=1)[:, None] * X - Gs @ X) * il2[None, :]
+        r, c = G.sum(axis=1), G.sum(axis=0)
+        ghyp[:D, a] += (r @ X**2 + c @ X**2 - 2.0 * np.einsum("id,ij,jd->d", X, G, X)) * il2
+    return {"X": gX, "Y": gY, "hyp": ghyp}
 
 
 def squash_joint(m, s, Mv, Sv, Cv, squash, max_u, vjp_inner):
@@ -118,7 +132,7 @@ def squash_joint(m, s, Mv, Sv, Cv, squash, max_u, vjp_inner):
     U = len(Mv)
     mj = np.concatenate([m, Mv])
     sC = s @ Cv
-    sj = np.block([[s, sC], [sC.T, Sv]])
+    sj = blocks(s, sC, Sv)
     sj = sym(sj)
     Mu, Su, Cj, vjp_sq = SQUASHERS[squash](mj, sj, np.arange(d, d + U), max_u)
     C = Cj[:d] + Cv @ Cj[d:]
@@ -210,6 +224,36 @@ class RBFPolicy:
         """conCat.m: squashed action moments ``(M, S, C)`` and ``vjp -> (m_bar, s_bar, p_bar)``."""
         Mv, Sv, Cv, vjp_v = self.unsquashed_moments(m, s)
         return squash_joint(m, s, Mv, Sv, Cv, self.squash, self.max_u, vjp_v)
+
+    def moments_deferred(self, m, s):
+        """:meth:`moments` whose vjp returns, instead of ``p_bar``, the cotangent of the network's
+        moment-matching inputs (``X, beta, log_l, log_sf2`` flat): a roll-out sums these over its
+        steps and maps the sum through the posterior once (:meth:`params_bar`)."""
+        d, U = self.inputs.shape[1], self.targets.shape[1]
+        Mv, Sv, Cv, vjp_mm = gp_moments(self.inputs, self.posterior[2], self.hyp[:d],
+                                        2.0 * self.hyp[d], m, s, iK=None)
+        Sv = Sv + POLICY_JITTER * np.eye(U)
+
+        def vjp_v(M_bar, S_bar, C_bar):
+            g = vjp_mm(M_bar, S_bar, C_bar)
+            return g.m, g.s, np.concatenate([g.X.ravel(), g.beta.ravel(), g.log_l.ravel(),
+                                             g.log_sf2])
+
+        return squash_joint(m, s, Mv, Sv, Cv, self.squash, self.max_u, vjp_v)
+
+    def params_bar(self, raw) -> np.ndarray:
+        """``p_bar`` (the order of :attr:`params`) from a sum of :meth:`moments_deferred`'s
+        cotangents."""
+        (n, d), U = self.inputs.shape, self.targets.shape[1]
+        sizes = np.cumsum([n * d, n * U, d * U])
+        gX, gb, gl, gs = np.split(np.asarray(raw, dtype=float), sizes)
+        g = GPMomentGrads(X=gX.reshape(n, d), beta=gb.reshape(n, U), log_l=gl.reshape(d, U),
+                          log_sf2=gs, m=None, s=None)
+        out = gp2_params_bar(g, self.inputs, self.hyp, self.posterior)
+        ghyp = out["hyp"]
+        ghyp[d:] = 0.0                              # sf, sn fixed by congp
+        return np.concatenate([ghyp.ravel(order="F"), out["X"].ravel(order="F"),
+                               out["Y"].ravel(order="F")])
 
     def __call__(self, x) -> np.ndarray:
         """Deterministic action at a state ``x (d,)``."""

@@ -19,11 +19,12 @@ of policy parameters.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
-from drift.mm.checks import MomentMatchingError, check_finite, check_gaussian, sym
-from drift.mm.gpmm import gp_moments
+from drift.mm.checks import MomentMatchingError, blocks, check_finite, check_gaussian, sym
+from drift.mm.gpmm import StackedSets, gp_moments_stacked
 from drift.mm.loss import SaturatingCost, loss_sat
 from drift.mm.squash import gtrig
 
@@ -77,12 +78,15 @@ class GPDynamics:
     log_l: np.ndarray
     log_sf2: np.ndarray
     iK: np.ndarray
-    biK: np.ndarray = field(default=None, repr=False)   # beta_a beta_a^T - iK_a, derived
+    #: the training set stacked once per output with ``beta_a beta_a^T - iK_a`` (derived from the
+    #: fields above, for every evaluation of this model: see :class:`drift.mm.gpmm.StackedSets`)
+    stacked: StackedSets = field(default=None, repr=False, compare=False)
 
     def __post_init__(self):
-        if self.biK is None:
-            biK = np.einsum("ia,ja->aij", self.beta, self.beta) - self.iK
-            object.__setattr__(self, "biK", np.ascontiguousarray(biK))
+        if self.stacked is None:
+            E = self.beta.shape[1]
+            object.__setattr__(self, "stacked", StackedSets.from_sets(
+                [self.X] * E, [self.beta[:, a] for a in range(E)], list(self.iK)))
 
     @classmethod
     def from_data(cls, X, Y, hyp) -> "GPDynamics":
@@ -115,18 +119,22 @@ class GPDynamics:
 
     def moments(self, m, s):
         """gp0: ``(M, S, V, vjp)``; ``vjp(M_bar, S_bar, V_bar) -> (m_bar, s_bar)``."""
-        M, S, V, vjp = gp_moments(self.X, self.beta, self.log_l, self.log_sf2, m, s, self.iK, self.biK)
-
-        def vjp_ms(M_bar, S_bar, V_bar):
-            g = vjp(M_bar, S_bar, V_bar)
-            return g.m, g.s
-
-        return M, S, V, vjp_ms
+        return gp_moments_stacked(self.stacked, self.log_l, self.log_sf2, m, s)
 
 
-def propagate(m, s, plant: Plant, dynamics, policy):
+@lru_cache(maxsize=256)
+def _index(idx: tuple):
+    """``(idx, np.ix_(idx, idx))`` as arrays, for indexing a state's mean and covariance."""
+    arr = np.array(idx, dtype=np.intp)
+    arr.flags.writeable = False
+    return arr, np.ix_(arr, arr)
+
+
+def propagate(m, s, plant: Plant, dynamics, policy, *, deferred: bool = False):
     """One step ``N(m, s) -> N(M, S)`` (propagated.m). Returns ``(M, S, vjp)`` with
-    ``vjp(M_bar, S_bar) -> (m_bar, s_bar, p_bar)`` (``p_bar`` wrt ``policy.params``)."""
+    ``vjp(M_bar, S_bar) -> (m_bar, s_bar, p_bar)`` (``p_bar`` wrt ``policy.params``).
+    ``deferred``: a policy with ``moments_deferred`` returns its cotangent before the map to its
+    parameters (``policy.params_bar``), for a roll-out that sums the steps' cotangents first."""
     m, s = check_gaussian(m, s, "state", psd=False)
     D0 = plant.D0
     if len(m) != D0:
@@ -136,29 +144,30 @@ def propagate(m, s, plant: Plant, dynamics, policy):
         Mt, Vt, Ct, vjp_t = gtrig(m, s, plant.angi, 1.0)
         sCt = s @ Ct
         ma = np.concatenate([m, Mt])
-        sa = sym(np.block([[s, sCt], [sCt.T, Vt]]))
+        sa = sym(blocks(s, sCt, Vt))
     else:
         ma, sa = m, s
     D1 = len(ma)
     # 2. policy
-    poli = list(plant.poli)
-    Mu, Su, Cu, vjp_u = policy.moments(ma[poli], sa[np.ix_(poli, poli)])
+    poli, ix_poli = _index(plant.poli)
+    moments = policy.moments_deferred if deferred else policy.moments
+    Mu, Su, Cu, vjp_u = moments(ma[poli], sa[ix_poli])
     U = len(Mu)
     qu = sa[:, poli] @ Cu
     m2 = np.concatenate([ma, Mu])
-    s2 = sym(np.block([[sa, qu], [qu.T, Su]]))
+    s2 = sym(blocks(sa, qu, Su))
     # 3. dynamics on [aug(dyni); u]
-    ii = list(plant.dyni) + list(range(D1, D1 + U))
-    Md, Sd, Vd, vjp_d = dynamics.moments(m2[ii], s2[np.ix_(ii, ii)])
+    ii, ix_ii = _index(plant.dyni + tuple(range(D1, D1 + U)))
+    Md, Sd, Vd, vjp_d = dynamics.moments(m2[ii], s2[ix_ii])
     if len(Md) != D0:
         raise MomentMatchingError(f"dynamics model predicts {len(Md)} outputs, state has {D0}")
     cd = s2[:, ii] @ Vd                               # Cov[x2, delta]  (D2, D0)
     # 4. next state
-    difi = list(plant.difi)
+    difi, ix_difi = _index(plant.difi)
     M = Md.copy()
     M[difi] += m2[difi]
     S = Sd.copy()
-    S[np.ix_(difi, difi)] += s2[np.ix_(difi, difi)]
+    S[ix_difi] += s2[ix_difi]
     S[difi, :] += cd[difi, :]
     S[:, difi] += cd[difi, :].T
     S = sym(S)
@@ -171,7 +180,7 @@ def propagate(m, s, plant: Plant, dynamics, policy):
         s2_bar = np.zeros((D2, D2))
         # 4.
         m2_bar[difi] += M_bar[difi]
-        s2_bar[np.ix_(difi, difi)] += S_bar[np.ix_(difi, difi)]
+        s2_bar[ix_difi] += S_bar[ix_difi]
         cd_bar = np.zeros_like(cd)
         cd_bar[difi, :] = S_bar[difi, :] + S_bar[:, difi].T
         # 3.
@@ -179,7 +188,7 @@ def propagate(m, s, plant: Plant, dynamics, policy):
         Vd_bar = s2[:, ii].T @ cd_bar
         mi_bar, si_bar = vjp_d(M_bar, S_bar, Vd_bar)
         m2_bar[ii] += mi_bar
-        s2_bar[np.ix_(ii, ii)] += si_bar
+        s2_bar[ix_ii] += si_bar
         # 2.
         ma_bar = m2_bar[:D1].copy()
         Mu_bar = m2_bar[D1:]
@@ -190,7 +199,7 @@ def propagate(m, s, plant: Plant, dynamics, policy):
         Cu_bar = sa[:, poli].T @ qu_bar
         mp_bar, sp_bar, p_bar = vjp_u(Mu_bar, Su_bar, Cu_bar)
         ma_bar[poli] += mp_bar
-        sa_bar[np.ix_(poli, poli)] += sp_bar
+        sa_bar[ix_poli] += sp_bar
         # 1.
         if plant.angi:
             m_bar = ma_bar[:D0].copy()
@@ -232,8 +241,10 @@ def value_and_grad(policy, m0, S0, plant: Plant, dynamics, cost: SaturatingCost,
         raise MomentMatchingError(f"horizon H must be >= 1, got {H}")
     m, s = check_gaussian(m0, S0, "initial state")
     Ms, Ss, costs, cvars, vjps, dL = [m], [s], [], [], [], []
+    # the policy's cotangents are summed over the steps before the map to its parameters
+    deferred = hasattr(policy, "moments_deferred")
     for t in range(1, H + 1):
-        m, s, vjp = propagate(m, s, plant, dynamics, policy)
+        m, s, vjp = propagate(m, s, plant, dynamics, policy, deferred=deferred)
         if not (np.all(np.isfinite(m)) and np.all(np.isfinite(s))):
             raise MomentMatchingError(f"the predicted state became non-finite at step {t}")
         out = loss_sat(cost, m, s, derivatives=False)
@@ -247,11 +258,11 @@ def value_and_grad(policy, m0, S0, plant: Plant, dynamics, cost: SaturatingCost,
     roll = Rollout(M=np.array(Ms), S=np.array(Ss), cost=np.array(costs), cost_var=np.array(cvars))
     if not grad:
         return roll.J, None, roll
-    p_bar = np.zeros_like(policy.params)
+    p_bar = 0.0
     m_bar, s_bar = np.zeros_like(m), np.zeros_like(s)
     for t in range(H, 0, -1):
         m_bar = m_bar + dL[t - 1][0]
         s_bar = s_bar + dL[t - 1][1]
         m_bar, s_bar, pb = vjps[t - 1](m_bar, s_bar)
-        p_bar += pb
-    return roll.J, p_bar, roll
+        p_bar = p_bar + pb
+    return roll.J, policy.params_bar(p_bar) if deferred else p_bar, roll

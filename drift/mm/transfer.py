@@ -16,7 +16,7 @@ Its posterior variance is the residual GP's, ``var_rw(x) = sf_rw^2 - k_rw(x)^T i
   ``R = s (Lambda_a^-1 + Lambda_b^-1) + I``, ``z = Lambda_a^-1 (X_i - m) + Lambda_b^-1 (X'_j - m)``;
 * ``V_a = inv(s) Cov[x, f_a]`` = sum of the two gp0 ``V``.
 
-This is computed exactly by :func:`drift.mm.gpmm.gp_moments_sets` on 2E outputs (E simulator
+This is computed exactly by :func:`drift.mm.gpmm.gp_moments_stacked` on 2E outputs (E simulator
 expansions on ``X_sim``, E residual expansions on ``X_rw``, only the latter with the latent-variance
 term), followed by the linear map ``f = [I I] out``.
 
@@ -36,11 +36,12 @@ noise excluded), in one of three readings (``knownness``):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from drift.mm.checks import MomentMatchingError, check_gaussian, sym
-from drift.mm.gpmm import gp_moments, gp_moments_sets
+from drift.mm.gpmm import StackedSets, gp_moments, gp_moments_stacked
 
 TABLE_I = {"Q": 1.5, "B": 400.0, "x0": 0.02}
 
@@ -100,6 +101,16 @@ class TransferDynamics:
     def E(self) -> int:
         return self.beta_sim.shape[1]
 
+    @cached_property
+    def stacked(self) -> StackedSets:
+        """The 2E outputs' training sets (E simulator expansions on ``X_sim``, E residual
+        expansions on ``X_rw`` with the latent term), stacked once for every evaluation."""
+        E = self.E
+        return StackedSets.from_sets(
+            [self.X_sim] * E + [self.X_rw] * E,
+            [self.beta_sim[:, a] for a in range(E)] + [self.beta_rw[:, a] for a in range(E)],
+            [None] * E + [self.iK_rw[a] for a in range(E)])
+
     @property
     def input_dim(self) -> int:
         return self.X_sim.shape[1]
@@ -107,10 +118,7 @@ class TransferDynamics:
     def moments(self, m, s):
         """``(M, S, V, vjp)`` of ``f_rw`` at ``x ~ N(m, s)``; ``vjp -> (m_bar, s_bar)``."""
         E = self.E
-        Xs = [self.X_sim] * E + [self.X_rw] * E
-        betas = [self.beta_sim[:, a] for a in range(E)] + [self.beta_rw[:, a] for a in range(E)]
-        iKs = [None] * E + [self.iK_rw[a] for a in range(E)]
-        Mo, So, Vo, vjp_o = gp_moments_sets(Xs, betas, self.log_l, self.log_sf2, m, s, iKs)
+        Mo, So, Vo, vjp_o = gp_moments_stacked(self.stacked, self.log_l, self.log_sf2, m, s)
         A = np.hstack([np.eye(E), np.eye(E)])            # f_a = mu_sim,a + r_a
         M = A @ Mo
         S = sym(A @ So @ A.T)
