@@ -42,7 +42,7 @@ RESULTS_OUT ?= out/results
 
 help:
 	@echo "make figures    execute every notebook (notebooks/*.py), write figures/"
-	@echo "make results    recompute every learning run from scratch (into RESULTS_OUT), then the figures"
+	@echo "make results    recompute every stored result from scratch (into RESULTS_OUT), then the figures"
 	@echo "make test       run the test suite (executes every notebook with smoke parameters)"
 	@echo "make test-full  the test suite including tests marked slow"
 	@echo "make bench      time the benchmark problems, print a Markdown table"
@@ -62,11 +62,13 @@ setup: $(STAMP)
 figures: $(STAMP)
 	$(PY) -m drift notebooks --jobs $(JOBS)
 
-# The committed results in data/results/ are ignored: every learning run is computed again.
+# The committed results in data/results/ are ignored: every long computation is done again
+# (docs/results-store.md), then the new store is checked.
 results: $(STAMP)
 	rm -rf $(RESULTS_OUT) && mkdir -p $(RESULTS_OUT)
 	DRIFT_RESULTS=$(RESULTS_OUT) $(PY) -m drift notebooks --jobs $(JOBS)
-	@echo "recomputed results in $(RESULTS_OUT)/; copy them into data/results/ to commit them"
+	$(PY) -m drift results check --store $(RESULTS_OUT)
+	@echo "recomputed results in $(RESULTS_OUT)/; to commit them, replace data/results/*.json and *.npz by them"
 
 test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
