@@ -30,7 +30,7 @@ def test_the_solution_played_open_loop_in_sigma_s_does_what_it_should(case):
     # the 20 Hz commands are the solution's: the simulator follows the collocated states
     gap = played.max_gap
     assert gap["vx"] < 0.01 and gap["vy"] < 0.01 and gap["r"] < 0.02, gap
-    assert cost.sum() == pytest.approx(own.total_cost, rel=0.01)   # measured 0.1 %, 0.2 %
+    assert cost.sum() == pytest.approx(own.total_cost, rel=0.01)   # measured < 0.01 %
     if cfg.task == "turn":
         T = solution.t_final
         assert T == pytest.approx(round(T / DT) * DT) and 1.0 < T < 1.5    # held at 20 Hz
