@@ -526,3 +526,76 @@ def sets_backward(M_bar, S_bar, V_bar, beta, off, log_l, log_sf2, pa, pb, oa, ob
         for d in range(D):
             g_m[d] -= g_zeta[i, d]
     return g_zeta, g_beta, g_log_l, g_logsf2, g_m, g_s
+
+
+# ---- the small closed forms of every step: sines of Gaussians, the saturating cost -----------
+
+
+@nb.njit(cache=True, nogil=True)
+def sin_forward(m, v, G, h, e):
+    """:func:`drift.mm.squash.sin_moments`' forward pass: ``(M, V, C)`` and the intermediates
+    ``(mz, vz, a, Em, Ep)`` of its vjp."""
+    mz = G @ m + h
+    vz = G @ v @ G.T
+    K = e.shape[0]
+    a = np.exp(-0.5 * np.diag(vz))
+    M = e * a * np.sin(mz)
+    Em = np.empty((K, K))
+    Ep = np.empty((K, K))
+    V = np.empty((K, K))
+    for k in range(K):
+        for j in range(K):
+            half = -0.5 * (vz[k, k] + vz[j, j])
+            Em[k, j] = np.exp(half + vz[k, j])
+            Ep[k, j] = np.exp(half - vz[k, j])
+            V[k, j] = (0.5 * e[k] * e[j] * (Em[k, j] * np.cos(mz[k] - mz[j])
+                                            - Ep[k, j] * np.cos(mz[k] + mz[j])) - M[k] * M[j])
+    V = 0.5 * (V + V.T)
+    C = G.T * (e * a * np.cos(mz))[None, :]
+    return M, V, C, mz, vz, a, Em, Ep
+
+
+@nb.njit(cache=True, nogil=True)
+def sin_backward(M_bar, V_bar, C_bar, G, e, M, mz, a, Em, Ep):
+    """:func:`drift.mm.squash.sin_moments`' vjp: ``(m_bar, v_bar)`` (``v_bar`` symmetrised)."""
+    K = e.shape[0]
+    g_mz = np.zeros(K)
+    g_vz = np.zeros((K, K))
+    Mt = M_bar - (V_bar + V_bar.T) @ M
+    for k in range(K):
+        for j in range(K):
+            W = 0.5 * V_bar[k, j] * e[k] * e[j]
+            cd, cp = np.cos(mz[k] - mz[j]), np.cos(mz[k] + mz[j])
+            sd, sp = np.sin(mz[k] - mz[j]), np.sin(mz[k] + mz[j])
+            F = W * (Em[k, j] * cd - Ep[k, j] * cp)   # E2 = ee (Em cos(dm) - Ep cos(pm))
+            g_vz[k, k] -= 0.5 * F
+            g_vz[j, j] -= 0.5 * F
+            g_vz[k, j] += W * (Em[k, j] * cd + Ep[k, j] * cp)
+            g_mz[k] += W * (-Em[k, j] * sd + Ep[k, j] * sp)
+            g_mz[j] += W * (Em[k, j] * sd + Ep[k, j] * sp)
+    for k in range(K):                                # M = e a sin(mz); C = G^T (e a cos(mz))
+        g_mz[k] += Mt[k] * e[k] * a[k] * np.cos(mz[k])
+        g_vz[k, k] -= 0.5 * Mt[k] * M[k]
+        cbar = 0.0
+        for d in range(G.shape[1]):
+            cbar += G[k, d] * C_bar[d, k]
+        g_mz[k] -= cbar * e[k] * a[k] * np.sin(mz[k])
+        g_vz[k, k] -= 0.5 * cbar * e[k] * a[k] * np.cos(mz[k])
+    v_bar = G.T @ g_vz @ G
+    return G.T @ g_mz, 0.5 * (v_bar + v_bar.T)
+
+
+@nb.njit(cache=True, nogil=True)
+def gauss_overlap(m, s, W, z):
+    """:func:`drift.mm.loss._gauss_overlap`: ``(ok, g, dg/dm, dg/ds, u, Wt)``; ``ok`` False when
+    ``I + s W`` is not positive definite."""
+    D = m.shape[0]
+    delta = m - z
+    A = np.eye(D) + s @ W
+    Wt = np.linalg.solve(A.T, W.T).T                 # W A^-1
+    Wt = 0.5 * (Wt + Wt.T)
+    sign, logdet = np.linalg.slogdet(A)
+    u = Wt @ delta
+    g = np.exp(-0.5 * logdet - 0.5 * (delta @ u))
+    dgds = 0.5 * g * (np.outer(u, u) - Wt)
+    return sign > 0, g, -g * u, dgds, u, Wt

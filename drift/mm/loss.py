@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drift.mm import kernels
 from drift.mm.checks import MomentMatchingError, check_finite, check_gaussian
 
 
@@ -49,19 +50,10 @@ class SaturatingCost:
 
 def _gauss_overlap(m, s, W, z):
     """``g = E[exp(-(x-z)^T W (x-z)/2)]``, ``dg/dm``, ``dg/ds`` and the helpers ``u, Wt``."""
-    D = len(m)
-    delta = m - z
-    A = np.eye(D) + s @ W
-    Wt = np.linalg.solve(A.T, W.T).T                 # W A^-1
-    Wt = 0.5 * (Wt + Wt.T)
-    sign, logdet = np.linalg.slogdet(A)
-    if sign <= 0:
+    ok, g, dgdm, dgds, u, Wt = kernels.gauss_overlap(m, np.ascontiguousarray(s), W, z)
+    if not ok:
         raise MomentMatchingError("I + s W is not positive definite in the saturating cost "
                                   "(is the state covariance PSD?)")
-    u = Wt @ delta
-    g = np.exp(-0.5 * logdet - 0.5 * delta @ u)
-    dgdm = -g * u
-    dgds = 0.5 * g * (np.outer(u, u) - Wt)
     return g, dgdm, dgds, u, Wt
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from drift.mm import kernels
 from drift.mm.checks import MomentMatchingError, check_gaussian, sym
 
 
@@ -29,48 +30,17 @@ def sin_moments(m, v, G, h, e):
     Shapes: ``m (d,)``, ``v (d, d)``, ``G (K, d)``, ``h (K,)``, ``e (K,)``.
     """
     m, v = check_gaussian(m, v, "squashing input", psd=False)
-    G = np.asarray(G, dtype=float)
-    h = np.asarray(h, dtype=float)
-    e = np.asarray(e, dtype=float)
-    mz = G @ m + h
-    vz = G @ v @ G.T
-    dz = np.diag(vz)
-    a = np.exp(-0.5 * dz)
-    M = e * a * np.sin(mz)
-    half = -0.5 * (dz[:, None] + dz[None, :])
-    Em = np.exp(half + vz)
-    Ep = np.exp(half - vz)
-    dm = mz[:, None] - mz[None, :]
-    pm = mz[:, None] + mz[None, :]
-    ee = 0.5 * np.outer(e, e)
-    V = ee * (Em * np.cos(dm) - Ep * np.cos(pm)) - np.outer(M, M)
-    V = sym(V)
-    c = e * a * np.cos(mz)
-    C = G.T * c[None, :]
+    G = np.ascontiguousarray(G, dtype=float)
+    h = np.ascontiguousarray(h, dtype=float)
+    e = np.ascontiguousarray(e, dtype=float)
+    M, V, C, mz, vz, a, Em, Ep = kernels.sin_forward(m, v, np.ascontiguousarray(G), h, e)
 
     def vjp(M_bar=None, V_bar=None, C_bar=None):
         K = len(e)
         M_bar = np.zeros(K) if M_bar is None else np.asarray(M_bar, dtype=float)
         V_bar = np.zeros((K, K)) if V_bar is None else np.asarray(V_bar, dtype=float)
-        g_mz = np.zeros(K)
-        g_vz = np.zeros((K, K))
-        Mt = M_bar - (V_bar + V_bar.T) @ M
-        # E2 = ee (Em cos(dm) - Ep cos(pm))
-        W = V_bar * ee
-        F = W * (Em * np.cos(dm) - Ep * np.cos(pm))
-        g_vz[np.diag_indices(K)] += -0.5 * (F.sum(axis=1) + F.sum(axis=0))
-        g_vz += W * (Em * np.cos(dm) + Ep * np.cos(pm))
-        Gk = W * (-Em * np.sin(dm) + Ep * np.sin(pm))     # d/dmz_k of entry (k, l)
-        Gl = W * (Em * np.sin(dm) + Ep * np.sin(pm))      # d/dmz_l of entry (k, l)
-        g_mz += Gk.sum(axis=1) + Gl.sum(axis=0)
-        # M = e a sin(mz)
-        g_mz += Mt * e * a * np.cos(mz)
-        g_vz[np.diag_indices(K)] += -0.5 * Mt * M
-        if C_bar is not None:
-            cbar = np.einsum("kd,dk->k", G, np.asarray(C_bar, dtype=float))
-            g_mz += -cbar * e * a * np.sin(mz)
-            g_vz[np.diag_indices(K)] += -0.5 * cbar * c
-        return G.T @ g_mz, sym(G.T @ g_vz @ G)
+        C_bar = np.zeros(G.T.shape) if C_bar is None else np.asarray(C_bar, dtype=float)
+        return kernels.sin_backward(M_bar, V_bar, C_bar, G, e, M, mz, a, Em, Ep)
 
     return M, V, C, vjp
 
