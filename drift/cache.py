@@ -45,7 +45,6 @@ moves it). Canaries live in ``data/results/canary/`` (:func:`canary_dir`).
 
 from __future__ import annotations
 
-import contextlib
 import datetime
 import hashlib
 import io
@@ -460,14 +459,16 @@ class Study:
     def key(self, params: dict) -> str:
         return key(self.name, params, self.numerics)
 
-    def get(self, params: dict, compute: Callable[[], Any] | None = None) -> Any:
+    def get(self, params: dict, compute: Callable[[], Any] | None = None, *,
+            store: str | None = None) -> Any:
         """The stored result for ``params``, or ``compute()`` (default ``self.compute(params)``)
-        stored and returned. A damaged or foreign file is quarantined and recomputed."""
+        stored and returned, in ``store`` (default ``self.store``). A damaged or foreign file
+        is quarantined and recomputed."""
         if compute is None:
             if self.compute is None:
                 raise TypeError(f"study {self.name!r} has no compute(params); pass compute")
             compute = lambda: self.compute(params)
-        d = cache_dir(self.store)
+        d = cache_dir(self.store if store is None else store)
         if d is None:
             return compute()
         path = d / f"{self.name}-{self.key(params)}.json"
@@ -549,18 +550,12 @@ class CannotRecompute(RuntimeError):
     its content's hash only)."""
 
 
-@contextlib.contextmanager
 def stores_off():
-    """Both stores switched off (``DRIFT_CACHE=off``) inside the block: compute, store nothing."""
-    saved = os.environ.get("DRIFT_CACHE")
-    os.environ["DRIFT_CACHE"] = "off"
-    try:
-        yield
-    finally:
-        if saved is None:
-            os.environ.pop("DRIFT_CACHE", None)
-        else:
-            os.environ["DRIFT_CACHE"] = saved
+    """Both stores switched off (``DRIFT_CACHE=off``) inside the ``with`` block: compute, store
+    nothing."""
+    from drift.parallel import environment
+
+    return environment({"DRIFT_CACHE": "off"})
 
 
 @dataclass(frozen=True)

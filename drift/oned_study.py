@@ -55,8 +55,9 @@ def _run(seed: int, cfg: Alg1Config, jobs: int = 1) -> Alg1Result:
 #: numerics version of an Algorithm 1 run on the 1-D domain: bump it when a change alters its
 #: numbers (a change that alters none keeps the committed runs; docs/results-store.md).
 NUMERICS = "1"
-#: the stored runs (committed, ``data/results/``: the seed table's and Fig 4's), keyed by seed and
-#: configuration; the canary has the Fig 4 notebook's smoke sizes.
+#: the stored runs, keyed by seed and configuration: the seed table's in the committed store
+#: (``data/results/``, :func:`run_seeds`), single runs (Fig 4, sweeps; two minutes) in the cache
+#: (:func:`run_seed`); the canary has the Fig 4 notebook's smoke sizes.
 ALG1_RUN = Study(
     "oned_alg1", NUMERICS, Alg1Result.to_data, Alg1Result.from_data,
     compute=lambda p: _run(int(p["seed"]), _config_from_key(p["cfg"])), store="results",
@@ -67,19 +68,21 @@ ALG1_RUN = Study(
                                                          n_replan_instances=2))},))
 
 
-def run_seed(seed: int, cfg: Alg1Config, jobs: int = 1) -> Alg1Result:
-    """Algorithm 1 on the 1-D domain for one seed (stored by numerics version, config and seed)."""
+def run_seed(seed: int, cfg: Alg1Config, jobs: int = 1, store: str = "cache") -> Alg1Result:
+    """Algorithm 1 on the 1-D domain for one seed (stored by numerics version, config and seed in
+    ``store``: ``"cache"`` or the committed ``"results"``)."""
     return ALG1_RUN.get({"seed": int(seed), "cfg": _config_key(cfg)},
-                        lambda: _run(int(seed), cfg, jobs))
+                        lambda: _run(int(seed), cfg, jobs), store=store)
 
 
 def _run_seed_job(args):
     seed, cfg = args
-    return run_seed(seed, cfg, jobs=1)
+    return run_seed(seed, cfg, jobs=1, store="results")
 
 
 def run_seeds(seeds, cfg: Alg1Config, jobs: int | None = None) -> list[Alg1Result]:
-    """One Algorithm 1 run per seed, seeds in parallel processes (each resumable via the cache)."""
+    """One Algorithm 1 run per seed, seeds in parallel processes, each stored in the committed
+    results (``data/results/``: the seed table's ~50 min) and so resumable."""
     return map_runs(_run_seed_job, [(int(s), cfg) for s in seeds], jobs=jobs)
 
 

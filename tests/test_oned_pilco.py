@@ -46,7 +46,7 @@ def test_pilco_improves_a_bad_policy_in_the_simulator():
 
 
 def test_algorithm1_runs_its_lines_in_order(tmp_path, monkeypatch):
-    monkeypatch.setenv("DRIFT_RESULTS", str(tmp_path))
+    monkeypatch.setenv("DRIFT_CACHE", str(tmp_path))
     cfg = oned_study.make_config(H=15, sim_iter=1, real_iter=1, replan_iter=1, opt_iter=3,
                                  n_sim_instances=2, n_replan_instances=2, max_outer=2, eps=1e9)
     res = oned_study.run_seed(3, cfg, jobs=1)
