@@ -24,7 +24,7 @@ import sys
 import time
 import tracemalloc
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -153,11 +153,19 @@ def load_case(target: str) -> Case:
     except ImportError as exc:
         raise CaseUnavailable(f"{type(exc).__name__}: {exc}") from exc
     function = getattr(module, function_name, None)
+    if function is None and module_name == "drift.bench":
+        # a baseline tree older than a case of this harness: the harness's own definition, which
+        # measures the baseline's library (see compare)
+        function = globals().get(function_name)
     if function is None:
         raise CaseUnavailable(f"{module_name} has no function {function_name}")
     case = function()
     if not isinstance(case, Case):
-        raise TypeError(f"{target} returned {type(case).__name__}, not a drift.bench.Case")
+        # a Case of another copy of this harness (a baseline tree's): the same fields
+        if not all(hasattr(case, f) for f in ("name", "setup", "run")):
+            raise TypeError(f"{target} returned {type(case).__name__}, not a drift.bench.Case")
+        case = Case(case.name, case.setup, case.run, getattr(case, "teardown", None),
+                    getattr(case, "single", False))
     return case
 
 
@@ -241,6 +249,80 @@ def add_arguments(parser) -> None:
                         help=f"timed runs per case (at least {MIN_REPEATS})")
     parser.add_argument("--out", help="also write the table to this Markdown file")
     parser.add_argument("--strict", action="store_true", help="exit 1 if a case is not available")
+    parser.add_argument("--baseline", metavar="REV",
+                        help="measure the git revision REV and this checkout alternately")
+    parser.add_argument("--rounds", type=int, default=3, metavar="N",
+                        help="with --baseline: alternations of old and new (default 3)")
+
+
+def _measure_tree(tree: str | None, name: str, target: str, repeats: int) -> Timing | str:
+    """:func:`_measure` in a fresh Python process whose ``drift`` is the package in ``tree`` (a
+    checkout's root; None: this one), with this file as the harness. The notebook case's
+    kernels inherit ``PYTHONPATH``, so they run ``tree``'s code too."""
+    import json
+    import os
+    import subprocess
+
+    code = ("import importlib.util, json, sys\n"
+            "spec = importlib.util.spec_from_file_location('_drift_bench_harness', sys.argv[1])\n"
+            "h = importlib.util.module_from_spec(spec)\n"
+            "sys.modules[spec.name] = h; spec.loader.exec_module(h)\n"
+            "r = h._measure(sys.argv[2], sys.argv[3], int(sys.argv[4]))\n"
+            "print(json.dumps(r if isinstance(r, str) else h.asdict(r)))\n")
+    env = dict(os.environ)
+    if tree is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(tree)] + [p for p in [env.get("PYTHONPATH")] if p])
+    out = subprocess.run([sys.executable, "-c", code, __file__, name, target, str(repeats)],
+                         env=env, capture_output=True, text=True)
+    if out.returncode != 0:
+        return f"failed: {out.stderr.strip().splitlines()[-1] if out.stderr.strip() else out.returncode}"
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    return r if isinstance(r, str) else Timing(**r)
+
+
+def compare(baseline: str, names: list[str], rounds: int, repeats: int) -> str:
+    """Old and new code measured alternately, ``rounds`` times each, in the same hour: the
+    baseline is the git revision ``baseline`` (a temporary worktree), the new one this checkout.
+    Each measurement is a fresh process (:func:`_measure_tree`); the table gives the median over
+    rounds of each round's median, and new / old."""
+    import subprocess
+    import tempfile
+    from statistics import median
+
+    root = Path(__file__).resolve().parent.parent
+    tmp = Path(tempfile.mkdtemp(prefix="drift-baseline-"))
+    subprocess.run(["git", "-C", str(root), "worktree", "add", "--detach", str(tmp / "tree"),
+                    baseline], check=True, capture_output=True)
+    try:
+        times: dict[tuple[str, str], list[float]] = {}
+        notes: dict[tuple[str, str], str] = {}
+        targets = dict(CASES)
+        for _ in range(rounds):
+            for name in names:
+                for label, tree in (("old", tmp / "tree"), ("new", None)):
+                    r = _measure_tree(None if tree is None else str(tree), name, targets[name],
+                                      repeats)
+                    if isinstance(r, Timing):
+                        times.setdefault((name, label), []).append(r.median_s)
+                    else:
+                        notes[(name, label)] = r
+    finally:
+        subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force",
+                        str(tmp / "tree")], capture_output=True)
+    from tabulate import tabulate
+
+    rows = []
+    for name in names:
+        old, new = times.get((name, "old")), times.get((name, "new"))
+        cell = lambda ts, label: (f"{median(ts):.4g}" if ts else notes.get((name, label), ""))
+        ratio = f"{median(new) / median(old):.2f}" if old and new else ""
+        rows.append([name, cell(old, "old"), cell(new, "new"), ratio,
+                     len(old or []), len(new or [])])
+    head = (f"Machine: {machine_line()}. Old: {baseline}; new: this checkout. Each cell: the median "
+            f"over rounds (alternating old, new) of a round's median of {repeats} warm runs [s].")
+    return head + "\n\n" + tabulate(rows, headers=["case", "old [s]", "new [s]", "new / old",
+                                                   "old rounds", "new rounds"],
+                                     tablefmt="github", disable_numparse=True) + "\n"
 
 
 def main(args) -> int:
@@ -252,6 +334,12 @@ def main(args) -> int:
     if unknown:
         raise SystemExit(f"unknown case(s) {unknown}; cases: {names}")
     selected = [(n, t) for n, t in CASES if (n in args.only if args.only else n not in OPT_IN)]
+    if args.baseline:
+        text = compare(args.baseline, [n for n, _ in selected], args.rounds, args.repeats)
+        print(text, end="")
+        if args.out:
+            atomic_write_text(args.out, text)
+        return 0
     results = []
     for name, target in selected:
         # a fresh process per case: its max RSS is this case's alone
