@@ -134,32 +134,25 @@ def _moments(X, beta, off, log_l, log_sf2, m, s, biK, boff):
     g_log_l, g_log_sf2, g_m, g_s)``. The work is in :mod:`drift.mm.kernels`."""
     D = len(m)
     pa, pb, oa, ob, cost = _layout(tuple(off.tolist()), tuple((boff >= 0).tolist()))
-    npair = len(pa)
-    # 1. the mean, V and the factors of log Q_ab (zeta, A_a, P_a, T, the row/column terms)
-    (zeta, A, zA, q, M, V, P, PtT, Z, ZT, Sig, Rinv, T, PT, PTb, ga,
-     gb) = kernels.sets_prepare(X, beta, off, log_l, log_sf2, m, s, pa, pb, oa, ob)
+    # 1. the mean, V and the factors of log Q_ab (zeta, A_a, P_a, T, the row/column terms), in
+    # one workspace W that the next steps read and write
+    M, V, W = kernels.sets_prepare(X, beta, off, log_l, log_sf2, m, s, pa, pb, oa, ob)
+
     # 2. the pairs b <= a: Q_ab entry by entry, reduced at once into the products the moments
     # and the backward sweep need (Q Z_b, Q^T Z_a, with the latent term the row sums of
     # G = (beta beta^T - iK) * Q_aa and G P_a); no n_a x n_b matrix is stored
-    QZ = np.empty((oa[-1], D + 1))
-    QtZaT = np.empty((D + 1) * ob[-1])
-    Gr = np.zeros(oa[-1])
-    GP = np.zeros((oa[-1], D))
-    Gsum = np.zeros(npair)
-
     def fill(sl):
-        kernels.sets_pairs(sl.start, sl.stop, off, pa, pb, oa, ob, PT, ga, PtT, gb, Z, ZT, beta,
-                           biK, boff, QZ, QtZaT, Gr, GP, Gsum)
+        kernels.sets_pairs(sl.start, sl.stop, W, D, off, pa, pb, oa, ob, beta, biK, boff)
 
     _over_pairs(fill, cost)
     # 3. S_ab = beta_a^T Q_ab beta_b - M_a M_b (+ sf2_a - tr(iK_a Q_aa): sum(G) + sf2_a)
-    S = kernels.sets_covariance(QZ, beta, off, pa, pb, oa, boff, Gsum, log_sf2, M)
+    S = kernels.sets_covariance(W, D, beta, off, pa, pb, oa, ob, boff, log_sf2, M)
 
     def vjp(M_bar, S_bar, V_bar):
         return kernels.sets_backward(
             np.ascontiguousarray(M_bar, dtype=float), np.ascontiguousarray(S_bar, dtype=float),
-            np.ascontiguousarray(V_bar, dtype=float), beta, off, log_l, log_sf2, pa, pb, oa, ob,
-            boff, zeta, A, zA, q, M, P, Sig, Rinv, T, PT, PTb, QZ, QtZaT, Gr, GP)
+            np.ascontiguousarray(V_bar, dtype=float), W, D, beta, off, log_l, log_sf2, pa, pb,
+            oa, ob, boff, M)
 
     return M, S, V, vjp
 

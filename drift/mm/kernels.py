@@ -211,12 +211,103 @@ def pair_latent(PT, ga, PaT, gb, beta, biK, Qb, Gr, GP):
     return total
 
 
+@nb.njit(cache=True, nogil=True)
+def _mat(a, b):
+    """``a @ b`` for the small matrices of one step (loops: no BLAS call for D x D)."""
+    n, k = a.shape
+    m = b.shape[1]
+    out = np.zeros((n, m))
+    for i in range(n):
+        for j in range(k):
+            aij = a[i, j]
+            for l in range(m):
+                out[i, l] += aij * b[j, l]
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def _sandwich(a, g, b):
+    """``a^T g b`` for small square matrices."""
+    return _mat(_mat(a.T.copy(), g), b)
+
+
+@nb.njit(cache=True, nogil=True)
+def _spd_inv_logdet(B):
+    """``(inv(B), log|B|)`` of a small symmetric positive definite matrix by its Cholesky factor;
+    a general inverse and determinant (LAPACK) when the factorisation fails (``B`` not positive
+    definite to rounding)."""
+    D = B.shape[0]
+    L = np.zeros((D, D))
+    for j in range(D):
+        d = B[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return np.linalg.inv(B), np.linalg.slogdet(B)[1]
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, D):
+            v = B[i, j]
+            for k in range(j):
+                v -= L[i, k] * L[j, k]
+            L[i, j] = v / L[j, j]
+    logdet = 0.0
+    Li = np.zeros((D, D))                   # L^-1, lower triangular
+    for j in range(D):
+        logdet += 2.0 * np.log(L[j, j])
+        Li[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, D):
+            v = 0.0
+            for k in range(j, i):
+                v -= L[i, k] * Li[k, j]
+            Li[i, j] = v / L[i, i]
+    inv = np.zeros((D, D))                  # L^-T L^-1
+    for i in range(D):
+        for j in range(i + 1):
+            v = 0.0
+            for k in range(i, D):
+                v += Li[k, i] * Li[k, j]
+            inv[i, j] = v
+            inv[j, i] = v
+    return inv, logdet
+
+
 # ---- the moments, whole (see drift.mm.gpmm for the formulas) --------------------------------
 # Every output a has its own training set, rows off[a] .. off[a+1] of the stacked arrays (a GP
 # with one training set for all outputs, gp_moments, stacks it E times). Per-pair arrays are
 # stacked likewise: pair p owns rows oa[p] .. oa[p] + n_a of the arrays with the rows of a
 # (PT, ga, QZ, Gr, GP) and rows ob[p] .. ob[p] + n_b of those with the rows of b (PTb, gb, QtZaT).
 # Transposed blocks ((D, n_a) and (D+1, n_a)) are stored flat, block a at D * off[a].
+
+
+@nb.njit(cache=True, nogil=True)
+def _offsets(N, D, E, npair, na, nb_):
+    """Where each array of one evaluation lies in its workspace (see :func:`_views`)."""
+    C = D + 1
+    sizes = (N * D, E * D * D, N * D, N, N * D, D * N, N * C, C * N, N, npair * D, npair * D * D,
+             npair * D * D, na * D, nb_ * D, na, nb_, na * C, C * nb_, na, na * D, npair)
+    o = np.zeros(len(sizes) + 1, np.int64)
+    for k in range(len(sizes)):
+        o[k + 1] = o[k] + sizes[k]
+    return o
+
+
+@nb.njit(cache=True, nogil=True)
+def _views(W, N, D, E, npair, na, nb_):
+    """The arrays of one evaluation as views of its workspace ``W`` (one allocation, and one
+    array handed back to Python instead of twenty: returning an array from compiled code costs
+    about a microsecond): ``zeta, A, zA, q, P, PtT, Z, ZT, kq, Sig, Rinv, T, PT, PTb, ga, gb, QZ,
+    QtZaT, Gr, GP, Gsum``; ``na`` / ``nb_`` are the rows of the per-pair arrays of the a / b
+    sides of all pairs."""
+    C = D + 1
+    o = _offsets(N, D, E, npair, na, nb_)
+    return (W[o[0]:o[1]].reshape((N, D)), W[o[1]:o[2]].reshape((E, D, D)),
+            W[o[2]:o[3]].reshape((N, D)), W[o[3]:o[4]], W[o[4]:o[5]].reshape((N, D)),
+            W[o[5]:o[6]], W[o[6]:o[7]].reshape((N, C)), W[o[7]:o[8]], W[o[8]:o[9]],
+            W[o[9]:o[10]].reshape((npair, D)), W[o[10]:o[11]].reshape((npair, D, D)),
+            W[o[11]:o[12]].reshape((npair, D, D)), W[o[12]:o[13]].reshape((na, D)),
+            W[o[13]:o[14]].reshape((nb_, D)), W[o[14]:o[15]], W[o[15]:o[16]],
+            W[o[16]:o[17]].reshape((na, C)), W[o[17]:o[18]], W[o[18]:o[19]],
+            W[o[19]:o[20]].reshape((na, D)), W[o[20]:o[21]])
 
 
 @nb.njit(fastmath=_SUMS, cache=True, nogil=True)
@@ -235,27 +326,21 @@ def sets_prepare(X, beta, off, log_l, log_sf2, m, s, pa, pb, oa, ob):
     npair = pa.shape[0]
     C = D + 1
     ell2 = np.exp(2.0 * log_l)
-    zeta = np.empty((N, D))
-    A = np.empty((E, D, D))
-    zA = np.empty((N, D))
-    q = np.empty(N)
+    W = np.zeros(_offsets(N, D, E, npair, oa[npair], ob[npair])[-1])
+    (zeta, A, zA, q, P, PtT, Z, ZT, kq, Sig, Rinv, T, PT, PTb, ga, gb, QZ, QtZaT, Gr, GP,
+     Gsum) = _views(W, N, D, E, npair, oa[npair], ob[npair])
     M = np.zeros(E)
     V = np.zeros((D, E))
-    P = np.empty((N, D))
-    PtT = np.empty(D * N)
-    Z = np.empty((N, C))
-    ZT = np.empty(C * N)
-    kq = np.empty(N)
     for a in range(E):
         B = s.copy()
         logdetL = 0.0
         for d in range(D):
             B[d, d] += ell2[d, a]
             logdetL += 2.0 * log_l[d, a]
-        Ainv = np.linalg.inv(B)
+        Ainv, logdetB = _spd_inv_logdet(B)
         Aa = 0.5 * (Ainv + Ainv.T)
         A[a] = Aa
-        logc = log_sf2[a] - 0.5 * (np.linalg.slogdet(B)[1] - logdetL)
+        logc = log_sf2[a] - 0.5 * (logdetB - logdetL)
         o0, na = off[a], off[a + 1] - off[a]
         PtTa = PtT[D * o0:D * (o0 + na)].reshape((D, na))
         ZTa = ZT[C * o0:C * (o0 + na)].reshape((C, na))
@@ -286,28 +371,27 @@ def sets_prepare(X, beta, off, log_l, log_sf2, m, s, pa, pb, oa, ob):
             M[a] += wi
             for d in range(D):
                 V[d, a] += zA[i, d] * wi
-    Sig = np.empty((npair, D))
-    Rinv = np.empty((npair, D, D))
-    T = np.empty((npair, D, D))
-    PT = np.empty((oa[npair], D))
-    PTb = np.empty((ob[npair], D))
-    ga = np.empty(oa[npair])
-    gb = np.empty(ob[npair])
     eye = np.eye(D)
     for p in range(npair):
         a, b = pa[p], pb[p]
         for d in range(D):
             Sig[p, d] = 1.0 / ell2[d, a] + 1.0 / ell2[d, b]
-        R = eye.copy()
+        # R = I + s Sigma = Sh^-1 C Sh with C = I + Sh s Sh (symmetric), Sh = Sigma^(1/2):
+        # R^-1 = Sh^-1 C^-1 Sh and |R| = |C|
+        Cm = eye.copy()
         for i in range(D):
             for k in range(D):
-                R[i, k] += s[i, k] * Sig[p, k]
-        Ri = np.linalg.inv(R)
+                Cm[i, k] += np.sqrt(Sig[p, i]) * s[i, k] * np.sqrt(Sig[p, k])
+        Ci, logdetR = _spd_inv_logdet(Cm)
+        Ri = np.empty((D, D))
+        for i in range(D):
+            for k in range(D):
+                Ri[i, k] = Ci[i, k] * np.sqrt(Sig[p, k]) / np.sqrt(Sig[p, i])
         Rinv[p] = Ri
-        Tp = Ri @ s
+        Tp = _mat(Ri, s)
         Tp = 0.5 * (Tp + Tp.T)
         T[p] = Tp
-        half_logdetR = 0.5 * np.linalg.slogdet(R)[1]
+        half_logdetR = 0.5 * logdetR
         for side in range(2):
             c = a if side == 0 else b
             o0, nc = off[c], off[c + 1] - off[c]
@@ -328,18 +412,20 @@ def sets_prepare(X, beta, off, log_l, log_sf2, m, s, pa, pb, oa, ob):
                     ga[base + r] = kq[i] + 0.5 * qq - half_logdetR
                 else:
                     gb[base + r] = kq[i] + 0.5 * qq
-    return zeta, A, zA, q, M, V, P, PtT, Z, ZT, Sig, Rinv, T, PT, PTb, ga, gb
+    return M, V, W
 
 
 @nb.njit(fastmath=_SUMS, cache=True, nogil=True)
-def sets_pairs(p0, p1, off, pa, pb, oa, ob, PT, ga, PtT, gb, Z, ZT, beta, biK, boff, QZ, QtZaT,
-               Gr, GP, Gsum):
+def sets_pairs(p0, p1, W, D, off, pa, pb, oa, ob, beta, biK, boff):
     """The n_a x n_b work of pairs ``p0 .. p1 - 1``: ``QZ`` rows of pair p = ``Q_ab Z_b``;
     off-diagonal pairs also ``QtZaT`` (flat, block ``(D+1, n_b)`` at ``(D+1) ob[p]``) =
     ``(Q_ab^T Z_a)^T``; diagonal pairs of an output with the latent term (``boff[a] >= 0``: its
     ``biK_a = beta_a beta_a^T - iK_a`` flat at ``biK[boff[a]:]``) ``Gr``, ``GP`` and ``Gsum[p]``
-    of ``G = biK_a * Q_aa``, and then ``QZ[:, 0]`` is ``Q beta_a``."""
-    D = PT.shape[1]
+    of ``G = biK_a * Q_aa``, and then ``QZ[:, 0]`` is ``Q beta_a``. ``W``: the workspace of
+    :func:`sets_prepare` (inputs and outputs are its views)."""
+    E, npair = off.shape[0] - 1, pa.shape[0]
+    (_, _, _, _, _, PtT, Z, ZT, _, _, _, _, PT, _, ga, gb, QZ, QtZaT, Gr, GP,
+     Gsum) = _views(W, off[E], D, E, npair, oa[npair], ob[npair])
     C = D + 1
     for p in range(p0, p1):
         a, b = pa[p], pb[p]
@@ -360,10 +446,12 @@ def sets_pairs(p0, p1, off, pa, pb, oa, ob, PT, ga, PtT, gb, Z, ZT, beta, biK, b
 
 
 @nb.njit(fastmath=_SUMS, cache=True, nogil=True)
-def sets_covariance(QZ, beta, off, pa, pb, oa, boff, Gsum, log_sf2, M):
+def sets_covariance(W, D, beta, off, pa, pb, oa, ob, boff, log_sf2, M):
     """``S_ab = beta_a^T Q_ab beta_b - M_a M_b``; on the diagonal of an output with the latent
     term ``sum(G) + sf2_a - M_a^2`` (``G = (beta beta^T - iK) * Q_aa``). Symmetric."""
-    E = M.shape[0]
+    E, npair = M.shape[0], pa.shape[0]
+    views = _views(W, off[E], D, E, npair, oa[npair], ob[npair])
+    QZ, Gsum = views[16], views[20]
     S = np.empty((E, E))
     for p in range(pa.shape[0]):
         a, b = pa[p], pb[p]
@@ -402,13 +490,15 @@ def _side_backward(r, L, PTs, base, o0, nrows, c, Tp, zeta, P, iL, g_zeta, g_iL,
 
 
 @nb.njit(fastmath=_SUMS, cache=True, nogil=True)
-def sets_backward(M_bar, S_bar, V_bar, beta, off, log_l, log_sf2, pa, pb, oa, ob, boff, zeta, A,
-                  zA, q, M, P, Sig, Rinv, T, PT, PTb, QZ, QtZaT, Gr, GP):
+def sets_backward(M_bar, S_bar, V_bar, W, D, beta, off, log_l, log_sf2, pa, pb, oa, ob, boff, M):
     """The vjp of the moments (the derivation is in :func:`drift.mm.gpmm.gp_moments`' comments):
-    ``(g_X (N, D), g_beta (N,), g_log_l, g_log_sf2, g_m, g_s)``, ``g_s`` not yet symmetrised."""
-    N, D = zeta.shape
+    ``(g_X (N, D), g_beta (N,), g_log_l, g_log_sf2, g_m, g_s)``, ``g_s`` not yet symmetrised.
+    ``W``: the workspace of :func:`sets_prepare` after :func:`sets_pairs`."""
     E = off.shape[0] - 1
+    N = off[E]
     npair = pa.shape[0]
+    (zeta, A, zA, q, P, _, _, _, _, Sig, Rinv, T, PT, PTb, _, _, QZ, QtZaT, Gr, GP,
+     _) = _views(W, N, D, E, npair, oa[npair], ob[npair])
     C = D + 1
     ell2 = np.exp(2.0 * log_l)
     iL = 1.0 / ell2
@@ -482,8 +572,8 @@ def sets_backward(M_bar, S_bar, V_bar, beta, off, log_l, log_sf2, pa, pb, oa, ob
         # log|R|: d = tr(R^-1 (ds Sigma + s dSigma))
         g_logdetR = -0.5 * sra
         Ri = Rinv[p]
-        g_s += Ri.T @ gT @ Ri
-        TgT = Tp @ gT @ Tp
+        g_s += _sandwich(Ri, gT, Ri)
+        TgT = _sandwich(Tp, gT, Tp)                   # T is symmetric
         for d in range(D):
             gsig = -TgT[d, d] + g_logdetR * Tp[d, d]
             g_iL[d, a] += gsig
@@ -493,7 +583,10 @@ def sets_backward(M_bar, S_bar, V_bar, beta, off, log_l, log_sf2, pa, pb, oa, ob
     # ---- mean and V: M_a = beta_a^T q_a, V_a = A_a zeta^T (beta_a * q_a) ----
     for a in range(E):
         Aa = A[a]
-        AVb = Aa @ V_bar[:, a].copy()
+        AVb = np.zeros(D)
+        for d in range(D):
+            for k in range(D):
+                AVb[d] += Aa[d, k] * V_bar[k, a]
         g_A = np.zeros((D, D))
         zw = np.zeros(D)
         rsum = 0.0
@@ -515,7 +608,7 @@ def sets_backward(M_bar, S_bar, V_bar, beta, off, log_l, log_sf2, pa, pb, oa, ob
                 g_A[d, k] += V_bar[d, a] * zw[k]
         # log c = log sf2 - (log|Lambda + s| - log|Lambda|)/2 ;  A = B^-1: dA = -A dB A
         g_logsf2[a] += rsum
-        g_B = -0.5 * rsum * Aa - Aa @ g_A @ Aa
+        g_B = -0.5 * rsum * Aa - _sandwich(Aa, g_A, Aa)  # A is symmetric
         for d in range(D):
             g_ell2[d, a] += 0.5 * rsum / ell2[d, a] + g_B[d, d]
         g_s += g_B
