@@ -267,16 +267,26 @@ def _measure_tree(tree: str | None, name: str, target: str, repeats: int) -> Tim
             "spec = importlib.util.spec_from_file_location('_drift_bench_harness', sys.argv[1])\n"
             "h = importlib.util.module_from_spec(spec)\n"
             "sys.modules[spec.name] = h; spec.loader.exec_module(h)\n"
+            "import drift\n"
             "r = h._measure(sys.argv[2], sys.argv[3], int(sys.argv[4]))\n"
+            "print(drift.__file__)\n"
             "print(json.dumps(r if isinstance(r, str) else h.asdict(r)))\n")
+    from drift.paths import SHARED_ENV, shared_dir
+
     env = dict(os.environ)
     if tree is not None:
         env["PYTHONPATH"] = os.pathsep.join([str(tree)] + [p for p in [env.get("PYTHONPATH")] if p])
+        env.setdefault(SHARED_ENV, str(shared_dir()))   # the worktree has no ../shared beside it
+    # run in the tree's root: "python -c" puts the working directory first on sys.path
+    root = Path(tree) if tree is not None else Path(__file__).resolve().parent.parent
     out = subprocess.run([sys.executable, "-c", code, __file__, name, target, str(repeats)],
-                         env=env, capture_output=True, text=True)
+                         env=env, capture_output=True, text=True, cwd=root)
     if out.returncode != 0:
         return f"failed: {out.stderr.strip().splitlines()[-1] if out.stderr.strip() else out.returncode}"
-    r = json.loads(out.stdout.strip().splitlines()[-1])
+    lines = out.stdout.strip().splitlines()
+    if not Path(lines[-2]).resolve().is_relative_to(root.resolve()):
+        raise RuntimeError(f"the measured process imported drift from {lines[-2]}, not from {root}")
+    r = json.loads(lines[-1])
     return r if isinstance(r, str) else Timing(**r)
 
 
