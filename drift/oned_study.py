@@ -54,7 +54,8 @@ def _run(seed: int, cfg: Alg1Config, jobs: int = 1) -> Alg1Result:
 
 #: numerics version of an Algorithm 1 run on the 1-D domain: bump it when a change alters its
 #: numbers (a change that alters none keeps the committed runs; docs/results-store.md).
-NUMERICS = "1"
+#: 2: the compiled moment-matching kernels (drift/mm/kernels.py; other last bits).
+NUMERICS = "2"
 #: the stored runs, keyed by seed and configuration: the seed table's in the committed store
 #: (``data/results/``, :func:`run_seeds`), single runs (Fig 4, sweeps; two minutes) in the cache
 #: (:func:`run_seed`); the canary has the Fig 4 notebook's smoke sizes.
