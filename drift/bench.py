@@ -37,6 +37,8 @@ CASES: list[tuple[str, str]] = [
     ("bench-car-small J+dJ/dp", "drift.mm.bench_problem:case_bench_car_small"),
     ("Σrw forward-transfer J+dJ/dp (240 Σc + 720 Σrw points, H=60)",
      "drift.bench:case_forward_transfer"),
+    ("exp of 1e6 float64, numpy (glibc)", "drift.bench:case_exp_numpy"),
+    ("exp of 1e6 float64, drift's vectorised kernel", "drift.bench:case_exp_kernel"),
     ("GP training n=200 D=5 E=4", "drift.gp.regression:bench_case_training"),
     ("OCP drift on Σs (LGR 30x4)", "drift.car_bench:bench_case_ocp_drift"),
     ("OCP turning on Σs (LGR 20x3)", "drift.car_bench:bench_case_ocp_turn"),
@@ -394,3 +396,27 @@ def case_forward_transfer() -> Case:
 
     return Case(name="Σrw forward-transfer J+dJ/dp (240 Σc + 720 Σrw points, H=60)", setup=setup,
                 run=run)
+
+
+def _exp_case(name: str, fn) -> Case:
+    import numpy as np
+
+    def setup():
+        return np.random.default_rng(0).uniform(-30.0, 0.0, 1_000_000)
+
+    return Case(name=name, setup=setup, run=fn)
+
+
+def case_exp_numpy() -> Case:
+    """numpy's float64 exp over 1e6 entries (the floor the moment matching had: glibc's scalar
+    exp where numpy has no SIMD exp for float64)."""
+    import numpy as np
+
+    return _exp_case("exp numpy", np.exp)
+
+
+def case_exp_kernel() -> Case:
+    """drift's vectorised float64 exp (drift.mm.kernels) over the same 1e6 entries."""
+    from drift.mm.kernels import vexp
+
+    return _exp_case("exp kernel", vexp)

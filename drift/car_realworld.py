@@ -297,7 +297,9 @@ def _from_params(run):
 
 #: numerics version of these runs: bump it when a change alters their numbers (a change that
 #: alters none keeps the committed results; docs/results-store.md).
-NUMERICS = "1"
+#: 2: the compiled moment-matching kernels (other last bits); Σs with the servo state, the
+#: turn's prior over the whole episode (drift/ocp, drift/vehicle).
+NUMERICS = "2"
 #: the configuration of the canaries (the Fig 8 notebook's smoke sizes).
 CANARY_CONFIG = RealWorldConfig(H=20, sim_iter=1, real_iter=1, replan_iter=1, opt_iter=3,
                                 max_points=60, n_basis=10, n_sim_instances=1,

@@ -296,7 +296,6 @@ class LearningRun:
     def learned_costs(self) -> np.ndarray:
         return np.array([e.total_cost for e in self.learned])
 
-
     def to_data(self) -> dict:
         """The run as a data tree (:mod:`drift.records`); :meth:`from_data` is the inverse."""
         return {"task": self.task, "init": self.init, "seed": int(self.seed),
@@ -322,7 +321,9 @@ def _learning_run_from_params(p: dict) -> LearningRun:
 
 #: numerics version of a learning run: bump it when a change alters its numbers (a change that
 #: alters none keeps the committed results; docs/results-store.md).
-NUMERICS = "1"
+#: 2: the compiled moment-matching kernels (other last bits); Σs with the servo state, the
+#: turn's prior over the whole episode (drift/ocp, drift/vehicle).
+NUMERICS = "2"
 #: the stored learning runs (committed, ``data/results/``), keyed by seed, init and configuration.
 LEARNING_RUN = Study(
     "car_learning_run", NUMERICS, LearningRun.to_data, LearningRun.from_data,
