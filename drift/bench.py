@@ -104,10 +104,11 @@ def time_case(case: Case, repeats: int = MIN_REPEATS) -> Timing:
     Returns median, min, max and interquartile range of the timed runs, the
     tracemalloc peak of the traced run and :func:`max_rss_bytes` after it.
     """
-    if repeats < MIN_REPEATS:
-        raise ValueError(f"repeats must be >= {MIN_REPEATS} for a median and quartiles, got {repeats}")
+    if repeats < MIN_REPEATS and repeats != 1:
+        raise ValueError(f"repeats must be >= {MIN_REPEATS} for a median and quartiles (or 1: one "
+                         f"run, no warm-up, as a single case), got {repeats}")
     state = case.setup()
-    if case.single:
+    if case.single or repeats == 1:
         try:
             start = time.perf_counter()
             case.run(state)
@@ -254,7 +255,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--baseline", metavar="REV",
                         help="measure the git revision REV and this checkout alternately")
     parser.add_argument("--rounds", type=int, default=3, metavar="N",
-                        help="with --baseline: alternations of old and new (default 3)")
+                        help="with --baseline: alternations of old and new (default 3); with "
+                             "--repeats 1 each round times one run (the notebook case)")
 
 
 def _measure_tree(tree: str | None, name: str, target: str, repeats: int) -> Timing | str:
@@ -341,13 +343,16 @@ def main(args) -> int:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
+    if args.repeats == 1 and not getattr(args, "baseline", None):
+        raise SystemExit("--repeats 1 is for --baseline (the median is then over rounds)")
     names = [name for name, _ in CASES]
     unknown = [n for n in args.only or [] if n not in names]
     if unknown:
         raise SystemExit(f"unknown case(s) {unknown}; cases: {names}")
     selected = [(n, t) for n, t in CASES if (n in args.only if args.only else n not in OPT_IN)]
-    if args.baseline:
-        text = compare(args.baseline, [n for n, _ in selected], args.rounds, args.repeats)
+    if getattr(args, "baseline", None):
+        text = compare(args.baseline, [n for n, _ in selected], getattr(args, "rounds", 3),
+                       args.repeats)
         print(text, end="")
         if args.out:
             atomic_write_text(args.out, text)

@@ -91,3 +91,15 @@ def test_figs67_case_recomputes_into_an_empty_store(monkeypatch):
     assert all(not claims and res.startswith(str(tmp)) and cache.startswith(str(tmp))
                for _, claims, res, cache in seen)
     assert os.environ["DRIFT_RESULTS"] == "kept" and not tmp.exists()
+
+
+def test_compare_measures_a_revision_and_this_checkout_in_their_own_trees():
+    """--baseline: each side runs in a fresh process that imports drift from its own tree (the
+    harness checks where drift came from), and the table gives both medians and their ratio."""
+    name = "exp of 1e6 float64, numpy (glibc)"
+    text = bench.compare("HEAD", [name], rounds=1, repeats=5)
+    row = next(line for line in text.splitlines() if line.startswith(f"| {name}"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    old, new, ratio = float(cells[1]), float(cells[2]), float(cells[3])
+    assert old > 0 and new > 0 and ratio == pytest.approx(new / old, rel=0.02)
+    assert cells[4] == cells[5] == "1"
