@@ -58,3 +58,25 @@ def test_pair_latent_equals_the_dense_matrix():
     np.testing.assert_allclose(Gr, G.sum(axis=1), rtol=1e-13, atol=1e-14)
     np.testing.assert_allclose(GP, G @ PaT.T, rtol=1e-13, atol=1e-14)
     assert total == pytest.approx(G.sum(), rel=1e-13)
+
+
+def test_freshly_compiled_and_cached_kernels_give_the_same_bits(tmp_path):
+    """The first process after an install compiles the kernels, later ones load them from the
+    cache: both must compute the same bits (a reassociated sum inlined into its callers did
+    not), or results would depend on which process computed them."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import numpy as np, sys\n"
+            "from drift.mm.bench_problem import evaluate, load\n"
+            "J, g = evaluate(load('bench-car-small')['problem'])\n"
+            "np.save(sys.argv[1], np.concatenate([[J], g]))\n")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    outs = []
+    for k in range(2):                                # compiles and caches, then loads
+        out = tmp_path / f"bits{k}.npy"
+        subprocess.run([sys.executable, "-c", code, str(out)], env=env, check=True)
+        outs.append(np.load(out))
+    assert any((tmp_path / "numba").rglob("*.nbc"))   # the second run had a cache to load
+    assert np.array_equal(outs[0], outs[1])

@@ -18,8 +18,11 @@ the stored ``Q`` again from memory, pair by pair. :func:`_exp_row` is a polynomi
 compiler vectorises (measured max error ≤ 1 ulp against glibc on [−745, 709], 0 below ``-708``:
 values under 1e-307 are flushed to zero, far below every sum they enter; inf above 709).
 
-Summation order differs from the BLAS products these loops replace: results agree with
-:func:`drift.mm.gpmm.gp_moments_reference` to rounding (≈ 1e-15 relative), not bit for bit.
+Summation order differs from the BLAS products these loops replace: results agree with the
+numpy version of the same formulas to rounding (≈ 1e-15 relative), not bit for bit. Only the
+sums over a row (:func:`_dot`, :func:`_sum`) may be reassociated (vectorised); everywhere else
+the order is as written, so that the kernels compute the same bits whether compiled in this
+process or loaded from the cache (``tests/test_mm_kernels.py``).
 All loops release the GIL (``nogil``), so :func:`drift.mm.gpmm._over_pairs` can split pairs over
 threads; each pair is still computed whole by one thread, in the same order, so the split
 changes no result. Compiled code is cached next to this file (``cache=True``).
@@ -32,10 +35,14 @@ import math
 import numba as nb
 import numpy as np
 
-# FMA contraction only: the range reduction of exp must not be reassociated.
+# FMA contraction only, no reassociation: the range reduction of exp must not be reassociated,
+# and a reassociated sum is vectorised as the compiler sees fit in each context (a function
+# compiled on its own or inlined into a caller, freshly or loaded from the cache), which gave
+# other last bits from one process to the next. Sums over a row are written with eight
+# accumulators instead (_dot, _sum): a fixed order that the compiler vectorises as it is.
 _EXACT = {"contract"}
-# Reductions over j may be reordered (vectorised sums); the order is fixed at compile time.
-_SUMS = {"contract", "reassoc", "nsz"}
+_SUMS = _EXACT
+_DOTS = {"contract", "reassoc", "nsz"}
 
 _LOG2E = 1.4426950408889634
 _LN2_HI = 6.93147180369123816490e-01
@@ -102,6 +109,24 @@ def _exp_flat(out):
     _exp_row(out, kb, out.shape[0])
 
 
+@nb.njit(fastmath=_DOTS, cache=True, nogil=True)
+def _dot(x, y, n):
+    """``sum(x[:n] * y[:n])``, vectorised (see ``_DOTS``)."""
+    s = 0.0
+    for j in range(n):
+        s += x[j] * y[j]
+    return s
+
+
+@nb.njit(fastmath=_DOTS, cache=True, nogil=True)
+def _sum(x, n):
+    """``sum(x[:n])``, vectorised (see ``_DOTS``)."""
+    s = 0.0
+    for j in range(n):
+        s += x[j]
+    return s
+
+
 @nb.njit(fastmath=_SUMS, cache=True, nogil=True)
 def _row(e, kb, PT, ga, PbT, gb, i, n):
     """``e[j] = Q_ij`` for row ``i`` and ``j < n``: ``exp(ga_i + gb_j + PT[i] . PbT[:, j])``."""
@@ -136,10 +161,7 @@ def pair_products(PT, ga, PbT, gb, ZbT, Za, QZ, QtZaT, transpose):
             row = e[r]
             _row(row, kb, PT, ga, PbT, gb, i0 + r, n)
             for c in range(C):
-                s = 0.0
-                for j in range(n):
-                    s += row[j] * ZbT[c, j]
-                QZ[i0 + r, c] = s
+                QZ[i0 + r, c] = _dot(row, ZbT[c], n)
         if not transpose:
             continue
         if nr == _BLOCK:
@@ -176,31 +198,25 @@ def pair_latent(PT, ga, PaT, gb, beta, biK, Qb, Gr, GP):
         _row(e, kb, PT, ga, PaT, gb, i, i + 1)
         bi = beta[i]
         qii = e[i]
-        s = 0.0
+        Qb[i] = _dot(e, beta, i) + qii * bi
         col = acc[0]
         for j in range(i):
-            s += e[j] * beta[j]
             col[j] += e[j] * bi
-        Qb[i] = s + qii * bi
         Ki = biK[i]
         for j in range(i + 1):
             e[j] *= Ki[j]
         gii = e[i]
-        s = 0.0
+        Gr[i] = _sum(e, i) + gii
         col = acc[1]
         for j in range(i):
-            s += e[j]
             col[j] += e[j]
-        Gr[i] = s + gii
         for d in range(D):
             pid = PaT[d, i]
             prow = PaT[d]
+            GP[i, d] = _dot(e, prow, i) + gii * pid
             col = acc[2 + d]
-            s = 0.0
             for j in range(i):
-                s += e[j] * prow[j]
                 col[j] += e[j] * pid
-            GP[i, d] = s + gii * pid
     total = 0.0
     for i in range(n):
         Qb[i] += acc[0, i]
