@@ -332,8 +332,10 @@ def compare(baseline: str, names: list[str], rounds: int, repeats: int) -> str:
         ratio = f"{median(new) / median(old):.2f}" if old and new else ""
         rows.append([name, cell(old, "old"), cell(new, "new"), ratio,
                      len(old or []), len(new or [])])
+    per_round = ("one run (no warm-up)" if repeats == 1
+                 else f"the median of {repeats} runs after a warm-up run")
     head = (f"Machine: {machine_line()}. Old: {baseline}; new: this checkout. Each cell: the median "
-            f"over rounds (alternating old, new) of a round's median of {repeats} warm runs [s].")
+            f"over rounds (alternating old, new) of a round's {per_round} [s].")
     return head + "\n\n" + tabulate(rows, headers=["case", "old [s]", "new [s]", "new / old",
                                                    "old rounds", "new rounds"],
                                      tablefmt="github", disable_numparse=True) + "\n"

@@ -40,16 +40,15 @@ from drift.mm.checks import check_gaussian, sym
 
 
 def threads() -> int:
-    """Threads for the n x n work of the covariance pairs: env ``DRIFT_THREADS``, else the number
-    of CPUs. Parallel learning runs and notebooks set ``DRIFT_THREADS=1`` in their worker
-    processes. numpy's exp and matmul release the GIL, so the threads run in parallel."""
+    """Threads for the n x n work of the covariance pairs: env ``DRIFT_THREADS``, else 1. On this
+    project's 2-core machine one thread was faster than two for every benchmark case, with the old
+    kernels and the compiled ones alike (docs/benchmarks.md): the pairs of one step are too little
+    work to pay for waking a second core. The kernels release the GIL, so ``DRIFT_THREADS=2`` does
+    run them in parallel where a core is free; the split changes no bit."""
     env = os.environ.get("DRIFT_THREADS")
     if env:
         return max(1, int(env))
-    return _CPUS
-
-
-_CPUS = os.cpu_count() or 1
+    return 1
 
 
 _POOL: ThreadPoolExecutor | None = None

@@ -105,8 +105,11 @@ def vexp(x):
 
 @nb.njit(fastmath=_EXACT, cache=True, nogil=True)
 def _exp_flat(out):
-    kb = np.empty(2 * out.shape[0], np.int64)
-    _exp_row(out, kb, out.shape[0])
+    """``exp`` in place, in rows of 256 (as the kernels use it: each row in L1 cache)."""
+    kb = np.empty(512, np.int64)
+    for i in range(0, out.shape[0], 256):
+        row = out[i:i + 256]
+        _exp_row(row, kb, row.shape[0])
 
 
 @nb.njit(fastmath=_DOTS, cache=True, nogil=True)
