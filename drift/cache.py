@@ -64,7 +64,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from drift.paths import DATA_DIR
+from drift.paths import DATA_DIR, atomic_write_bytes
 
 logger = logging.getLogger(__name__)
 
@@ -279,20 +279,12 @@ def _tmp_name(path: Path) -> Path:
 def _write_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to a temporary file beside ``path``, fsync, rename onto ``path``.
 
-    As :func:`drift.paths.atomic_write_bytes`, but the temporary file's name carries the
+    :func:`drift.paths.atomic_write_bytes` with a temporary file whose name carries the
     writer's pid, so that :func:`remove_stale_tmp` can tell a killed writer's from a live one's.
     """
-    tmp = _tmp_name(path)
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            _write_chunks(handle, data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    # _write_chunks looked up at each call: a test replaces it to stop a writer mid-write
+    atomic_write_bytes(path, data, tmp=_tmp_name(path),
+                       write=lambda handle, b: _write_chunks(handle, b))
 
 
 def _write_chunks(handle, data: bytes, chunk: int = 1 << 20) -> None:

@@ -85,8 +85,12 @@ def datasets_mirror() -> Path:
     return _directory_from_env(DATA_MIRROR_ENV, default, "dataset mirror")
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, *, tmp: Path | None = None,
+                       write=None) -> Path:
     """Write ``data`` to ``path`` atomically and return the path.
+
+    ``tmp``: the temporary file's path (default ``.<name>.<random>.tmp`` beside ``path``);
+    ``write(handle, data)``: how the bytes are written (default ``handle.write``).
 
     Steps: (1) create the parent directory if needed; (2) write a temporary
     file in the same directory (same file system, so the rename is atomic),
@@ -98,11 +102,12 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise TypeError(f"atomic_write_bytes({path}): data must be bytes, not {type(data).__name__}")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
+    if tmp is None:
+        tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
+            (handle.write if write is None else lambda b: write(handle, b))(data)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)

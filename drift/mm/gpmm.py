@@ -28,7 +28,6 @@ Shapes: ``X (n, D)``, ``beta (n, E)``, ``log_l (D, E)``, ``log_sf2 (E,)``, ``m (
 from __future__ import annotations
 
 import os
-import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
@@ -78,22 +77,12 @@ def _over_pairs(work, cost, min_size: int = 40_000) -> None:
     list(_POOL.map(work, [slice(int(lo), int(hi)) for lo, hi in zip(bounds[:-1], bounds[1:])]))
 
 
-@lru_cache(maxsize=16)
 def _pair_index(E: int):
     """The pairs ``b <= a`` of E outputs, in the order ``(0,0), (1,0), (1,1), (2,0), ...``:
-    ``(pa, pb, diag, off, pos)``: ``pa``, ``pb``, ``diag``, ``off`` integer arrays (read-only;
-    ``diag``, ``off``: the pairs with ``a == b`` and ``a != b``), ``pos[p]`` the place of pair
-    ``p`` in ``diag`` or ``off``."""
+    integer arrays ``(pa, pb)``."""
     pa = np.array([a for a in range(E) for b in range(a + 1)], dtype=np.intp)
     pb = np.array([b for a in range(E) for b in range(a + 1)], dtype=np.intp)
-    diag, off = np.flatnonzero(pa == pb), np.flatnonzero(pa != pb)
-    pos = [0] * len(pa)
-    for group in (diag, off):
-        for j, p in enumerate(group.tolist()):
-            pos[p] = j
-    for arr in (pa, pb, diag, off):
-        arr.flags.writeable = False
-    return pa, pb, diag, off, tuple(pos)
+    return pa, pb
 
 
 @dataclass(frozen=True)
@@ -115,7 +104,7 @@ def _layout(off: tuple, latent: tuple):
     arrays of its a / b rows, ``cost`` the entries each pair computes (a diagonal pair with the
     latent term computes half of ``Q_aa``, see :func:`drift.mm.kernels.pair_latent`)."""
     n = np.diff(off)
-    pa, pb = _pair_index(len(n))[:2]
+    pa, pb = _pair_index(len(n))
     oa = np.concatenate([[0], np.cumsum(n[pa])])
     ob = np.concatenate([[0], np.cumsum(n[pb])])
     half = (pa == pb) & np.array(latent)[pa]
