@@ -14,14 +14,14 @@ import sys
 COMMANDS = {
     "logs": ("drift.logs.cli", "convert raw vehicle logs into tidy datasets"),
     "data": ("drift.data.cli", "fetch and verify the registered real-car datasets"),
-    "notebooks": ("drift.notebooks", "execute the paper notebooks with papermill"),
-    "sweep": ("drift.sweep", "run a notebook over a parameter grid"),
-    "bench": ("drift.bench", "time the standard benchmark problems"),
+    "notebooks": ("drift.tools.notebooks", "execute the paper notebooks with papermill"),
+    "sweep": ("drift.tools.sweep", "run a notebook over a parameter grid"),
+    "bench": ("drift.tools.bench", "time the standard benchmark problems"),
     "effects": ("drift.vehicle.cli", "list the vehicle model's physical effects and their parameters"),
     "simulate": ("drift.lab.simulate_cli",
                  "simulate a car with chosen effects; write DART-format raw logs and the truth"),
     "diagnose": ("drift.lab.cli", "compare a model with logs and rank the physical effect that is missing"),
-    "results": ("drift.results_cli", "check, verify and re-make the stored results (data/results/)"),
+    "results": ("drift.tools.results_cli", "check, verify and re-make the stored results (data/results/)"),
 }
 
 

@@ -1,7 +1,7 @@
 """The result store: results kept on disk as data, keyed by what produced them.
 
 A *study* (:class:`Study`) is one kind of cached computation, declared next to the function that
-calls it, e.g. ``car_study.LEARNING_RUN``. ``study.get(params)`` returns its result for
+calls it, e.g. ``car_sim.LEARNING_RUN``. ``study.get(params)`` returns its result for
 ``params``, computing it only when no stored result exists for the key::
 
     key = sha256(canonical JSON of {schema, name, numerics, params})[:24]
@@ -77,11 +77,11 @@ STALE_TMP_S = 3600.0
 #: where the studies are declared: name -> "module:attribute" of its :class:`Study`. A name not
 #: here cannot be verified or have canaries; loading never imports anything a file names.
 STUDIES = {
-    "oned_alg1": "drift.oned_study:ALG1_RUN",
-    "car_learning_run": "drift.car_study:LEARNING_RUN",
-    "car_alg1": "drift.car_realworld:ALG1_RUN",
-    "car_forward_only": "drift.car_realworld:FORWARD_ONLY_RUN",
-    "car_scratch": "drift.car_realworld:SCRATCH_RUN",
+    "oned_alg1": "drift.studies.oned:ALG1_RUN",
+    "car_learning_run": "drift.studies.car_sim:LEARNING_RUN",
+    "car_alg1": "drift.studies.car_rw:ALG1_RUN",
+    "car_forward_only": "drift.studies.car_rw:FORWARD_ONLY_RUN",
+    "car_scratch": "drift.studies.car_rw:SCRATCH_RUN",
     "lab_confusion_case": "drift.lab.confusion:CASE",
 }
 

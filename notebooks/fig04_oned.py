@@ -59,20 +59,20 @@ import time
 
 import numpy as np
 
-from drift import oned_study
-from drift.figures_oned import draw_fig4
 from drift.paths import atomic_write_text
 from drift.plotting import save_figure, use_style
+from drift.studies import oned
+from drift.studies.oned_figures import draw_fig4
 
 use_style()
-cfg = oned_study.make_config(H=H, sim_iter=sim_iter, real_iter=real_iter, replan_iter=replan_iter,
-                             opt_iter=opt_iter, n_sim_instances=n_sim_instances,
-                             n_replan_instances=n_replan_instances, eps=eps, Q=Q, B=B, x0=x0,
-                             knownness=knownness)
+cfg = oned.make_config(H=H, sim_iter=sim_iter, real_iter=real_iter, replan_iter=replan_iter,
+                       opt_iter=opt_iter, n_sim_instances=n_sim_instances,
+                       n_replan_instances=n_replan_instances, eps=eps, Q=Q, B=B, x0=x0,
+                       knownness=knownness)
 t0 = time.perf_counter()
-result = oned_study.run_seed(seed, cfg, jobs=jobs)
-summary = oned_study.summarize(result, cfg, seed, n_eval=n_eval, n_restarts=n_restarts,
-                               jobs=jobs)
+result = oned.run_seed(seed, cfg, jobs=jobs)
+summary = oned.summarize(result, cfg, seed, n_eval=n_eval, n_restarts=n_restarts,
+                         jobs=jobs)
 print(f"Algorithm 1 + evaluation: {time.perf_counter() - t0:.1f} s")
 {k: (round(v, 3) if isinstance(v, float) else v) for k, v in summary.items()}
 

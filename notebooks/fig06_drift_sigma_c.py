@@ -47,20 +47,20 @@ import time
 import numpy as np
 import pandas as pd
 
-from drift import car_study
-from drift.figures_car import draw_mean_std, draw_rollout_pair
 from drift.plotting import save_figure, save_table, use_style
+from drift.studies import car_sim
+from drift.studies.car_figures import draw_mean_std, draw_rollout_pair
 
 use_style()
-cfg = car_study.CarStudyConfig(task="drift", H=H, n_iter=n_iter, opt_iter=opt_iter,
-                               max_points=max_points, n_basis=n_basis, n_eval=n_eval,
-                               radius=radius, throttle=throttle)
-target = car_study.drift_target(cfg)
+cfg = car_sim.CarStudyConfig(task="drift", H=H, n_iter=n_iter, opt_iter=opt_iter,
+                             max_points=max_points, n_basis=n_basis, n_eval=n_eval,
+                             radius=radius, throttle=throttle)
+target = car_sim.drift_target(cfg)
 print(f"target drift of Σs at R = {target.radius:.2f} m, throttle {target.throttle}: "
       f"vx = {target.vx:.3f} m/s, vy = {target.vy:.3f} m/s, r = {target.r:.3f} rad/s, "
       f"sideslip = {np.degrees(np.arctan2(target.vy, target.vx)):.1f} deg")
 t0 = time.perf_counter()
-runs = car_study.learning_runs(range(n_runs), cfg, "ocp", jobs=jobs, progress="Fig 6 learning runs")
+runs = car_sim.learning_runs(range(n_runs), cfg, "ocp", jobs=jobs, progress="Fig 6 learning runs")
 print(f"{n_runs} learning runs (or their cached results): {time.perf_counter() - t0:.1f} s")
 
 # %% [markdown]
@@ -103,7 +103,7 @@ save_figure(fig, figures_dir, "fig06b_drift_sigma_c")
 # %% [markdown]
 # ## Counter-steering, as the paper describes it
 # The paper describes the learned policy in words: "turning into the drift, briefly counter
-# steering, and then settling on a near constant steering angle". `drift.car_metrics` measures it:
+# steering, and then settling on a near constant steering angle". `drift.studies.car_metrics` measures it:
 # a step counter-steers when the steering command is more than 5 % of full lock *against* the
 # drift's turning direction (the sign of the target yaw rate). Per episode: counter-steering
 # seconds, how many separate intervals (one interval is the paper's description, many one-step
@@ -111,7 +111,7 @@ save_figure(fig, figures_dir, "fig06b_drift_sigma_c")
 # description, not a number it gives.
 
 # %%
-from drift.car_metrics import counter_steer_summary
+from drift.studies.car_metrics import counter_steer_summary
 
 cs_summary = counter_steer_summary({"optimal-control policy": initial_eps, "learned policy": learned_eps},
                                   np.sign(target.r))

@@ -52,19 +52,19 @@ import time
 import numpy as np
 import pandas as pd
 
-from drift import car_study
-from drift.figures_car import draw_turning
 from drift.plotting import save_figure, save_table, use_style
+from drift.studies import car_sim
+from drift.studies.car_figures import draw_turning
 
 use_style()
-cfg = car_study.CarStudyConfig(task="turn", H=H, n_iter=n_iter, opt_iter=opt_iter,
-                               max_points=max_points, n_basis=n_basis, n_eval=n_eval)
-solution = car_study.ocp_solution(cfg)
+cfg = car_sim.CarStudyConfig(task="turn", H=H, n_iter=n_iter, opt_iter=opt_iter,
+                             max_points=max_points, n_basis=n_basis, n_eval=n_eval)
+solution = car_sim.ocp_solution(cfg)
 print(f"optimal control on Σs: T = {solution.t_final:.3f} s, IPOPT {solution.status}, "
       f"{solution.solve_time_s:.1f} s")
 t0 = time.perf_counter()
-prior = car_study.learning_runs(range(n_runs), cfg, "ocp", jobs=jobs, progress="Fig 7 prior")
-random = car_study.learning_runs(range(n_runs), cfg, "random", jobs=jobs, progress="Fig 7 random")
+prior = car_sim.learning_runs(range(n_runs), cfg, "ocp", jobs=jobs, progress="Fig 7 prior")
+random = car_sim.learning_runs(range(n_runs), cfg, "random", jobs=jobs, progress="Fig 7 random")
 print(f"{2 * n_runs} learning runs (or their cached results): {time.perf_counter() - t0:.1f} s")
 
 # %% [markdown]

@@ -14,7 +14,7 @@
 # # Figs 1, 8, 9 and the sample-efficiency table — Algorithm 1 on the car, with Σrw standing in for the real car
 #
 # **Σrw is a simulator, not the real car.** No car is attached to this project. Σrw
-# (`drift.realworld.sigma_rw`) is a vehicle simulator with physical effects Σc lacks (`latency`,
+# (`drift.simcar.sigma_rw`) is a vehicle simulator with physical effects Σc lacks (`latency`,
 # `load_transfer`, `friction_change`, `motor_deadband`), calibrated to the real DART logs when
 # `data/calibration/sigma_rw.json` exists (else an uncalibrated placeholder — the notebook prints
 # which). It is driven through the live-car protocol and its raw logs go through the lab's adapter,
@@ -64,27 +64,27 @@ import time
 import numpy as np
 import pandas as pd
 
-from drift import car_realworld as crw
-from drift.figures_car import draw_framework, draw_mean_std, draw_rollout_pair, draw_snapshots
 from drift.paths import DATA_DIR
 from drift.plotting import save_figure, save_table, use_style
 from drift.realworld import resolve_calibration
+from drift.studies import car_rw
+from drift.studies.car_figures import draw_framework, draw_mean_std, draw_rollout_pair, draw_snapshots
 
 use_style()
 calibration, described = resolve_calibration(calibration)
 print(described)
 rw_label = "Σrw (simulator calibrated to real logs)" if calibration else "Σrw (uncalibrated simulator)"
-cfg = crw.RealWorldConfig(H=H, sim_iter=sim_iter, real_iter=real_iter, replan_iter=replan_iter,
-                          opt_iter=opt_iter, max_points=max_points, n_basis=n_basis,
-                          n_sim_instances=n_sim_instances, n_replan_instances=n_replan_instances,
-                          max_outer=max_outer, forward_iter=forward_iter, scratch_iter=scratch_iter,
-                          n_eval=n_eval, calibration=calibration)
+cfg = car_rw.RealWorldConfig(H=H, sim_iter=sim_iter, real_iter=real_iter, replan_iter=replan_iter,
+                             opt_iter=opt_iter, max_points=max_points, n_basis=n_basis,
+                             n_sim_instances=n_sim_instances, n_replan_instances=n_replan_instances,
+                             max_outer=max_outer, forward_iter=forward_iter, scratch_iter=scratch_iter,
+                             n_eval=n_eval, calibration=calibration)
 t0 = time.perf_counter()
-alg1 = crw.runs("algorithm1", seeds, cfg, jobs=jobs, progress="Algorithm 1")
-forward = crw.runs("forward only", seeds, cfg, jobs=jobs, progress="forward transfer only")
-scratch = crw.runs("PILCO from scratch", seeds, cfg, jobs=jobs, progress="PILCO from scratch")
+alg1 = car_rw.runs("algorithm1", seeds, cfg, jobs=jobs, progress="Algorithm 1")
+forward = car_rw.runs("forward only", seeds, cfg, jobs=jobs, progress="forward transfer only")
+scratch = car_rw.runs("PILCO from scratch", seeds, cfg, jobs=jobs, progress="PILCO from scratch")
 print(f"{3 * len(seeds)} runs (or their cached results): {time.perf_counter() - t0:.1f} s")
-target = crw.sigma_c_world(cfg.car_config()).task.target
+target = car_rw.sigma_c_world(cfg.car_config()).task.target
 
 # %% [markdown]
 # ## Fig 1 — the framework, annotated with the first run of Algorithm 1
@@ -141,12 +141,12 @@ save_figure(fig, figures_dir, "fig08b_alg1_sigma_rw")
 # ## Counter-steering: does the policy learned on Σrw counter-steer longer?
 # The paper: "the real car requires more counter steering than the simulated car", the learned
 # policy having "a longer period of counter-steering (see δ in Figure 8 from 0.7-1.5 seconds)".
-# Measured with `drift.car_metrics` (a step counter-steers when the command is more than 5 % of full
+# Measured with `drift.studies.car_metrics` (a step counter-steers when the command is more than 5 % of full
 # lock against the drift's turning direction), on the Σrw evaluation episodes of the Σc policy and
 # of the final policy. Reported, not asserted (the paper gives no number).
 
 # %%
-from drift.car_metrics import counter_steer_summary
+from drift.studies.car_metrics import counter_steer_summary
 
 cs_summary = counter_steer_summary({"Σc policy on Σrw": [e for r in alg1 for e in r.sim_eval],
                                   "after Algorithm 1, on Σrw": [e for r in alg1 for e in r.final_eval]},
@@ -164,7 +164,7 @@ cs_summary
 # %%
 best = min(alg1, key=lambda r: np.mean([e.total_cost for e in r.final_eval]))
 ep9 = best.final_eval[0]
-radius, center = crw.fit_circle(ep9.traj, last_s=1.0)
+radius, center = car_rw.fit_circle(ep9.traj, last_s=1.0)
 fig = draw_snapshots(ep9.traj, 0.25, radius, center, target.radius,
                      title=f"{rw_label}: final policy of run {best.seed}")
 save_figure(fig, figures_dir, "fig09_snapshots")
@@ -192,7 +192,7 @@ rows = []
 for method, rs in (("Algorithm 1", alg1), ("forward transfer only", forward), ("PILCO from scratch", scratch)):
     for r in rs:
         rows.append({"method": method, "seed": r.seed,
-                     "seconds to reach": crw.seconds_to_reach(r, threshold_cost),
+                     "seconds to reach": car_rw.seconds_to_reach(r, threshold_cost),
                      "Σrw seconds used": float(r.seconds.sum()), "best episode cost": float(r.costs.min()),
                      "final policy cost": float(np.mean([e.total_cost for e in r.final_eval])),
                      "episodes that left the arena": int(sum(len(e.x) - 1 < H for e in r.episodes))})

@@ -73,14 +73,13 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from drift import car_realworld as crw
-from drift import closing_loop as cl
 from drift.lab.compare import compare
 from drift.lab.model_io import load_model, save_model
 from drift.lab.predict import predict
 from drift.plotting import save_figure, save_table, use_style
 from drift.realworld import resolve_calibration
-from drift.realworld.car import sigma_rw
+from drift.simcar.car import sigma_rw
+from drift.studies import car_rw, lab_loop
 from drift.vehicle.worlds import sigma_c
 
 use_style()
@@ -95,8 +94,8 @@ print(described)
 
 # %%
 t0 = time.perf_counter()
-logs = cl.identification_logs(calibration, seed=id_seed, train_mixes=id_train_mixes,
-                              heldout_mixes=id_heldout_mixes, duration_s=id_duration_s)
+logs = lab_loop.identification_logs(calibration, seed=id_seed, train_mixes=id_train_mixes,
+                                    heldout_mixes=id_heldout_mixes, duration_s=id_duration_s)
 print(f"{len(logs.train)} training and {len(logs.heldout)} held-out logs, "
       f"{logs.seconds:.0f} s of Σrw driving ({time.perf_counter() - t0:.1f} s)")
 pd.DataFrame({"log": [f"train {i}" for i in range(len(logs.train))]
@@ -113,9 +112,9 @@ pd.DataFrame({"log": [f"train {i}" for i in range(len(logs.train))]
 
 # %%
 t0 = time.perf_counter()
-history, plus = cl.improve_sigma_c(logs, rng=np.random.default_rng(id_seed), candidates=candidates,
-                                   fit_params=tuple(fit_params), horizon=horizon, n_boot=n_boot,
-                                   max_rounds=max_rounds)
+history, plus = lab_loop.improve_sigma_c(logs, rng=np.random.default_rng(id_seed), candidates=candidates,
+                                         fit_params=tuple(fit_params), horizon=horizon, n_boot=n_boot,
+                                         max_rounds=max_rounds)
 print(f"greedy loop: {time.perf_counter() - t0:.1f} s; adopted: {list(history.adopted) or 'nothing'}")
 rounds = history.summary()
 save_table(rounds, figures_dir, "table_lab_closing_loop_rounds")
@@ -160,7 +159,7 @@ rmse_table
 # %% [markdown]
 # ## 3. Algorithm 1 with Σc and with Σc⁺
 # Σc⁺ is the lab's model with Σc's process noise and per-episode parameter perturbation
-# (`drift.closing_loop.lab_sigma_c`), written to a model file (`drift.lab.model_io`) that
+# (`drift.studies.lab_loop.lab_sigma_c`), written to a model file (`drift.lab.model_io`) that
 # `RealWorldConfig(sim_model=...)` loads; the runs are cached under that file's content. The Σc runs
 # are Fig 8's.
 
@@ -174,17 +173,17 @@ save_model(model_file, plus, description="Σc⁺: Σc's nominal model improved b
            source=f"notebooks/lab_closing_loop.py; adopted {list(history.adopted)}; "
                   f"{logs.seconds:.0f} s of Σrw logs, seed {id_seed}")
 assert load_model(model_file) == plus
-base_cfg = crw.RealWorldConfig(H=H, sim_iter=sim_iter, real_iter=real_iter, replan_iter=replan_iter,
-                               opt_iter=opt_iter, max_points=max_points, n_basis=n_basis,
-                               n_sim_instances=n_sim_instances,
-                               n_replan_instances=n_replan_instances, max_outer=max_outer,
-                               n_eval=n_eval, calibration=calibration)
+base_cfg = car_rw.RealWorldConfig(H=H, sim_iter=sim_iter, real_iter=real_iter, replan_iter=replan_iter,
+                                  opt_iter=opt_iter, max_points=max_points, n_basis=n_basis,
+                                  n_sim_instances=n_sim_instances,
+                                  n_replan_instances=n_replan_instances, max_outer=max_outer,
+                                  n_eval=n_eval, calibration=calibration)
 plus_cfg = dataclasses.replace(base_cfg, sim_model=str(model_file))
 t0 = time.perf_counter()
-before = crw.runs("algorithm1", seeds, base_cfg, jobs=jobs, progress="Algorithm 1 with Σc")
-after = crw.runs("algorithm1", seeds, plus_cfg, jobs=jobs, progress="Algorithm 1 with Σc⁺")
+before = car_rw.runs("algorithm1", seeds, base_cfg, jobs=jobs, progress="Algorithm 1 with Σc")
+after = car_rw.runs("algorithm1", seeds, plus_cfg, jobs=jobs, progress="Algorithm 1 with Σc⁺")
 print(f"{2 * len(seeds)} runs (or their cached results): {time.perf_counter() - t0:.1f} s")
-table = cl.comparison_table(before, after, threshold_cost, logs.seconds)
+table = lab_loop.comparison_table(before, after, threshold_cost, logs.seconds)
 save_table(table, figures_dir, "table_lab_closing_loop")
 table
 

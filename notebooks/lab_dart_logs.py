@@ -71,8 +71,8 @@ from drift.lab.rank import combine
 from drift.lab.regions import error_by_region, worst_segments, segments_figure
 from drift.lab.residuals import resid
 from drift.plotting import save_figure, save_table, use_style
-from drift.realworld import sigma_rw
 from drift.realworld.calibrate import default_split, load_logs
+from drift.simcar import sigma_rw
 from drift.vehicle import sigma_s
 
 use_style()

@@ -41,7 +41,7 @@
 # **Figures and tables written** (`figures/`): Fig `fig_sigma_rw_validation` (held-out k-step error
 # per state against persistence), Table `table_sigma_rw_validation`, Table
 # `table_sigma_rw_steady_drift`; and the calibration `data/calibration/sigma_rw.json` that
-# `drift.realworld.sigma_rw` reads.
+# `drift.simcar.sigma_rw` reads.
 
 # %% tags=["parameters"]
 figures_dir = "../figures"
@@ -66,7 +66,7 @@ from drift.lab import signatures
 from drift.realworld.calibrate import (STEADY_TOLERANCE, calibrate_sigma_rw, default_split,
                                        load_logs)
 from drift.plotting import save_figure, save_table, use_style
-from drift.realworld import sigma_rw
+from drift.simcar import sigma_rw
 
 use_style()
 t0 = time.perf_counter()

@@ -19,7 +19,7 @@
 # stops by the $\epsilon$ rule. Asserted: all claims hold on at least 9 of the 10 seeds.
 # The table also reports the honest baseline — random restarts of the $\Sigma_{rw}$ policy
 # optimization on the forward-transfer model, without reverse transfer — and the number of
-# $\Sigma_{rw}$ episodes used. Configuration: as the Fig 4 notebook (`drift.oned_study`), but
+# $\Sigma_{rw}$ episodes used. Configuration: as the Fig 4 notebook (`drift.studies.oned`), but
 # with 30 $\Sigma_c$ instances at line 4 (§IV: several instances, keep the best) and up to 6
 # outer iterations.
 # $\Sigma_{rw}$ is the second 1-D simulator of the paper's §V-A. Runs are cached per seed under
@@ -48,16 +48,16 @@ import time
 import numpy as np
 import pandas as pd
 
-from drift import oned_study
 from drift.plotting import save_table
+from drift.studies import oned
 
-cfg = oned_study.make_config(H=H, sim_iter=sim_iter, real_iter=real_iter, replan_iter=replan_iter,
-                             opt_iter=opt_iter, n_sim_instances=n_sim_instances,
-                             n_replan_instances=n_replan_instances, max_outer=max_outer,
-                             knownness=knownness)
+cfg = oned.make_config(H=H, sim_iter=sim_iter, real_iter=real_iter, replan_iter=replan_iter,
+                       opt_iter=opt_iter, n_sim_instances=n_sim_instances,
+                       n_replan_instances=n_replan_instances, max_outer=max_outer,
+                       knownness=knownness)
 t0 = time.perf_counter()
-results = oned_study.run_seeds(seeds, cfg, jobs=jobs)
-rows = [oned_study.summarize(r, cfg, s, n_eval=n_eval, n_restarts=n_restarts, jobs=jobs)
+results = oned.run_seeds(seeds, cfg, jobs=jobs)
+rows = [oned.summarize(r, cfg, s, n_eval=n_eval, n_restarts=n_restarts, jobs=jobs)
         for s, r in zip(seeds, results)]
 print(f"{len(seeds)} seeds: {time.perf_counter() - t0:.0f} s")
 table = pd.DataFrame(rows)

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from drift import bench
+from drift.tools import bench
 
 
 def test_time_case_counts_runs_and_orders_statistics():
@@ -71,7 +71,7 @@ def test_a_single_case_runs_once_and_an_opt_in_case_only_when_named(monkeypatch)
 def test_figs67_case_recomputes_into_an_empty_store(monkeypatch):
     import os
 
-    import drift.notebooks
+    import drift.tools.notebooks
 
     seen = []
 
@@ -79,7 +79,7 @@ def test_figs67_case_recomputes_into_an_empty_store(monkeypatch):
         seen.append((path.name, parameters["check_claims"], os.environ["DRIFT_RESULTS"],
                      os.environ["DRIFT_CACHE"]))
 
-    monkeypatch.setattr(drift.notebooks, "run_notebook", fake_run)
+    monkeypatch.setattr(drift.tools.notebooks, "run_notebook", fake_run)
     monkeypatch.setenv("DRIFT_RESULTS", "kept")
     case = bench.load_case(dict(bench.CASES)[bench.FIGS67])
     tmp = case.setup()

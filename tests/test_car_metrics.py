@@ -1,9 +1,9 @@
-"""Counter-steering measurement (drift.car_metrics) on sequences with a known answer."""
+"""Counter-steering measurement (drift.studies.car_metrics) on sequences with a known answer."""
 
 import numpy as np
 import pytest
 
-from drift.car_metrics import counter_steer, counter_steer_table
+from drift.studies.car_metrics import counter_steer, counter_steer_table
 
 
 def test_one_interval_of_counter_steer_against_a_right_hand_drift():
@@ -53,7 +53,7 @@ def test_table_has_one_row_per_episode():
 
 
 def test_summary_per_group():
-    from drift.car_metrics import counter_steer_summary
+    from drift.studies.car_metrics import counter_steer_summary
 
     class Ep:
         def __init__(self, u):

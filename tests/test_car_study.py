@@ -1,4 +1,4 @@
-"""The car learning runs (drift.car_study) and the real-world runs (drift.car_realworld), tiny."""
+"""The car learning runs (drift.studies.car_sim) and the real-world runs (drift.studies.car_rw), tiny."""
 
 from __future__ import annotations
 
@@ -6,57 +6,56 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from drift import car_realworld as crw
-from drift import car_study
 from drift.domains.car import DriftTask
 from drift.domains.live_car import LiveCarWorld
 from drift.ocp import policy_actions
+from drift.studies import car_rw, car_sim
 
-TINY = car_study.CarStudyConfig(H=20, n_iter=1, opt_iter=3, max_points=60, n_basis=10, n_eval=2)
+TINY = car_sim.CarStudyConfig(H=20, n_iter=1, opt_iter=3, max_points=60, n_basis=10, n_eval=2)
 
 
 @pytest.mark.parametrize("task", ["drift", "turn"])
 def test_prior_reproduces_the_optimal_actions_along_the_optimal_trajectory(task):
-    cfg = car_study.CarStudyConfig(task=task)
-    X, U = car_study.ocp_samples(car_study.ocp_solution(cfg), cfg)
-    assert X.shape[1] == len(car_study.make_task(cfg).state_names) and len(U) == len(X)
-    policy = car_study.ocp_policy(cfg, np.random.default_rng(0))
+    cfg = car_sim.CarStudyConfig(task=task)
+    X, U = car_sim.ocp_samples(car_sim.ocp_solution(cfg), cfg)
+    assert X.shape[1] == len(car_sim.make_task(cfg).state_names) and len(U) == len(X)
+    policy = car_sim.ocp_policy(cfg, np.random.default_rng(0))
     err = policy_actions(policy, X) - U
     assert np.sqrt(np.mean(err ** 2)) < 0.05, np.sqrt(np.mean(err ** 2, axis=0))
 
 
 def test_drift_samples_start_at_rest_and_end_at_the_target():
-    cfg = car_study.CarStudyConfig(task="drift")
-    X, U = car_study.ocp_samples(car_study.ocp_solution(cfg), cfg)
-    target = car_study.drift_target(cfg)
+    cfg = car_sim.CarStudyConfig(task="drift")
+    X, U = car_sim.ocp_samples(car_sim.ocp_solution(cfg), cfg)
+    target = car_sim.drift_target(cfg)
     np.testing.assert_allclose(X[0], 0.0, atol=1e-9)
     np.testing.assert_allclose(X[-1, :3], target.z[:3], atol=0.05)
 
 
 def test_random_policy_shapes():
-    task = car_study.make_task(car_study.CarStudyConfig(task="turn"))
-    p = car_study.random_rbf_policy(task, 7, np.random.default_rng(0))
+    task = car_sim.make_task(car_sim.CarStudyConfig(task="turn"))
+    p = car_sim.random_rbf_policy(task, 7, np.random.default_rng(0))
     assert p.inputs.shape == (7, 6) and p.targets.shape == (7, 2)
     assert np.all(np.abs(p(task.m0)) <= 1.0)
 
 
 def test_learning_run_is_cached_and_resumes(tmp_path, monkeypatch):
     monkeypatch.setenv("DRIFT_RESULTS", str(tmp_path))
-    a = car_study.learning_run(0, TINY, "random")
+    a = car_sim.learning_run(0, TINY, "random")
     assert len(list(tmp_path.glob("car_learning_run-*.json"))) == 1
-    b = car_study.learning_run(0, TINY, "random")
+    b = car_sim.learning_run(0, TINY, "random")
     np.testing.assert_array_equal(a.costs, b.costs)
     assert len(a.costs) == TINY.n_iter + 1 and len(a.learned) == TINY.n_eval
     assert np.all((a.learned_costs >= 0) & (a.learned_costs <= TINY.H))
     with pytest.raises(ValueError, match="init"):
-        car_study.learning_run(0, TINY, "expert")
+        car_sim.learning_run(0, TINY, "expert")
 
 
 class _WallCar:
     """A LiveCar stand-in whose log ends after ``k`` steps, as when leaving the arena."""
 
     def __init__(self, k):
-        from drift.realworld import sigma_rw_car
+        from drift.simcar import sigma_rw_car
 
         self.inner = sigma_rw_car(np.random.default_rng(0))
         self.k = k
@@ -69,7 +68,7 @@ class _WallCar:
 
 
 def test_an_episode_cut_short_is_charged_the_full_cost():
-    target = car_study.drift_target(car_study.CarStudyConfig())
+    target = car_sim.drift_target(car_sim.CarStudyConfig())
     world = LiveCarWorld(_WallCar(8), DriftTask(target), wheel_radius=0.0233)
     ep = world.rollout(lambda x: np.array([-0.3]), 20, np.random.default_rng(0))
     assert len(ep.x) <= 9 and len(ep.u) == len(ep.x) - 1 and len(ep.cost) == 20
@@ -79,27 +78,27 @@ def test_an_episode_cut_short_is_charged_the_full_cost():
 
 def test_seconds_to_reach_and_radius():
     ep = lambda c, n: type("E", (), {"total_cost": c, "x": np.zeros((n + 1, 4))})()
-    run = crw.RealWorldRun(method="m", seed=0, episodes=(ep(50, 60), ep(40, 20), ep(20, 60)),
-                           sim_policy=None, final_policy=None, sim_eval=(), final_eval=())
-    assert crw.seconds_to_reach(run, 30) == pytest.approx(3.0 + 1.0 + 3.0)
-    assert crw.seconds_to_reach(run, 10) == float("inf")
+    run = car_rw.RealWorldRun(method="m", seed=0, episodes=(ep(50, 60), ep(40, 20), ep(20, 60)),
+                              sim_policy=None, final_policy=None, sim_eval=(), final_eval=())
+    assert car_rw.seconds_to_reach(run, 30) == pytest.approx(3.0 + 1.0 + 3.0)
+    assert car_rw.seconds_to_reach(run, 10) == float("inf")
     t = np.linspace(0, 2, 41)
     circle = pd.DataFrame({"t": t, "x": 0.3 + 0.8 * np.sin(3 * t), "y": -0.8 + 0.8 * np.cos(3 * t)})
-    assert crw.achieved_radius(circle) == pytest.approx(0.8, rel=1e-9)
+    assert car_rw.achieved_radius(circle) == pytest.approx(0.8, rel=1e-9)
 
 
 def test_scratch_run_on_sigma_rw_tiny():
-    cfg = crw.RealWorldConfig(H=20, opt_iter=3, max_points=60, n_basis=10, n_eval=1, scratch_iter=1)
-    run = crw._scratch(0, cfg)
+    cfg = car_rw.RealWorldConfig(H=20, opt_iter=3, max_points=60, n_basis=10, n_eval=1, scratch_iter=1)
+    run = car_rw._scratch(0, cfg)
     assert len(run.episodes) == 2 and len(run.final_eval) == 1
     assert np.all(run.seconds <= 1.0 + 1e-9)
 
 
 def test_forward_only_shares_line4_and_the_first_sigma_rw_episode_with_algorithm1():
-    cfg = crw.RealWorldConfig(H=10, sim_iter=1, real_iter=1, replan_iter=1, opt_iter=2, max_points=40,
-                              n_basis=5, n_sim_instances=2, n_replan_instances=1, max_outer=1,
-                              forward_iter=1, n_eval=1)
-    alg1, forward = crw._alg1(0, cfg), crw._forward_only(0, cfg)
+    cfg = car_rw.RealWorldConfig(H=10, sim_iter=1, real_iter=1, replan_iter=1, opt_iter=2, max_points=40,
+                                 n_basis=5, n_sim_instances=2, n_replan_instances=1, max_outer=1,
+                                 forward_iter=1, n_eval=1)
+    alg1, forward = car_rw._alg1(0, cfg), car_rw._forward_only(0, cfg)
     assert len(alg1.info["line4_scores"]) == 2
     assert alg1.info["line4_scores"] == forward.info["line4_scores"]
     np.testing.assert_array_equal(alg1.sim_policy.params, forward.sim_policy.params)

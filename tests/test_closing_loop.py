@@ -1,5 +1,5 @@
 """Closing the loop: the lab's model as a file (drift.lab.model_io), loaded as Σc by the car runs
-(drift.car_realworld.sim_world) and compared (drift.closing_loop)."""
+(drift.studies.car_rw.sim_world) and compared (drift.studies.lab_loop)."""
 
 import hashlib
 import json
@@ -7,10 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from drift import car_realworld as crw
-from drift import car_study
-from drift import closing_loop as cl
 from drift.lab.model_io import load_model, model_dict, save_model
+from drift.studies import car_rw, car_sim, lab_loop
 from drift.vehicle import Model
 from drift.vehicle.worlds import SIGMA_C_PERTURBATION, SIGMA_C_PROCESS_NOISE, NoisyModel, sigma_c
 
@@ -29,7 +27,7 @@ def test_model_file_round_trips_effects_order_and_every_bit(tmp_path):
     assert isinstance(back, Model) and back == model
     assert back.effect_names == model.effect_names
     assert back.parameters() == model.parameters()          # exact, not approximate
-    noisy = cl.lab_sigma_c(model)
+    noisy = lab_loop.lab_sigma_c(model)
     back = load_model(save_model(tmp_path / "n.json", noisy))
     assert isinstance(back, NoisyModel) and back == noisy
     data = json.loads((tmp_path / "n.json").read_text())
@@ -67,61 +65,61 @@ def test_model_file_bad_input_is_named(tmp_path):
 
 
 def test_sim_world_is_sigma_c_unless_a_model_file_is_named(tmp_path):
-    cfg = crw.RealWorldConfig(H=20)
-    default = crw.sim_world(cfg)
-    assert default.world == sigma_c() and default.task == car_study.sigma_c_world(cfg.car_config()).task
-    plus = cl.lab_sigma_c(_lab_like_model())
+    cfg = car_rw.RealWorldConfig(H=20)
+    default = car_rw.sim_world(cfg)
+    assert default.world == sigma_c() and default.task == car_sim.sigma_c_world(cfg.car_config()).task
+    plus = lab_loop.lab_sigma_c(_lab_like_model())
     path = save_model(tmp_path / "plus.json", plus)
-    world = crw.sim_world(crw.RealWorldConfig(H=20, sim_model=str(path)))
+    world = car_rw.sim_world(car_rw.RealWorldConfig(H=20, sim_model=str(path)))
     assert world.world == plus and world.task == default.task    # same task, same target
     # a file without noise or perturbation gives a deterministic world
     bare = save_model(tmp_path / "bare.json", _lab_like_model())
-    world = crw.sim_world(crw.RealWorldConfig(H=20, sim_model=str(bare)))
+    world = car_rw.sim_world(car_rw.RealWorldConfig(H=20, sim_model=str(bare)))
     assert world.world == NoisyModel(_lab_like_model())
 
 
 def test_run_key_hashes_the_model_file_and_leaves_it_out_when_none(tmp_path):
-    cfg = crw.RealWorldConfig(H=20)
-    key = crw._key(3, cfg)
+    cfg = car_rw.RealWorldConfig(H=20)
+    key = car_rw._key(3, cfg)
     assert "sim_model" not in key["cfg"] and key["seed"] == 3    # Σc runs keep their keys
-    path = save_model(tmp_path / "plus.json", cl.lab_sigma_c(_lab_like_model()))
-    key = crw._key(3, crw.RealWorldConfig(H=20, sim_model=str(path)))
+    path = save_model(tmp_path / "plus.json", lab_loop.lab_sigma_c(_lab_like_model()))
+    key = car_rw._key(3, car_rw.RealWorldConfig(H=20, sim_model=str(path)))
     assert key["cfg"]["sim_model"] == hashlib.sha256(path.read_bytes()).hexdigest()
     moved = tmp_path / "elsewhere.json"
     moved.write_bytes(path.read_bytes())                         # the content is the key
-    assert crw._key(3, crw.RealWorldConfig(H=20, sim_model=str(moved))) == key
+    assert car_rw._key(3, car_rw.RealWorldConfig(H=20, sim_model=str(moved))) == key
 
 
 def test_lab_sigma_c_keeps_sigma_c_noise_and_the_perturbation_it_can_apply():
-    plus = cl.lab_sigma_c(_lab_like_model())
+    plus = lab_loop.lab_sigma_c(_lab_like_model())
     assert dict(plus.process_noise) == dict(SIGMA_C_PROCESS_NOISE)
     assert dict(plus.perturbation) == dict(SIGMA_C_PERTURBATION)   # all of Σc's names exist
-    bare = cl.lab_sigma_c(Model())                                  # no servo lag, no motor curve
+    bare = lab_loop.lab_sigma_c(Model())                                  # no servo lag, no motor curve
     assert "servo_lag.tau" not in bare.perturbation and "mass" in bare.perturbation
     assert "delta" not in bare.process_noise and bare.process_noise["vx"] == SIGMA_C_PROCESS_NOISE["vx"]
 
 
 def test_identification_logs_are_whole_logs_and_counted():
-    logs = cl.identification_logs(None, seed=1, train_mixes=("standard",), heldout_mixes=("gentle",),
-                                  duration_s=2.0)
+    logs = lab_loop.identification_logs(None, seed=1, train_mixes=("standard",), heldout_mixes=("gentle",),
+                                        duration_s=2.0)
     assert len(logs.train) == 1 and len(logs.heldout) == 1 and logs.mixes == ("standard", "gentle")
     assert logs.seconds == pytest.approx(4.0)
     assert {"vx", "vy", "r", "omega", "delta_cmd", "throttle_cmd"} <= set(logs.train[0].columns)
-    again = cl.identification_logs(None, seed=1, train_mixes=("standard",), heldout_mixes=("gentle",),
-                                   duration_s=2.0)
+    again = lab_loop.identification_logs(None, seed=1, train_mixes=("standard",), heldout_mixes=("gentle",),
+                                         duration_s=2.0)
     assert again.train[0].equals(logs.train[0])                  # a function of the seed
     with pytest.raises(ValueError, match="held-out"):
-        cl.identification_logs(None, heldout_mixes=())
+        lab_loop.identification_logs(None, heldout_mixes=())
 
 
 def test_comparison_table_counts_identification_seconds_for_the_lab_model_only():
     ep = lambda c, n: type("E", (), {"total_cost": c, "x": np.zeros((n + 1, 4))})()
-    run = lambda costs: crw.RealWorldRun(
+    run = lambda costs: car_rw.RealWorldRun(
         method="algorithm1", seed=0, episodes=tuple(ep(c, 60) for c in costs), sim_policy=None,
         final_policy=None, sim_eval=(ep(50, 60), ep(40, 60)), final_eval=(ep(30, 60),),
         info={"replans": 1, "converged": True})
-    table = cl.comparison_table([run([50, 30])], [run([30, 20])], threshold=35.0,
-                                identification_seconds=120.0)
+    table = lab_loop.comparison_table([run([50, 30])], [run([30, 20])], threshold=35.0,
+                                      identification_seconds=120.0)
     before, after = table.iloc[0], table.iloc[1]
     assert before["seconds to reach"] == pytest.approx(6.0) and after["seconds to reach"] == pytest.approx(3.0)
     assert before["seconds to reach incl. identification"] == pytest.approx(6.0)

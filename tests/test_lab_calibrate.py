@@ -15,7 +15,7 @@ from drift.lab import calibrate
 from drift.lab.calibrate import Chain, calibrate_adopted, chain_bootstrap
 from drift.lab.fit import fit, refit
 from drift.lab.generate import drive_logs, hidden_effect_dataset
-from drift.realworld.sensors import HIGH
+from drift.simcar.sensors import HIGH
 from drift.vehicle import sigma_s
 
 NOISE = {"vx": 0.01, "vy": 0.01, "r": 0.02, "omega": 0.5}

@@ -18,7 +18,7 @@ import numpy as np
 
 from drift.lab.generate import hidden_effect_dataset
 from drift.lab.rank import rank_effects
-from drift.realworld.sensors import LOW
+from drift.simcar.sensors import LOW
 from drift.vehicle import Effect, Param, sigma_s
 
 SIZE = dict(n_train=3, n_heldout=2, duration_s=20.0)

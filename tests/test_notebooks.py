@@ -13,8 +13,9 @@ import textwrap
 
 import pytest
 
-from drift.notebooks import (NotebookError, NotebookStructureError, check_structure, load_smoke_parameters,
-                             notebook_paths, parameter_names, read_notebook, run_notebook, run_notebooks)
+from drift.tools.notebooks import (NotebookError, NotebookStructureError, check_structure,
+                                   load_smoke_parameters, notebook_paths, parameter_names, read_notebook,
+                                   run_notebook, run_notebooks)
 
 NOTEBOOKS = notebook_paths()
 
@@ -174,7 +175,7 @@ def test_smoke_file_is_validated(tmp_path):
 def test_smoke_runs_keep_their_results_out_of_the_committed_store(monkeypatch):
     import argparse
 
-    import drift.notebooks as nbmod
+    import drift.tools.notebooks as nbmod
 
     seen = {}
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drift import oned_study
+import drift.studies.oned
 from drift.domains import oned
 from drift.mm.policy import LinearPolicy
 from drift.pilco import PilcoConfig, pilco, transitions
@@ -47,9 +47,9 @@ def test_pilco_improves_a_bad_policy_in_the_simulator():
 
 def test_algorithm1_runs_its_lines_in_order(tmp_path, monkeypatch):
     monkeypatch.setenv("DRIFT_CACHE", str(tmp_path))
-    cfg = oned_study.make_config(H=15, sim_iter=1, real_iter=1, replan_iter=1, opt_iter=3,
-                                 n_sim_instances=2, n_replan_instances=2, max_outer=2, eps=1e9)
-    res = oned_study.run_seed(3, cfg, jobs=1)
+    cfg = drift.studies.oned.make_config(H=15, sim_iter=1, real_iter=1, replan_iter=1, opt_iter=3,
+                                         n_sim_instances=2, n_replan_instances=2, max_outer=2, eps=1e9)
+    res = drift.studies.oned.run_seed(3, cfg, jobs=1)
     assert [s.line for s in res.stages] == [4, 6, 7]        # eps huge: stops after one re-planning
     assert res.converged and len(res.policy_steps) == 1
     assert len(res.stage(4).candidates) == 2 and len(res.stage(7).scores) == 2
@@ -58,14 +58,14 @@ def test_algorithm1_runs_its_lines_in_order(tmp_path, monkeypatch):
     # cached: a second call reads the stored result (same object contents, no recomputation)
     files = list(tmp_path.glob("oned_alg1-*.json"))
     assert len(files) == 1
-    monkeypatch.setattr(oned_study, "algorithm1", lambda *a, **k: pytest.fail("recomputed"))
-    again = oned_study.run_seed(3, cfg, jobs=1)
+    monkeypatch.setattr(drift.studies.oned, "algorithm1", lambda *a, **k: pytest.fail("recomputed"))
+    again = drift.studies.oned.run_seed(3, cfg, jobs=1)
     np.testing.assert_array_equal(again.stage(4).run.policy.params, res.stage(4).run.policy.params)
-    summary = oned_study.summarize(res, cfg, 3, n_eval=1, n_restarts=1)
+    summary = drift.studies.oned.summarize(res, cfg, 3, n_eval=1, n_restarts=1)
     assert set(summary) >= {"u0_sim", "u0_forward", "u0_replanned", "cost_final", "all_claims"}
     # the restart baseline's restarts in worker processes: the same policies, the same best
-    serial = oned_study.restart_baseline(res.stage(6).run.model, 15, 2, 5, 3, jobs=1)
-    pooled = oned_study.restart_baseline(res.stage(6).run.model, 15, 2, 5, 3, jobs=2)
+    serial = drift.studies.oned.restart_baseline(res.stage(6).run.model, 15, 2, 5, 3, jobs=1)
+    pooled = drift.studies.oned.restart_baseline(res.stage(6).run.model, 15, 2, 5, 3, jobs=2)
     assert serial[1] == pooled[1]
     np.testing.assert_array_equal(serial[0].params, pooled[0].params)
 

@@ -4,28 +4,28 @@ what it should over the whole episode, and the RBF prior replayed in Σs reprodu
 import numpy as np
 import pytest
 
-from drift import car_study
 from drift.domains.car import DT
 from drift.ocp import replay
+from drift.studies import car_sim
 
 TASKS = ("drift", "turn")
 
 
 @pytest.fixture(scope="module", params=TASKS)
 def case(request):
-    cfg = car_study.CarStudyConfig(task=request.param)
-    solution = car_study.ocp_solution(cfg)
-    return cfg, solution, car_study.prior_table(cfg, 5, solution=solution)
+    cfg = car_sim.CarStudyConfig(task=request.param)
+    solution = car_sim.ocp_solution(cfg)
+    return cfg, solution, car_sim.prior_table(cfg, 5, solution=solution)
 
 
 def test_the_solution_played_open_loop_in_sigma_s_does_what_it_should(case):
     cfg, solution, _ = case
     played = replay(solution, steps=cfg.H)
-    world = car_study.sigma_s_world(cfg)
+    world = car_sim.sigma_s_world(cfg)
     traj = played.trajectory
     x = world.observe(traj.names, traj.states)
     cost = world.task.stage_cost(x[1:])
-    own = car_study.ocp_episode(solution, cfg)
+    own = car_sim.ocp_episode(solution, cfg)
     assert len(traj) == cfg.H
     # the 20 Hz commands are the solution's: the simulator follows the collocated states
     gap = played.max_gap
@@ -39,7 +39,7 @@ def test_the_solution_played_open_loop_in_sigma_s_does_what_it_should(case):
         np.testing.assert_allclose(x[-1, 4:], [-3.0, 0.0], atol=0.02)   # and still so at the end
         assert cost[-10:].mean() < 1e-3
     else:
-        target = car_study.drift_target(cfg)
+        target = car_sim.drift_target(cfg)
         np.testing.assert_allclose(x[-1, :3], target.z[:3], atol=0.01)
 
 
@@ -62,9 +62,9 @@ def test_the_prior_replayed_in_sigma_s_reaches_the_solutions_own_cost(case):
 def test_the_prior_table_has_its_rows_and_columns(case):
     cfg, _, table = case
     assert list(table["world"]) == ["optimal control (Σs, collocated)",
-                                    *car_study.PRIOR_WORLDS]
+                                    *car_sim.PRIOR_WORLDS]
     assert list(table.columns) == ["task", "world", "episodes", "cost mean", "cost std",
                                    "final-window cost", "solved", "cost / OCP"]
     assert np.all((table["cost mean"] >= 0) & (table["cost mean"] <= cfg.H))
     with pytest.raises(ValueError, match="n_episodes"):
-        car_study.prior_table(cfg, 0)
+        car_sim.prior_table(cfg, 0)

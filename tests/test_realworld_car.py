@@ -7,8 +7,8 @@ import pandas as pd
 import pytest
 
 from drift.logs import DART, LiveCar, convert
-from drift.realworld import (HIGH, LOW, SIGMA_RW_EFFECTS, FrameStepper, SensorModel,
-                             SimulatedCar, sigma_rw, sigma_rw_car)
+from drift.simcar import (HIGH, LOW, SIGMA_RW_EFFECTS, FrameStepper, SensorModel, SimulatedCar,
+                          sigma_rw, sigma_rw_car)
 from drift.vehicle import SIGMA_C_EFFECTS, Model, Stepper, sigma_c, sigma_s, simulate
 
 CORE = ["vx", "vy", "r", "omega"]

@@ -17,7 +17,6 @@ import pytest
 
 from drift.data import FetchError, load_registry
 from drift.paths import DATA_DIR
-from drift.realworld import SIGMA_RW_EFFECTS, sigma_rw
 from drift.realworld.calibrate import (
     STEADY_CLAIMS,
     STEADY_TOLERANCE,
@@ -26,6 +25,7 @@ from drift.realworld.calibrate import (
     load_logs,
     steady_drift,
 )
+from drift.simcar import SIGMA_RW_EFFECTS, sigma_rw
 
 PATH = DATA_DIR / "calibration" / "sigma_rw.json"
 
@@ -126,7 +126,7 @@ def test_the_calibrated_simulated_car_runs_and_its_log_converts():
     """The simulated car over the committed Σrw (RK4 at its 2.5 ms inner step) records a log the
     adapter reads, labelled as generated."""
     from drift.logs import convert
-    from drift.realworld import sigma_rw_car
+    from drift.simcar import sigma_rw_car
 
     car = sigma_rw_car(np.random.default_rng(0), PATH)
     raw = car.run(lambda x: (-1.0, 1.0), steps=20)

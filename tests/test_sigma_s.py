@@ -6,8 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from drift import car_study
 from drift.ocp import drift_task, sigma_s_model, turning_task
+from drift.studies import car_sim
 from drift.vehicle import (SIGMA_C_EFFECTS, SIGMA_C_PERTURBATION, SIGMA_C_PROCESS_NOISE,
                            VehicleParams, sigma_c, sigma_s_world, simulate, solve_straight)
 
@@ -29,9 +29,9 @@ def test_sigma_s_is_sigma_c_without_noise_or_perturbation():
 @pytest.mark.parametrize("task", ["drift", "turn"])
 def test_sigma_c_with_its_stochasticity_off_gives_sigma_s_trajectories_exactly(task):
     """The same policy from the same generator: bit for bit the same episodes."""
-    cfg = car_study.CarStudyConfig(task=task, perturbation_scale=0.0)
-    quiet = car_study.sigma_c_world(cfg, process_noise_scale=0.0)
-    simple = car_study.sigma_s_world(cfg)
+    cfg = car_sim.CarStudyConfig(task=task, perturbation_scale=0.0)
+    quiet = car_sim.sigma_c_world(cfg, process_noise_scale=0.0)
+    simple = car_sim.sigma_s_world(cfg)
     steer = lambda x: np.array([-0.4 + 0.05 * x[2], 0.6][:len(simple.task.action_names)])
     for seed in range(3):
         a = quiet.rollout(steer, 30, np.random.default_rng([seed, 1]))
@@ -40,7 +40,7 @@ def test_sigma_c_with_its_stochasticity_off_gives_sigma_s_trajectories_exactly(t
         np.testing.assert_array_equal(a.x, b.x)
         np.testing.assert_array_equal(a.cost, b.cost)
     # with its stochasticity on, Σc's episodes differ from Σs's
-    noisy = car_study.sigma_c_world(replace(cfg, perturbation_scale=1.0))
+    noisy = car_sim.sigma_c_world(replace(cfg, perturbation_scale=1.0))
     c = noisy.rollout(steer, 30, np.random.default_rng([0, 1]))
     assert not np.allclose(c.x, simple.rollout(steer, 30, np.random.default_rng([0, 1])).x)
 
@@ -54,10 +54,10 @@ def test_the_perturbation_knob_scales_the_per_episode_spread():
     assert sigma_c(perturbation_scale=1.0) == sigma_c()
     off = sigma_c(perturbation_scale=0.0)
     assert not off.perturbation and off.sample(np.random.default_rng(0)) == off.model
-    cfg = car_study.CarStudyConfig(perturbation_scale=0.5)
-    assert dict(car_study.sigma_c_world(cfg).world.perturbation) == pytest.approx(
+    cfg = car_sim.CarStudyConfig(perturbation_scale=0.5)
+    assert dict(car_sim.sigma_c_world(cfg).world.perturbation) == pytest.approx(
         {n: 0.5 * s for n, s in SIGMA_C_PERTURBATION.items()})
-    assert car_study.sigma_c_world(car_study.CarStudyConfig()).world == sigma_c()
+    assert car_sim.sigma_c_world(car_sim.CarStudyConfig()).world == sigma_c()
     with pytest.raises(ValueError, match="finite number >= 0"):
         sigma_c(perturbation_scale=-0.5)
 

@@ -1,4 +1,4 @@
-"""drift.sweep: grid runs of a notebook, resume, collection, the heatmap, the CLI.
+"""drift.tools.sweep: grid runs of a notebook, resume, collection, the heatmap, the CLI.
 
 The machinery is tested on tiny notebooks written here; when the 1-D notebook
 exists, its real 2x2 smoke grid over B and x0 runs too.
@@ -13,9 +13,9 @@ import pandas as pd
 import pytest
 
 from drift.__main__ import main as drift_main
-from drift.notebooks import NOTEBOOKS_DIR, NotebookStructureError, load_smoke_parameters
-from drift.sweep import (SweepError, draw_heatmap, parse_value, run_sweep, validate_grid,
-                         validate_summary)
+from drift.tools.notebooks import NOTEBOOKS_DIR, NotebookStructureError, load_smoke_parameters
+from drift.tools.sweep import (SweepError, draw_heatmap, parse_value, run_sweep, validate_grid,
+                               validate_summary)
 
 TINY = '''\
 # %% [markdown]

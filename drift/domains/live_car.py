@@ -1,7 +1,7 @@
 """A car behind the live-car protocol as a PILCO world: the "real world" of Algorithm 1.
 
 :class:`LiveCarWorld` talks to a :class:`drift.logs.LiveCar` — the real car, or the simulated car
-(:class:`drift.realworld.SimulatedCar` over Σrw) that stands in for it here — and learns from what
+(:class:`drift.simcar.SimulatedCar` over Σrw) that stands in for it here — and learns from what
 the lab's adapter makes of the car's raw log, exactly as it would with the real car.
 """
 
@@ -22,7 +22,7 @@ class LiveCarWorld:
     Each roll-out resets the car, drives it with the policy for ``H`` control steps, converts the
     raw log it returns with the lab's adapter (:func:`drift.logs.convert`) and learns from the
     converted, measured states — exactly what would happen with the real car; a simulated car
-    (:class:`drift.realworld.SimulatedCar` over Σrw) stands in for it here. The policy sees the
+    (:class:`drift.simcar.SimulatedCar` over Σrw) stands in for it here. The policy sees the
     car's own state estimate ``[vx, vy, r, omega]``, as PILCO state ``(vx, vy, r, omega R)``.
     Drift task only (its state needs no pose). ``seconds`` counts the driving time used. When
     the car leaves its arena the log ends early: the episode keeps the steps driven and is

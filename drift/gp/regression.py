@@ -657,7 +657,7 @@ def bench_case_training():
     The data are ``cases[0].inputs.dyn_X`` and ``dyn_Y`` of ``reference/bench/bench_car.json``;
     ``setup`` reads them, ``run`` trains with ``default_rng(0)`` and returns the model.
     """
-    from drift.bench import Case
+    from drift.benchcase import Case
     from drift.paths import reference_dir
 
     def setup() -> tuple[np.ndarray, np.ndarray]:

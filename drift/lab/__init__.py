@@ -21,7 +21,7 @@ Layers:
 * :mod:`drift.lab.generate`, :mod:`~drift.lab.excitation`: data with hidden effects,
   driven in closed loop and written through the DART raw format.
 * :mod:`drift.lab.model_io`: the model the lab arrives at as a JSON file (:func:`save_model`,
-  :func:`load_model`), e.g. to use it as Σc in Algorithm 1 (:mod:`drift.car_realworld`).
+  :func:`load_model`), e.g. to use it as Σc in Algorithm 1 (:mod:`drift.studies.car_rw`).
 * Command line: ``python -m drift diagnose`` (:mod:`drift.lab.cli`), ``python -m drift
   simulate`` (:mod:`drift.lab.simulate_cli`), ``python -m drift effects``.
 """

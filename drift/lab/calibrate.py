@@ -106,7 +106,7 @@ from drift.lab.fit import FitResult, Transform, refit
 from drift.lab.generate import drive_logs
 from drift.lab.rank import Ranking
 from drift.logs.adapter import ConvertOptions, convert
-from drift.realworld.sensors import SensorModel, get_sensor
+from drift.simcar.sensors import SensorModel, get_sensor
 from drift.vehicle.model import Model
 
 #: default number of bootstrap replicates.
@@ -126,7 +126,7 @@ class Chain:
     """How a set of training logs was made, to make more of them from another model.
 
     ``mixes``: the driver recipe of each log (:mod:`drift.lab.excitation`);
-    ``sensor``: the recorder (:class:`~drift.realworld.sensors.SensorModel` or
+    ``sensor``: the recorder (:class:`~drift.simcar.sensors.SensorModel` or
     a preset name); ``duration_s``, ``dt``: log length and control interval (s);
     ``seed``: the root seed; ``options``: the adapter's options;
     ``indices``: the logs' seed indices (:func:`drift.lab.generate.drive_logs`;

@@ -88,7 +88,7 @@ def make_model(name: str):
     if name == "sigma_c":
         return sigma_c().model
     if name == "sigma_rw":
-        from drift.realworld import sigma_rw
+        from drift.simcar import sigma_rw
 
         return sigma_rw().model
     if name == "bare":

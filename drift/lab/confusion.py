@@ -52,7 +52,7 @@ from drift.lab.identify import separating_manoeuvre, signatures
 from drift.lab.predict import STATES, predict, stable_substeps
 from drift.lab.rank import REFERENCE, combine, rank_effects
 from drift.parallel import map_runs
-from drift.realworld.sensors import SENSOR_PRESETS
+from drift.simcar.sensors import SENSOR_PRESETS
 from drift.vehicle import EFFECTS, sigma_s
 
 #: hidden-effect strengths of the truth (effect -> parameter values), away from the defaults so
@@ -126,7 +126,7 @@ CHECKS = ("ranks_first", "parameter_ok", "interval_ok", "error_ok")
 #: stored case, for information; the key is :data:`NUMERICS`, see :mod:`drift.cache`).
 DEPENDS = ("lab/confusion.py", "lab/generate.py", "lab/excitation.py", "lab/rank.py",
            "lab/fit.py", "lab/calibrate.py", "lab/predict.py", "lab/identify.py", "vehicle", "logs",
-           "realworld")
+           "simcar")
 
 
 # --- checking the inputs -----------------------------------------------------------------------

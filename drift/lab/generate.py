@@ -6,7 +6,7 @@ Steps (the code's comments carry the numbers):
 1. **Truth**: ``base`` (default Σs, :func:`drift.vehicle.sigma_s`) with each
    hidden effect switched on at the stated parameters (an effect already in
    ``base`` gets its parameters changed); deterministic, no process noise.
-2. **Collect** each log with a :class:`~drift.realworld.SimulatedCar`
+2. **Collect** each log with a :class:`~drift.simcar.SimulatedCar`
    (sensor preset ``noise``: motion-capture noise, encoder steps, stamp
    jitter) driven in closed loop by an
    :class:`~drift.lab.excitation.Excitation` driver from rest at the lab
@@ -52,8 +52,8 @@ from drift.lab.excitation import DIFFERENT_MIX, Excitation, get_recipe
 from drift.logs.adapter import ConvertOptions, TidyLog, convert
 from drift.logs.formats import DART, LogFormat
 from drift.logs.raw import RawLog, read_raw, write_raw_csv
-from drift.realworld.car import SUBSTEPS_PER_FRAME, FrameStepper, RunInfo, SimulatedCar
-from drift.realworld.sensors import SensorModel, get_sensor
+from drift.simcar.car import SUBSTEPS_PER_FRAME, FrameStepper, RunInfo, SimulatedCar
+from drift.simcar.sensors import SensorModel, get_sensor
 from drift.vehicle.effects import get_effect
 from drift.vehicle.model import Model
 from drift.vehicle.worlds import NoisyModel, sigma_s
@@ -221,7 +221,7 @@ def hidden_effect_dataset(effects: Mapping[Any, Mapping[str, float]], *, seed: i
     seed : non-negative integer; the whole dataset is a function of it and
         the other arguments (module docstring: seeds).
     noise : sensor preset ``"low"`` (motion-capture-like) or ``"high"``, or a
-        :class:`~drift.realworld.sensors.SensorModel`.
+        :class:`~drift.simcar.sensors.SensorModel`.
     base : the nominal model (default Σs).
     n_train, n_heldout : number of logs in each part (>= 1, >= 0).
     duration_s : length of each log (s, >= 1).

@@ -73,7 +73,7 @@ def parse_effect(text: str) -> tuple[str, dict[str, float]]:
 
 def build_world(model: str, effects: list[tuple[str, dict[str, float]]], calibration=None):
     """(world, nominal Model) for a model name with extra effects; errors name the culprit."""
-    from drift.realworld.car import sigma_rw
+    from drift.simcar.car import sigma_rw
     from drift.vehicle import Model, NoisyModel, sigma_c, sigma_s
 
     if model not in MODELS:
@@ -133,7 +133,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     input, ``OSError`` (``FileExistsError``...) for an ``--out`` that cannot be written."""
     from drift.lab.excitation import get_recipe
     from drift.paths import fresh_output_directory
-    from drift.realworld.sensors import get_sensor
+    from drift.simcar.sensors import get_sensor
 
     effects = [parse_effect(e) for e in args.effect]
     world, nominal = build_world(args.model, effects, args.calibration)

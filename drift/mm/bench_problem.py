@@ -46,7 +46,7 @@ def evaluate(problem: dict, grad: bool = True):
 
 
 def _case(label: str, name: str):
-    from drift.bench import Case
+    from drift.benchcase import Case
 
     return Case(name=label, setup=lambda: load(name)["problem"], run=evaluate)
 

@@ -62,7 +62,7 @@ from drift.lab.compare import compare
 from drift.lab.fit import FitResult, fit
 from drift.lab.predict import DT, STATES, predict, stable_substeps
 from drift.paths import atomic_write_text
-from drift.realworld.car import SIGMA_RW_EFFECTS, sigma_rw
+from drift.simcar.car import SIGMA_RW_EFFECTS, sigma_rw
 from drift.vehicle import Model, simulate
 from drift.vehicle.simulate import check_inner_step
 from drift.vehicle.worlds import SIGMA_C_PROCESS_NOISE

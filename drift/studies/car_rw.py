@@ -1,7 +1,7 @@
 """The car in the "real world" (paper §V-C, Figs 1, 8, 9 and the sample-efficiency table).
 
 No car is attached to this project: the "real world" is Σrw, a simulator (calibrated to the real
-DART logs where a calibration is given, :func:`drift.realworld.sigma_rw`) behind the live-car
+DART logs where a calibration is given, :func:`drift.simcar.sigma_rw`) behind the live-car
 protocol, whose raw logs go through the lab's adapter like the real car's would
 (:class:`drift.domains.live_car.LiveCarWorld`). **No result of this module is a real-car result.**
 
@@ -25,18 +25,18 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from drift.algorithm1 import Alg1Config, algorithm1, instance_seeds, line4
 from drift import records
+from drift.algorithm1 import Alg1Config, algorithm1, instance_seeds, line4
 from drift.cache import CannotRecompute, Study
-from drift.car_study import CarStudyConfig, make_task, ocp_policy, random_rbf_policy, sigma_c_world
 from drift.domains.car import DT, CarWorld, DriftTask
 from drift.domains.live_car import LiveCarWorld
 from drift.pilco import PilcoConfig, pilco
+from drift.studies.car_sim import CarStudyConfig, make_task, ocp_policy, random_rbf_policy, sigma_c_world
 
 #: the package files these runs depend on (their hash is recorded with each stored result, for
 #: information; the key is :data:`NUMERICS`, see :mod:`drift.cache`).
-DEPENDS = ("mm", "gp", "pilco.py", "algorithm1.py", "vehicle", "domains", "ocp", "car_study.py",
-           "car_realworld.py", "realworld/car.py", "realworld/sensors.py", "logs",
+DEPENDS = ("mm", "gp", "pilco.py", "algorithm1.py", "vehicle", "domains", "ocp",
+           "studies/car_sim.py", "studies/car_rw.py", "simcar/car.py", "simcar/sensors.py", "logs",
            "lab/model_io.py")
 
 
@@ -106,7 +106,7 @@ def _key(seed: int, cfg: RealWorldConfig) -> dict:
 
 
 def sim_world(cfg: RealWorldConfig) -> CarWorld:
-    """Σc of these runs: :func:`drift.car_study.sigma_c_world`, or with ``cfg.sim_model`` the
+    """Σc of these runs: :func:`drift.studies.car_sim.sigma_c_world`, or with ``cfg.sim_model`` the
     stochastic model of that file (:func:`drift.lab.model_io.load_model`; a file without
     process noise or perturbation gives a deterministic world) on the same task."""
     car_cfg = cfg.car_config()
@@ -122,7 +122,7 @@ def sim_world(cfg: RealWorldConfig) -> CarWorld:
 
 def rw_world(cfg: RealWorldConfig, seed: int, stream: int = 0) -> LiveCarWorld:
     """Σrw behind the live-car protocol: a simulated car with its own random stream."""
-    from drift.realworld import sigma_rw_car
+    from drift.simcar import sigma_rw_car
 
     car = sigma_rw_car(np.random.default_rng([seed, 1000 + stream]), cfg.calibration,
                        sensor=cfg.sensor, arena=cfg.arena)

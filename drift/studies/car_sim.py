@@ -27,7 +27,7 @@ from drift.vehicle import sigma_c
 
 #: the package files a learning run depends on (their hash is recorded with each stored result,
 #: for information; the key is :data:`NUMERICS`, see :mod:`drift.cache`).
-DEPENDS = ("mm", "gp", "pilco.py", "vehicle", "domains/car.py", "ocp", "car_study.py")
+DEPENDS = ("mm", "gp", "pilco.py", "vehicle", "domains/car.py", "ocp", "studies/car_sim.py")
 
 
 @dataclass(frozen=True)

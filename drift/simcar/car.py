@@ -24,7 +24,7 @@ instants, ``f = 1 / pose_rate_hz`` one pose frame):
 2. **Policy**: at ``c_k`` the policy is called with the state estimate
    ``[vx, vy, r, omega]``: the *true* state plus white Gaussian noise with
    the std the adapter's estimate would have for this sensor noise
-   (:meth:`~drift.realworld.sensors.SensorModel.estimate_std`). This is the
+   (:meth:`~drift.simcar.sensors.SensorModel.estimate_std`). This is the
    simplest honest stand-in for the adapter's estimate; unlike the adapter's
    centred filter it has no lag.
 3. **Pose frames** at ``c_k + (j + 1/2) f``, half a frame off the control
@@ -81,7 +81,7 @@ from drift.logs.formats import DART, LogFormat
 from drift.logs.live import Policy
 from drift.logs.raw import RawLog
 from drift.logs.synthetic import render_dart
-from drift.realworld.sensors import LOW, SensorModel, get_sensor
+from drift.simcar.sensors import LOW, SensorModel, get_sensor
 from drift.vehicle.backend import CA
 from drift.vehicle.model import CORE, POSE, Model
 from drift.vehicle.simulate import augmented_rhs, check_inner_step, rk4_step
@@ -191,7 +191,7 @@ class SimulatedCar:
         draws, process and sensor noise, jitter).
     x0 : start state (core states required, effect states and pose default,
         :meth:`Model.initial_state`); ``None``: at rest at the lab origin.
-    sensor : :class:`~drift.realworld.sensors.SensorModel` or preset name.
+    sensor : :class:`~drift.simcar.sensors.SensorModel` or preset name.
     arena : ``(a, b)`` half-sizes (m) of the rectangle ``|x| <= a, |y| <= b``
         the car must stay in, or ``None``.
     fmt : the recorder's :class:`~drift.logs.LogFormat` (must have a packet clock).

@@ -23,11 +23,10 @@ import statistics
 import sys
 import time
 import tracemalloc
-from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
 
+from drift.benchcase import Case
 from drift.paths import NOTEBOOKS_DIR, atomic_write_text
 
 FIGS67 = "Figs 6-7 full recomputation (45 learning runs)"
@@ -36,34 +35,20 @@ CASES: list[tuple[str, str]] = [
     ("bench-car J+dJ/dp", "drift.mm.bench_problem:case_bench_car"),
     ("bench-car-small J+dJ/dp", "drift.mm.bench_problem:case_bench_car_small"),
     ("Σrw forward-transfer J+dJ/dp (240 Σc + 720 Σrw points, H=60)",
-     "drift.bench:case_forward_transfer"),
-    ("exp of 1e6 float64, numpy (glibc)", "drift.bench:case_exp_numpy"),
-    ("exp of 1e6 float64, drift's vectorised kernel", "drift.bench:case_exp_kernel"),
+     "drift.tools.bench:case_forward_transfer"),
+    ("exp of 1e6 float64, numpy (glibc)", "drift.tools.bench:case_exp_numpy"),
+    ("exp of 1e6 float64, drift's vectorised kernel", "drift.tools.bench:case_exp_kernel"),
     ("GP training n=200 D=5 E=4", "drift.gp.regression:bench_case_training"),
-    ("OCP drift on Σs (LGR 30x4)", "drift.car_bench:bench_case_ocp_drift"),
-    ("OCP turning on Σs (LGR 20x3)", "drift.car_bench:bench_case_ocp_turn"),
-    ("car PILCO update (GP n=300, 25 L-BFGS its, H=60)", "drift.car_bench:bench_case_pilco_iteration"),
-    ("1-D notebook (full parameters)", "drift.bench:case_oned_notebook"),
-    (FIGS67, "drift.car_bench:bench_case_figs67"),
+    ("OCP drift on Σs (LGR 30x4)", "drift.tools.car_bench:bench_case_ocp_drift"),
+    ("OCP turning on Σs (LGR 20x3)", "drift.tools.car_bench:bench_case_ocp_turn"),
+    ("car PILCO update (GP n=300, 25 L-BFGS its, H=60)", "drift.tools.car_bench:bench_case_pilco_iteration"),
+    ("1-D notebook (full parameters)", "drift.tools.bench:case_oned_notebook"),
+    (FIGS67, "drift.tools.car_bench:bench_case_figs67"),
 ]
 #: Cases measured only when named with ``--only`` (they take an hour or more).
 OPT_IN = {FIGS67}
 
 MIN_REPEATS = 5
-
-
-@dataclass(frozen=True)
-class Case:
-    """One benchmark: ``run(setup())`` is timed; ``teardown(state)`` runs once at the end.
-
-    ``single``: a case too long to repeat (a full recomputation): one timed run, no warm-up and
-    no traced run (its traced peak is reported as 0), whatever ``repeats`` says."""
-
-    name: str
-    setup: Callable[[], Any]
-    run: Callable[[Any], Any]
-    teardown: Callable[[Any], None] | None = None
-    single: bool = False
 
 
 @dataclass(frozen=True)
@@ -154,9 +139,11 @@ def load_case(target: str) -> Case:
     try:
         module = importlib.import_module(module_name)
     except ImportError as exc:
-        raise CaseUnavailable(f"{type(exc).__name__}: {exc}") from exc
+        module = _former_module(module_name)
+        if module is None:
+            raise CaseUnavailable(f"{type(exc).__name__}: {exc}") from exc
     function = getattr(module, function_name, None)
-    if function is None and module_name == "drift.bench":
+    if function is None and module_name in ("drift.tools.bench", "drift.bench"):
         # a baseline tree older than a case of this harness: the harness's own definition, which
         # measures the baseline's library (see compare)
         function = globals().get(function_name)
@@ -166,10 +153,21 @@ def load_case(target: str) -> Case:
     if not isinstance(case, Case):
         # a Case of another copy of this harness (a baseline tree's): the same fields
         if not all(hasattr(case, f) for f in ("name", "setup", "run")):
-            raise TypeError(f"{target} returned {type(case).__name__}, not a drift.bench.Case")
+            raise TypeError(f"{target} returned {type(case).__name__}, not a drift.tools.bench.Case")
         case = Case(case.name, case.setup, case.run, getattr(case, "teardown", None),
                     getattr(case, "single", False))
     return case
+
+
+def _former_module(module_name: str):
+    """A baseline tree older than ``drift/tools/`` (see :func:`compare`) has the runner modules at
+    the top level of drift: ``drift.tools.X`` is its ``drift.X``. None when that is missing too."""
+    if not module_name.startswith("drift.tools."):
+        return None
+    try:
+        return importlib.import_module("drift." + module_name.removeprefix("drift.tools."))
+    except ImportError:
+        return None
 
 
 def _measure(name: str, target: str, repeats: int) -> Timing | str:
@@ -193,7 +191,7 @@ def case_oned_notebook() -> Case:
     import shutil
     import tempfile
 
-    from drift.notebooks import FIGURES_PARAMETER, run_notebook
+    from drift.tools.notebooks import FIGURES_PARAMETER, run_notebook
 
     path = NOTEBOOKS_DIR / "fig04_oned.py"
     if not path.is_file():
@@ -267,7 +265,14 @@ def _measure_tree(tree: str | None, name: str, target: str, repeats: int) -> Tim
     import os
     import subprocess
 
+    # a baseline tree older than drift/benchcase.py gets this tree's (the harness imports it)
     code = ("import importlib.util, json, sys\n"
+            "try:\n"
+            "    import drift.benchcase\n"
+            "except ImportError:\n"
+            "    s = importlib.util.spec_from_file_location('drift.benchcase', sys.argv[5])\n"
+            "    sys.modules[s.name] = importlib.util.module_from_spec(s)\n"
+            "    s.loader.exec_module(sys.modules[s.name])\n"
             "spec = importlib.util.spec_from_file_location('_drift_bench_harness', sys.argv[1])\n"
             "h = importlib.util.module_from_spec(spec)\n"
             "sys.modules[spec.name] = h; spec.loader.exec_module(h)\n"
@@ -282,8 +287,10 @@ def _measure_tree(tree: str | None, name: str, target: str, repeats: int) -> Tim
         env["PYTHONPATH"] = os.pathsep.join([str(tree)] + [p for p in [env.get("PYTHONPATH")] if p])
         env.setdefault(SHARED_ENV, str(shared_dir()))   # the worktree has no ../shared beside it
     # run in the tree's root: "python -c" puts the working directory first on sys.path
-    root = Path(tree) if tree is not None else Path(__file__).resolve().parent.parent
-    out = subprocess.run([sys.executable, "-c", code, __file__, name, target, str(repeats)],
+    root = Path(tree) if tree is not None else Path(__file__).resolve().parents[2]
+    benchcase = Path(__file__).resolve().parents[1] / "benchcase.py"
+    out = subprocess.run([sys.executable, "-c", code, __file__, name, target, str(repeats),
+                          str(benchcase)],
                          env=env, capture_output=True, text=True, cwd=root)
     if out.returncode != 0:
         return f"failed: {out.stderr.strip().splitlines()[-1] if out.stderr.strip() else out.returncode}"
@@ -303,7 +310,7 @@ def compare(baseline: str, names: list[str], rounds: int, repeats: int) -> str:
     import tempfile
     from statistics import median
 
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     tmp = Path(tempfile.mkdtemp(prefix="drift-baseline-"))
     subprocess.run(["git", "-C", str(root), "worktree", "add", "--detach", str(tmp / "tree"),
                     baseline], check=True, capture_output=True)

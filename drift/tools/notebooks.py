@@ -44,7 +44,7 @@ KERNEL_NAME = "python3"
 SMOKE_FILE = NOTEBOOKS_DIR / "smoke.json"
 PARAMETERS_TAG = "parameters"
 FIGURES_PARAMETER = "figures_dir"
-SUMMARY_PARAMETER = "summary_path"  # used by drift.sweep
+SUMMARY_PARAMETER = "summary_path"  # used by drift.tools.sweep
 # Paths that the runners compute and pass at run time; never stored.
 RUNTIME_PARAMETERS = (FIGURES_PARAMETER, SUMMARY_PARAMETER)
 T = TypeVar("T")

@@ -36,10 +36,10 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from drift.notebooks import (FIGURES_PARAMETER, RUNTIME_PARAMETERS, SUMMARY_PARAMETER,
-                             NotebookError, NotebookStructureError, load_smoke_parameters, map_unordered,
-                             parameter_names, read_notebook, run_notebook)
 from drift.paths import atomic_write_bytes, atomic_write_text
+from drift.tools.notebooks import (FIGURES_PARAMETER, RUNTIME_PARAMETERS, SUMMARY_PARAMETER,
+                                   NotebookError, NotebookStructureError, load_smoke_parameters,
+                                   map_unordered, parameter_names, read_notebook, run_notebook)
 
 log = logging.getLogger(__name__)
 
@@ -130,7 +130,7 @@ def run_sweep(notebook: str | Path, grid: Mapping[str, Sequence[Any]],
     grid values (axes in the order of ``grid``, the last varying fastest),
     plus ``figures_dir`` and ``summary_path`` inside the point's directory.
     Points run in ``jobs`` processes with ``OMP_NUM_THREADS=1``
-    (:func:`drift.notebooks.map_unordered`); finished points are reused.
+    (:func:`drift.tools.notebooks.map_unordered`); finished points are reused.
 
     Returns a ``pandas.DataFrame`` with one row per point, in grid order: the
     grid columns, the summary columns, ``wall_s``, ``point``. Writes it to

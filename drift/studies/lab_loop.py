@@ -1,7 +1,7 @@
 """Closing the loop: the model the lab arrives at from Σrw logs, used as Σc in Algorithm 1.
 
 The lab (:mod:`drift.lab`) finds the physical effects a model lacks from measured logs;
-Algorithm 1 (:mod:`drift.car_realworld`) learns in Σc and corrects for what Σc gets wrong with
+Algorithm 1 (:mod:`drift.studies.car_rw`) learns in Σc and corrects for what Σc gets wrong with
 Σrw data. Here the two meet:
 
 1. :func:`identification_logs`: an identification session on Σrw — closed-loop excitation
@@ -45,12 +45,12 @@ class IdentificationLogs:
 def identification_logs(calibration=None, *, seed: int = 0, train_mixes: Sequence[str] = ("standard",) * 4,
                         heldout_mixes: Sequence[str] = ("aggressive", "standard"),
                         duration_s: float = 20.0, sensor: str = "low") -> IdentificationLogs:
-    """Drive Σrw (:func:`drift.realworld.sigma_rw` with ``calibration``) with the lab's excitation
+    """Drive Σrw (:func:`drift.simcar.sigma_rw` with ``calibration``) with the lab's excitation
     driver: one log of ``duration_s`` per recipe name, from rest, on an open floor (no arena: the
     car is not stopped at walls), seeds as :func:`drift.lab.generate.drive_logs`."""
     from drift.lab.generate import drive_logs
     from drift.logs.adapter import convert
-    from drift.realworld.car import sigma_rw
+    from drift.simcar.car import sigma_rw
 
     if not train_mixes or not heldout_mixes:
         raise ValueError("identification_logs needs at least one training and one held-out log")
@@ -81,7 +81,7 @@ def improve_sigma_c(logs: IdentificationLogs, *, rng: np.random.Generator, **gre
 
 
 def _run_row(label: str, run, threshold: float, extra_seconds: float) -> dict:
-    from drift.car_realworld import seconds_to_reach
+    from drift.studies.car_rw import seconds_to_reach
 
     reach = seconds_to_reach(run, threshold)
     return {"Σc": label, "seed": run.seed,

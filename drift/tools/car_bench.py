@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from drift.car_study import CarStudyConfig, ocp_policy, ocp_solution, sigma_c_world
+from drift.studies.car_sim import CarStudyConfig, ocp_policy, ocp_solution, sigma_c_world
 
 
 def _bench_ocp(task: str):
-    from drift.bench import Case
+    from drift.tools.bench import Case
 
     return Case(name=f"OCP {task} on Σs", setup=lambda: CarStudyConfig(task=task), run=ocp_solution)
 
@@ -27,7 +27,7 @@ def bench_case_ocp_turn():
 def bench_case_pilco_iteration():
     """Benchmark: one PILCO update on the car (drift task): the dynamics GP on 5 episodes of Σc
     (300 transitions, kept whole) and 25 L-BFGS iterations of the policy on the 3 s horizon."""
-    from drift.bench import Case
+    from drift.tools.bench import Case
     from drift.pilco import learn_model, moment_dynamics, optimize_policy
 
     def setup():
@@ -54,8 +54,8 @@ def bench_case_figs67():
     import tempfile
     from pathlib import Path
 
-    from drift.bench import Case, CaseUnavailable
-    from drift.notebooks import FIGURES_PARAMETER, run_notebook
+    from drift.tools.bench import Case, CaseUnavailable
+    from drift.tools.notebooks import FIGURES_PARAMETER, run_notebook
     from drift.parallel import environment
     from drift.paths import NOTEBOOKS_DIR
 
