@@ -120,7 +120,7 @@ def test_variants_vectorize(truth, two_episodes):
 
 
 @pytest.mark.parametrize("mutate, match", [
-    (lambda d: d.drop(columns="omega"), "lacks column"),
+    (lambda d: d.drop(columns="vx"), "lacks column"),   # omega may be absent: no encoder
     (lambda d: d.assign(vx=np.where(np.arange(len(d)) == 3, np.nan, d["vx"])), "not finite"),
     (lambda d: d.assign(delta_cmd=d["delta_cmd"] * 3), "outside"),
     (lambda d: d.assign(t=d["t"] * 2), "control interval"),

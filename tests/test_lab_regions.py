@@ -35,7 +35,7 @@ def test_operating_variables_follow_their_definitions():
     np.testing.assert_allclose(ops.speed, np.hypot(d.vx, d.vy))
     np.testing.assert_allclose(ops.slip, (d.omega * R - d.vx) / np.maximum(d.vx.abs(), 0.2))
     np.testing.assert_allclose(ops.slip, 0.5 * d.throttle_cmd ** 4, atol=1e-12)
-    assert list(ops.columns) == ["beta", "speed", "steering", "throttle", "slip", "yaw_rate"]
+    assert list(ops.columns) == ["beta", "vx", "speed", "steering", "throttle", "slip", "yaw_rate"]
 
 
 def test_an_error_only_at_high_throttle_shows_in_that_bin():

@@ -1,17 +1,31 @@
-"""``python -m drift diagnose DATASET... [--model NAME] [--effects a,b,...] [--heldout ...] [--out DIR]``
+"""``drift diagnose DATASET... [--model NAME|FILE] [--fit P,...] [--effects a,b,...] [--heldout ...] [--out DIR]``
 
 Compare a vehicle model with measured logs, rank the physical effects that could be missing, and
 write a report. Datasets are the adapter's tidy output (``.csv`` with its ``.json`` sidecar) or raw
-DART-format logs (converted on the fly). Logs are split into training and held-out by whole log:
-the ``--heldout`` ones (file names or paths), else the last third of the logs given (at least one).
+DART-format logs (converted on the fly; ``--format`` names another recorder's
+:class:`~drift.logs.LogFormat`). Logs are split into training and held-out by whole log: the
+``--heldout`` ones (file names or paths; one episode of a tidy dataset is ``dataset.csv#2``, as
+the report names it), else the last third of the logs given (at least one).
+
+The model (``--model``) is a built-in name (:data:`MODELS`) or a model file
+(:func:`drift.lab.model_io.save_model`'s JSON: your own car's parameters and effects; the final
+model of a previous run is one). ``--fit`` names the parameters re-fitted with every candidate
+(default :data:`drift.lab.fit.DEFAULT_BASE`; for a model file not written by ``drift
+diagnose`` — a new car — also :data:`NEW_MODEL_FIT`, the steering gains and the CoM position).
+A state the logs do not measure (no wheel encoder: no ``omega``) is left out of fitting and
+scoring, and the report says so. A dataset whose wheel radius (its format's) is not the
+model's is refused: its ``omega`` would be compared with another radius's.
 
 Steps: (1) the comparison of the model (and of persistence) with the held-out logs — tables,
 residual tests, error by operating region, worst segments, engineering plots
 (:func:`drift.lab.report.comparison_report`); (2) the ranking of the candidate effects
-(:func:`drift.lab.rank.rank_effects`, or the greedy loop with ``--greedy``); (3) the comparison
-again with the adopted model. Written to ``--out``: ``report.md``, ``ranking.csv`` (one row per
-candidate: ``effect, rank, error_drop, delta_bic, adopted`` and the fitted parameters), the
-figures and tables. With ``--calibrate N`` (logs written by ``python -m drift simulate``, whose
+(:func:`drift.lab.rank.rank_effects`, or the greedy loop with ``--greedy``; with the "mis-set,
+not missing" candidates ``refit:<effect>`` unless ``--no-misset``); (3) the comparison again
+with the adopted model. Written to ``--out``: ``report.md`` (every round of the greedy loop,
+its stop verdict), ``ranking.csv`` (one row per round and candidate: ``round, effect, rank,
+error_drop, delta_bic, adopted`` and the fitted parameters), ``final_model.json`` (the model
+the run arrives at — the last adopted one, else the re-fitted reference — accepted by
+``--model`` and by ``RealWorldConfig(sim_model=...)``), the figures and tables. With ``--calibrate N`` (logs written by ``python -m drift simulate``, whose
 ``truth.json`` describes their data chain): the adopted fit (with ``--greedy`` the last one)
 calibrated through that chain
 (:mod:`drift.lab.calibrate`, ``N`` replicates twice: new drives for the intervals, the same
@@ -40,6 +54,12 @@ import sys
 from pathlib import Path
 
 MODELS = ("sigma_s", "sigma_c", "sigma_rw", "bare")
+#: re-fitted too, by default, for a model file that is new (not written by ``drift diagnose``):
+#: the steering gains and the CoM position along the wheelbase (``lr`` stays: the wheelbase
+#: changes with ``lf``), which a new car's file rarely has right.
+NEW_MODEL_FIT = ("steer_left", "steer_right", "lf")
+#: the flag kinds whose rows are fitted and scored unless ``--include-flagged`` says otherwise.
+INCLUDED_FLAGS = "deadman,yaw_rate_wrap"
 #: the name a diagnose output directory's manifest gives its command.
 COMMAND = "drift diagnose"
 #: why rows of each flag kind are unreliable (report text), for the kinds left out by default.
@@ -49,19 +69,33 @@ FLAG_REASONS = {
     "pose_outlier": "a motion-capture glitch in the pose the velocities are derived from",
     "truncated": "the file ends inside its last row, which may be cut short",
     "deadman": "dead-man released",
+    "yaw_rate_spike": "the recorded yaw rate disagrees with the pose there",
+    "yaw_rate_wrap": "the recorded yaw rate was taken across the yaw's wrap (unwrapped exactly)",
 }
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("datasets", nargs="+", metavar="DATASET",
                         help="tidy dataset CSVs (drift logs convert) or raw DART-format logs")
-    parser.add_argument("--model", default="sigma_s", choices=MODELS,
-                        help="the model to diagnose (default sigma_s)")
+    parser.add_argument("--model", default="sigma_s", metavar="NAME|FILE",
+                        help=f"the model to diagnose: {', '.join(MODELS)} or a model file "
+                             "(drift.lab.model_io JSON, e.g. a previous final_model.json; "
+                             "default sigma_s)")
+    parser.add_argument("--fit", default=None, metavar="PARAM,...",
+                        help="parameters re-fitted with every candidate (default: "
+                             "tire_d_front,tire_d_rear,motor_force; for a new model file also "
+                             + ",".join(NEW_MODEL_FIT) + ")")
+    parser.add_argument("--format", default="dart",
+                        help="log format of raw logs: a built-in name (dart) or a LogFormat JSON "
+                             "file (drift.logs.formats); tidy datasets carry their own")
+    parser.add_argument("--no-misset", action="store_true",
+                        help="do not rank the 'mis-set, not missing' candidates refit:<effect>")
     parser.add_argument("--effects", default=None,
                         help="comma-separated candidate effects (default: every library effect "
                              "not in the model; python -m drift effects lists them)")
     parser.add_argument("--heldout", action="append", default=None, metavar="DATASET",
-                        help="a log to hold out (name or path); may be repeated")
+                        help="a log to hold out (name or path; one episode of a tidy dataset: "
+                             "dataset.csv#2); may be repeated")
     parser.add_argument("--horizon", type=int, default=None, metavar="K",
                         help="scoring and fitting horizon in control steps (default: the lab's)")
     parser.add_argument("--greedy", action="store_true",
@@ -71,17 +105,26 @@ def add_arguments(parser) -> None:
                              "bootstrap replicates (logs of `drift simulate` only: needs its "
                              "truth.json beside them)")
     parser.add_argument("--no-figures", action="store_true", help="tables and report only (faster)")
-    parser.add_argument("--include-flagged", default="deadman", metavar="KINDS",
+    parser.add_argument("--include-flagged", default=INCLUDED_FLAGS, metavar="KINDS",
                         help="comma-separated flag kinds whose rows are fitted and scored anyway "
-                             "(default deadman; '' leaves every flagged row out)")
+                             f"(default {INCLUDED_FLAGS}; '' leaves every flagged row out)")
     parser.add_argument("--out", default="diagnosis", help="output directory (default ./diagnosis)")
     parser.add_argument("--force", action="store_true",
                         help="replace --out even when it is not a previous diagnose output")
 
 
 def make_model(name: str):
-    """The named model: Σs, Σc's nominal model, Σrw's nominal model, or the bare single track."""
+    """The named model (Σs, Σc's nominal model, Σrw's nominal model, the bare single track) or
+    the model of a model file (:func:`drift.lab.model_io.load_model`; a stochastic world's
+    nominal model)."""
     from drift.vehicle import Model, sigma_c, sigma_s
+
+    if name not in MODELS and (Path(name).suffix == ".json" or Path(name).exists()):
+        from drift.lab.model_io import load_model
+        from drift.vehicle.worlds import NoisyModel
+
+        model = load_model(name)
+        return model.model if isinstance(model, NoisyModel) else model
 
     if name == "sigma_s":
         return sigma_s()
@@ -93,19 +136,64 @@ def make_model(name: str):
         return sigma_rw().model
     if name == "bare":
         return Model()
-    raise ValueError(f"unknown model {name!r}; choose from {MODELS}")
+    raise ValueError(f"unknown model {name!r}: not a built-in ({', '.join(MODELS)}) and not a "
+                     f"model file (drift.lab.model_io JSON)")
 
 
-def load_datasets(paths) -> list[tuple[str, "object"]]:
+def is_new_model_file(name: str) -> bool:
+    """Whether ``--model`` is a model file not written by ``drift diagnose`` (a new car's)."""
+    import json
+
+    if name in MODELS:
+        return False
+    try:
+        source = json.loads(Path(name).read_text(encoding="utf-8")).get("source", "")
+    except (OSError, ValueError, AttributeError):
+        return True
+    return not str(source).startswith(COMMAND)
+
+
+def fit_parameters(args, model) -> tuple[str, ...]:
+    """The parameters re-fitted with every candidate: ``--fit`` or the default (module docstring)."""
+    from drift.lab.fit import DEFAULT_BASE
+
+    if args.fit:
+        names = tuple(dict.fromkeys(n.strip() for n in args.fit.split(",") if n.strip()))
+        specs = model.parameter_specs()
+        unknown = [n for n in names if n not in specs]
+        if unknown:
+            raise ValueError(f"--fit names unknown parameter(s) {unknown}; the model's are "
+                             f"{sorted(specs)} (python -m drift effects lists the effects')")
+        return names
+    return DEFAULT_BASE + (NEW_MODEL_FIT if is_new_model_file(args.model) else ())
+
+
+def check_wheel_radius(name: str, fmt_radius, model_radius: float) -> None:
+    """``ValueError`` when a log's wheel radius (its format's) is not the model's (0.5 %)."""
+    if fmt_radius is None or model_radius is None:
+        return
+    if abs(float(fmt_radius) - model_radius) > 0.005 * model_radius:
+        raise ValueError(f"{name}: the log format's wheel radius {float(fmt_radius):g} m is not the "
+                         f"model's wheel_radius {model_radius:g} m: omega = wheel_speed / radius "
+                         f"would be compared with a model of another radius (a wrong radius "
+                         f"shows as wheel slip everywhere); make them agree (the format's "
+                         f"wheel_radius_m or the model file's wheel_radius)")
+
+
+def load_datasets(paths, fmt=None, wheel_radius: float | None = None) -> list[tuple[str, "object"]]:
     """``[(name, tidy DataFrame)]``: one entry per episode, episodes renumbered 0, 1, ... in order.
 
     A ``.csv`` with a ``.json`` sidecar beside it is a tidy dataset (several episodes each become
     one log); anything else is read as a raw DART log and converted. The same log twice (the
     raw file's SHA-256, which a tidy dataset's sidecar records per episode) is refused with
-    ``ValueError`` naming both.
+    ``ValueError`` naming both. ``fmt``: the :class:`~drift.logs.LogFormat` of raw logs (default
+    DART); ``wheel_radius`` (m): the model's, checked against each log's format
+    (:func:`check_wheel_radius`).
     """
     from drift.data.registry import sha256_file
     from drift.logs import DART, convert_file, read_tidy
+
+    fmt = DART if fmt is None else fmt
 
     out, seen = [], {}
 
@@ -123,11 +211,15 @@ def load_datasets(paths) -> list[tuple[str, "object"]]:
         if path.suffix == ".csv" and path.with_suffix(".json").is_file():
             table, meta = read_tidy(path)
             raw_hash = {int(e["episode"]): e.get("sha256") for e in meta.get("episodes", [])}
+            for e in meta.get("episodes", []):
+                check_wheel_radius(f"{path.name}#{e.get('episode')}",
+                                   (e.get("format") or {}).get("wheel_radius_m"), wheel_radius)
             for ep, part in table.groupby("episode", sort=True):
                 key = raw_hash.get(int(ep)) or f"{sha256_file(path)}#{ep}"
                 add(f"{path.name}#{ep}", part.reset_index(drop=True), key)
         else:
-            tidy = convert_file(path, DART)
+            check_wheel_radius(path.name, fmt.wheel_radius_m, wheel_radius)
+            tidy = convert_file(path, fmt)
             add(path.name, tidy.data, tidy.provenance["sha256"] or sha256_file(path))
     renumbered = []
     for i, (name, df) in enumerate(out):
@@ -137,7 +229,7 @@ def load_datasets(paths) -> list[tuple[str, "object"]]:
     return renumbered
 
 
-def leave_out_flagged(logs, include=("deadman",)):
+def leave_out_flagged(logs, include=("deadman", "yaw_rate_wrap")):
     """Logs without their flagged rows (kinds not in ``include``), and the count of what went.
 
     Each log's kept rows are cut into runs of consecutive rows, each run its own episode
@@ -290,16 +382,22 @@ def main(args) -> int:
 def _main(args) -> int:
     import functools
 
+    from drift.logs import get_format
     from drift.paths import fresh_output_directory, manifest_lists, write_manifest
 
     model = make_model(args.model)
+    fit_params = fit_parameters(args, model)
+    fmt = get_format(args.format)
     candidates = None
     if args.effects:
+        from drift.lab.rank import MISSET
         from drift.vehicle import get_effect
 
-        candidates = [get_effect(n.strip()) for n in args.effects.split(",") if n.strip()]
+        candidates = [n.strip() if n.strip().startswith(MISSET) else get_effect(n.strip())
+                      for n in args.effects.split(",") if n.strip()]
     include = tuple(k.strip() for k in (args.include_flagged or "").split(",") if k.strip())
-    logs, left_out = leave_out_flagged(load_datasets(args.datasets), include)
+    logs, left_out = leave_out_flagged(load_datasets(args.datasets, fmt, model.params.wheel_radius),
+                                       include)
     train, held = split(logs, args.heldout)
     check_moving(train, "training")
     check_moving(held, "held-out")
@@ -312,43 +410,92 @@ def _main(args) -> int:
     previous = functools.partial(manifest_lists, command=COMMAND)
     with fresh_output_directory(out, previous, COMMAND, force=args.force,
                                 inputs=args.datasets) as work:
-        _run(args, model, candidates, train, held, chain, left_out, work)
+        _run(args, model, candidates, train, held, chain, left_out, work, fit_params)
         write_manifest(work, COMMAND)
-    print(f"wrote {out / 'report.md'}, {out / 'ranking.csv'}")
+    print(f"wrote {out / 'report.md'}, {out / 'ranking.csv'}, {out / 'final_model.json'}")
     return 0
 
 
-def _run(args, model, candidates, train, held, chain, left_out, out) -> None:
+#: what the report says about the held-out error's unit.
+ERROR_UNIT = ("`heldout_error` is the normalized k-step prediction error E, dimensionless: each "
+              "measured state's error is divided by that state's standard deviation over the "
+              "training logs ({scales}), then the RMS is taken over the held-out rows and the "
+              "states; `error_drop` = 1 - E_candidate / E_reference, `delta_bic` the change of "
+              "the training BIC (negative: better after paying for the parameters).")
+
+
+def driving_notes(held_all, states) -> list[str]:
+    """Report sentences on what the logs hold that the model or the scoring lacks: unmeasured
+    states, reverse driving and braking (not modelled apart from a negative drive force)."""
+    import numpy as np
+
+    from drift.lab.predict import STATES
+
+    notes = []
+    missing = [s for s in STATES if s not in states]
+    if missing:
+        notes.append(f"Not measured: {', '.join(missing)} (the logs have no such column: no wheel "
+                     f"encoder). Left out of fitting and scoring; the model's wheel speed starts "
+                     f"each window at rolling (omega = vx / R) and runs freely through the "
+                     f"burn-in (drift.lab.predict).")
+    vx = held_all["vx"].to_numpy(dtype=float)
+    thr = held_all["throttle_cmd"].to_numpy(dtype=float)
+    moving = np.abs(vx) > 0.05
+    reverse = float(np.mean(vx < -0.05))
+    braking = float(np.mean(moving & (thr * vx < 0)))
+    if reverse > 0.01 or braking > 0.01:
+        notes.append(f"{100 * reverse:.0f} % of the held-out rows are reverse driving and "
+                     f"{100 * braking:.0f} % braking (throttle against the motion). The model has "
+                     f"no reverse gear logic or brake: a negative throttle is a negative drive force "
+                     f"(the motor run backwards, plugging while the car still moves forward), as "
+                     f"for the DART car; a real speed controller's brake and reverse delay are not "
+                     f"in it. The error by region (variable vx, signed) shows those rows apart.")
+    return notes
+
+
+def _run(args, model, candidates, train, held, chain, left_out, out, fit_params=None) -> None:
     """Steps (1)-(3) of the module docstring, every file written into ``out``."""
     import pandas as pd
 
     from drift.lab.baselines import persistence
+    from drift.lab.fit import DEFAULT_BASE
+    from drift.lab.model_io import save_model
     from drift.lab.predict import predict
-    from drift.lab.rank import adopt, greedy, rank_effects
+    from drift.lab.rank import REFERENCE, adopt, greedy, measured_states, rank_effects
     from drift.lab.report import comparison_report
     from drift.paths import atomic_write_text
 
-    options = {} if args.horizon is None else {"horizon": int(args.horizon)}
+    fit_params = tuple(fit_params or DEFAULT_BASE)
+    options = {"fit_params": fit_params}
+    if args.horizon is not None:
+        options["horizon"] = int(args.horizon)
+    misset = not getattr(args, "no_misset", False)
     horizons = sorted({1, 5, 10, 20} | ({int(args.horizon)} if args.horizon else set()))
     train_df = [d for _, d in train]
     held_all = pd.concat([d for _, d in held], ignore_index=True)
+    states = measured_states(pd.concat(train_df, ignore_index=True), held_all)
 
     print(f"model {args.model} (effects: {', '.join(model.effect_names) or 'none'}); "
           f"{len(train)} training log(s), {len(held)} held out: {', '.join(n for n, _ in held)}")
+    print(f"re-fitted with every candidate: {', '.join(fit_params)}")
     flagged_md = left_out_text(left_out)
     print(flagged_md)
     if args.greedy:
-        history = greedy(model, train_df, [d for _, d in held], candidates, **options)
-        ranking = history.rankings[0]
-        final = history.model
+        history = greedy(model, train_df, [d for _, d in held], candidates, misset=misset,
+                         **options)
+        rankings = list(history.rankings)
+        final = history.model if history.adopted else None
         adopted = list(history.adopted)
-        last = [r for r in history.rankings if r.adopted] or [ranking]
+        last = [r for r in rankings if r.adopted] or [rankings[0]]
         adopting = last[-1]
     else:
-        ranking = rank_effects(model, train_df, [d for _, d in held], candidates, **options)
+        ranking = rank_effects(model, train_df, [d for _, d in held], candidates, misset=misset,
+                               **options)
+        rankings = [ranking]
         final = adopt(model, ranking) if ranking.adopted else None
         adopted = [ranking.adopted] if ranking.adopted else []
         adopting = ranking
+    ranking = rankings[0]
     calibrated, cal_md = None, ""
     if chain is not None:
         from drift.lab.calibrate import calibrate_adopted
@@ -367,31 +514,60 @@ def _run(args, model, candidates, train, held, chain, left_out, out) -> None:
                     f"{calibration.health}).")
             cal_md = "\n".join([head, "", cal_table.to_markdown(index=False, floatfmt=".4g")])
             print(cal_table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
-    table = ranking.table
-    keep = [c for c in ("effect", "rank", "error_drop", "drop_lower95", "drop_upper95", "delta_bic",
-                        "delta_aicc", "rank_first_freq", "adopted", "health", "parameters", "flags")
-            if c in table.columns]
-    atomic_write_text(out / "ranking.csv", table[keep].to_csv(index=False))
+    keep_cols = ("effect", "rank", "heldout_error", "error_drop", "drop_lower95", "drop_upper95",
+                 "delta_bic", "delta_aicc", "rank_first_freq", "adopted", "health", "parameters",
+                 "flags")
+    tables = []
+    for i, r in enumerate(rankings):
+        t = r.table[[c for c in keep_cols if c in r.table.columns]].copy()
+        t.insert(0, "round", i + 1)
+        tables.append(t)
+    all_rounds = pd.concat(tables, ignore_index=True)
+    atomic_write_text(out / "ranking.csv", all_rounds.to_csv(index=False))
 
-    from drift.lab.rank import REFERENCE
+    # the final model: the last adopted one, else the re-fitted reference of the last round
+    final_model = final if final is not None else rankings[-1].fits[REFERENCE].model
+    what = (f"{args.model} + {' + '.join(adopted)}" if adopted
+            else f"{args.model}, re-fitted (nothing adopted)")
+    save_model(out / "final_model.json", final_model,
+               description=f"{what}; re-fitted: {', '.join(fit_params)}",
+               source=f"{COMMAND} {' '.join(Path(p).name for p in args.datasets)}")
 
     reference = ranking.fits[REFERENCE].model
-    preds = {"persistence": persistence(held_all, (*horizons, "free")),
+    preds = {"persistence": persistence(held_all, (*horizons, "free"), states=states),
+             f"{args.model} (nominal, before re-fit)": predict(model, held_all, horizons),
              f"{args.model} (re-fit)": predict(reference, held_all, horizons)}
     if final is not None:
         preds[f"+ {' + '.join(adopted)}"] = predict(final, held_all, horizons)
     if calibrated is not None:
         preds[f"+ {' + '.join(adopted)} (calibrated)"] = predict(calibrated, held_all, horizons)
-    md = comparison_report(held_all, preds, out, figures=not args.no_figures,
+    md = comparison_report(held_all, preds, out, figures=not args.no_figures, states=states,
                            title=f"Diagnosis of {args.model} on {len(held)} held-out log(s)")
+    scale = ranking.fits[REFERENCE].scale
+    unit = ERROR_UNIT.format(scales=", ".join(f"{s} {scale[s]:.3g}" for s in states))
+    rounds_md = []
+    for i, r in enumerate(rankings):
+        rounds_md += [f"### Round {i + 1}: from {', '.join(r.model.effect_names) or 'no effects'}",
+                      "", r.verdict, "", tables[i].drop(columns="round").to_markdown(
+                          index=False, floatfmt=".4g"), ""]
+    stop = ("Stop: one round (no --greedy)." if not args.greedy else
+            f"Stop after round {len(rankings)}: {rankings[-1].verdict}" if rankings[-1].adopted is None
+            else f"Stop after round {len(rankings)}: no candidate left or the round limit reached")
     text = "\n".join([
         f"# drift diagnose: {args.model}", "",
-        f"Training logs: {', '.join(n for n, _ in train)}. Held out: {', '.join(n for n, _ in held)}.", "",
-        "## Data left out", "", flagged_md, "",
-        "## Ranking of the candidate effects", "", ranking.verdict, "",
-        table[keep].to_markdown(index=False, floatfmt=".4g"), "",
+        f"Training logs: {', '.join(n for n, _ in train)}. Held out: {', '.join(n for n, _ in held)}.",
+        "", f"Re-fitted with every candidate: {', '.join(fit_params)}.", "",
+        "## Data left out, and what the model lacks", "", flagged_md, "",
+        *[n + "\n" for n in driving_notes(held_all, states)],
+        "## Ranking of the candidate effects", "", unit, "",
+        "Candidates `refit:<effect>` re-fit an effect the model already has (mis-set, not "
+        "missing)." if misset else "", "",
+        *rounds_md, stop, "",
+        f"Final model: `final_model.json` ({what}; `drift diagnose --model final_model.json` and "
+        f"`RealWorldConfig(sim_model=...)` accept it).", "",
         *(["## Calibration through the data chain", "", cal_md, ""] if chain is not None else []),
         md])
     atomic_write_text(out / "report.md", text + "\n")
-    print(table[keep].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
-    print(f"\nverdict: {ranking.verdict}")
+    print(all_rounds.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    print(f"\nverdict: {rankings[-1].verdict if args.greedy else ranking.verdict}")
+    print(stop)

@@ -53,7 +53,7 @@ from drift.lab.predict import STATES, predict, stable_substeps
 from drift.lab.rank import REFERENCE, combine, rank_effects
 from drift.parallel import map_runs
 from drift.simcar.sensors import SENSOR_PRESETS
-from drift.vehicle import EFFECTS, sigma_s
+from drift.vehicle import sigma_s
 
 #: hidden-effect strengths of the truth (effect -> parameter values), away from the defaults so
 #: that recovery is not the starting value.
@@ -117,6 +117,13 @@ FULL_MISSES = {
     "interval": {},
     "error": {},
 }
+
+#: the candidates every case ranks: the effect library as it was when the stored cases were
+#: computed (NUMERICS 1), in that order. Fixed here so that an effect added to the library
+#: later (drift.vehicle.EFFECTS) does not change the stored results; adding one to the sweep is
+#: a NUMERICS bump and a recomputation (``make results``).
+CANDIDATES = ("servo_lag", "latency", "combined_slip", "load_transfer", "motor_curve",
+              "motor_deadband", "rolling_resistance", "friction_change", "rear_drive")
 
 #: label of "no hidden effect" (rows) and "nothing adopted" (columns).
 NOTHING = "(none)"
@@ -235,7 +242,9 @@ def rank_case(effects: tuple, seed: int, size: Mapping, noise: str = "low") -> d
     train, held, oracle = g.train, g.heldout, g.oracle_model
     if oracle.parameters() != truth.parameters():
         raise RuntimeError("generator truth differs from the stated one")
-    ranking = rank_effects(nominal, train, held, fit_params=tuple(size["fit_params"]),
+    ranking = rank_effects(nominal, train, held,
+                           [n for n in CANDIDATES if n not in nominal.effect_names],
+                           fit_params=tuple(size["fit_params"]),
                            horizon=size["horizon"], rng=np.random.default_rng(seed))
     both = calibrate_adopted(ranking, Chain.of_generated(g), n_boot=CALIBRATION_BOOT, seed=seed,
                              intervals=MAIN.get(ranking.adopted) is not None)
@@ -262,7 +271,7 @@ def checked_error(c: Mapping) -> tuple[float, str]:
 
 def case_signatures(c: Mapping):
     """Signatures of every library candidate of the case on its training logs."""
-    cands = [n for n in EFFECTS if n not in c["nominal"].effect_names]
+    cands = [n for n in CANDIDATES if n not in c["nominal"].effect_names]
     return signatures(c["nominal"], c["train"], cands, base_params=tuple(c["size"]["fit_params"]),
                       horizon=c["size"]["horizon"])
 

@@ -30,7 +30,7 @@ import pandas as pd
 
 from drift.lab.compare import DT, STATES, LabDataError, check_measured, check_prediction
 
-_COLUMNS = ("t", "vx", "vy", "r", "omega", "delta_cmd", "throttle_cmd")
+_COLUMNS = ("t", "vx", "vy", "r", "delta_cmd", "throttle_cmd")   # no analysis needs omega
 
 
 def rerun_table(measured: pd.DataFrame, prediction: pd.DataFrame, states: Sequence[str] = STATES
@@ -279,8 +279,8 @@ def _first_crossing(t: np.ndarray, z: np.ndarray, level: float) -> float:
     return float(t[k - 1] + (level - z0) / (z1 - z0) * (t[k] - t[k - 1]))
 
 
-def engineering_comparison(measured: pd.DataFrame, prediction: pd.DataFrame, **options
-                           ) -> dict[str, pd.DataFrame]:
+def engineering_comparison(measured: pd.DataFrame, prediction: pd.DataFrame, *,
+                           states: Sequence[str] = STATES, **options) -> dict[str, pd.DataFrame]:
     """Every analysis on the log and on the model re-run (``prediction``: normally the free
     simulation on the logged commands), stacked with a ``source`` column (``log``/``model``).
 
@@ -291,7 +291,7 @@ def engineering_comparison(measured: pd.DataFrame, prediction: pd.DataFrame, **o
     unknown = set(options) - {"yaw_rate_gain", "sideslip_vs_lateral_acc", "steady_circles", "step_steer"}
     if unknown:
         raise LabDataError(f"unknown analysis option(s) {sorted(unknown)}")
-    model = rerun_table(measured, prediction)
+    model = rerun_table(measured, prediction, states)
     def both(analysis, **kw):
         return pd.concat([analysis(measured, **kw).assign(source="log"),
                           analysis(model, **kw).assign(source="model")], ignore_index=True)

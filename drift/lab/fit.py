@@ -66,8 +66,10 @@ def as_episodes(data, dt: float = DT) -> Episodes:
         bounds += [(a + start, b + start) for a, b in p.bounds]
         start += p.n
     index = pd.RangeIndex(start)
+    # a state counts as measured only when every part measures it
+    measured = tuple(all(p.measured[i] for p in parts) for i in range(len(STATES)))
     return Episodes(y=np.vstack([p.y for p in parts]), u=np.vstack([p.u for p in parts]),
-                    bounds=tuple(bounds), index=index)
+                    bounds=tuple(bounds), index=index, measured=measured)
 
 
 def feasible_start(model: Model, effect: Effect) -> tuple[Model, str]:
@@ -197,8 +199,10 @@ class FitResult:
 
 
 def state_scale(eps: Episodes) -> pd.Series:
-    """Per-state residual scale: the standard deviation of each measured state (floored)."""
-    s = np.std(eps.y, axis=0)
+    """Per-state residual scale: the standard deviation of each measured state (floored; 1 for a
+    state the data do not measure, which is neither fitted nor scored)."""
+    s = np.std(eps.y, axis=0) if all(eps.measured) else \
+        np.where(eps.measured, np.nanstd(np.where(eps.measured, eps.y, 0.0), axis=0), 1.0)
     floor = np.array([0.01, 0.01, 0.01, 0.5])       # m/s, m/s, rad/s, rad/s: about sensor noise
     return pd.Series(np.maximum(s, floor), index=list(STATES))
 
@@ -216,6 +220,8 @@ class _Problem:
                              f"= {burn_in + k_fit} rows")
         rows = self.starts[:, None] + 1 + np.arange(k_fit)[None, :]
         self.target = eps.y[rows]                                  # (W, k, 4)
+        # an unmeasured state (NaN throughout, module drift.lab.predict) is not a residual
+        self.states = None if all(eps.measured) else np.flatnonzero(eps.measured)
         self.nfev = 0
         self.n_diverged = 0
 
@@ -226,6 +232,8 @@ class _Problem:
                                theta={n: theta[:, i] for i, n in enumerate(self.names)},
                                burn_in=self.burn_in, substeps=self.substeps)
         r = (pred - self.target[None]) / self.scale
+        if self.states is not None:
+            r = r[..., self.states]
         bad = ~np.isfinite(r)
         self.n_diverged = int(np.sum(np.any(bad, axis=(2, 3))[0]))
         r[bad] = 10.0

@@ -64,8 +64,12 @@ from drift.vehicle.params import Overlay
 from drift.vehicle.simulate import check_inner_step, rk4_step
 from drift.vehicle.tires import steering_angle
 
-#: columns a dataset must have.
+#: columns a dataset must have (``omega`` may be absent: a car without a wheel encoder).
 REQUIRED = ("t", "episode", "vx", "vy", "r", "omega", "delta_cmd", "throttle_cmd")
+#: states a dataset may leave unmeasured (no column, or NaN throughout): the lab neither fits nor
+#: scores them, and a window starts them at rolling (``omega = vx / R``) and lets the burn-in
+#: run them freely, as an internal state (module docstring, step 3).
+OPTIONAL_STATES = ("omega",)
 #: predicted (measured) states, in this order.
 STATES = CORE
 #: control interval of the tidy data (s).
@@ -102,13 +106,15 @@ class Episodes:
     ``rows`` (N,) positions in the original DataFrame; ``y`` (N, 4) measured
     ``vx, vy, r, omega``; ``u`` (N, 2) ``delta_cmd, throttle_cmd``; ``bounds``
     list of ``(first, last + 1)`` row positions of each episode in these arrays;
-    ``index`` the DataFrame's index.
+    ``index`` the DataFrame's index; ``measured`` (4,) bool: which of the states the data
+    measure (an unmeasured one is NaN in ``y``).
     """
 
     y: np.ndarray
     u: np.ndarray
     bounds: tuple[tuple[int, int], ...]
     index: pd.Index
+    measured: tuple[bool, ...] = (True, True, True, True)
 
     @property
     def n(self) -> int:
@@ -124,13 +130,19 @@ def episodes_of(data: pd.DataFrame, dt: float = DT) -> Episodes:
     """
     if not isinstance(data, pd.DataFrame):
         raise TypeError(f"data must be a pandas DataFrame (a tidy dataset), got {type(data).__name__}")
-    missing = [c for c in REQUIRED if c not in data.columns]
+    missing = [c for c in REQUIRED if c not in data.columns and c not in OPTIONAL_STATES]
     if missing:
         raise ValueError(f"dataset lacks column(s) {missing}; a tidy dataset has {list(REQUIRED)}")
     if len(data) == 0:
         raise ValueError("dataset has no rows")
+    unmeasured = [c for c in OPTIONAL_STATES
+                  if c not in data.columns or not np.isfinite(data[c].to_numpy(dtype=float)).any()]
+    if unmeasured:
+        data = data.assign(**{c: np.nan for c in unmeasured})
     values = data[list(REQUIRED)].to_numpy(dtype=float)
     bad = ~np.isfinite(values)
+    for c in unmeasured:
+        bad[:, REQUIRED.index(c)] = False
     if bad.any():
         row, col = np.argwhere(bad)[0]
         raise ValueError(f"dataset row {data.index[row]!r}, column {REQUIRED[col]!r} is not finite "
@@ -156,7 +168,17 @@ def episodes_of(data: pd.DataFrame, dt: float = DT) -> Episodes:
                 raise ValueError(f"episode {int(episode[a])}: time step {step[k]:.6g} s at row "
                                  f"{data.index[a + k + 1]!r} is not the control interval {dt} s")
     return Episodes(y=values[:, 2:6].copy(), u=np.clip(u, -1.0, 1.0),
-                    bounds=tuple((int(a), int(b)) for a, b in zip(starts, ends)), index=data.index)
+                    bounds=tuple((int(a), int(b)) for a, b in zip(starts, ends)), index=data.index,
+                    measured=tuple(s not in unmeasured for s in CORE))
+
+
+def _unmeasured_start(y0: np.ndarray, params, measured) -> np.ndarray:
+    """``y0`` (4, ...) with an unmeasured wheel speed started at rolling, ``omega = vx / R``."""
+    if all(measured):
+        return y0
+    y0 = np.array(y0, dtype=float)
+    y0[3] = y0[0] / params.wheel_radius
+    return y0
 
 
 # -- parameters as (arrays of) numbers -------------------------------------------------------
@@ -265,7 +287,8 @@ def rollout_windows(model: Model, eps: Episodes, starts: np.ndarray, horizon: in
     cols = {k: np.repeat(np.broadcast_to(v, (n_var,)), n_win) for k, v in theta.items()}
     params, effects = resolve(model, cols)
     n_int = len(model.state_names) - len(CORE)
-    b = burn_in if n_int else 0
+    meas = np.flatnonzero(eps.measured)
+    b = burn_in if n_int or len(meas) < len(CORE) else 0     # an unmeasured state is internal
     off, w = substep_weights(model_delay(resolve(model, theta)[1]) if theta else model.delay,
                              substeps, dt)
     off = np.broadcast_to(off, (n_var, substeps))
@@ -289,13 +312,13 @@ def rollout_windows(model: Model, eps: Episodes, starts: np.ndarray, horizon: in
     if n_win == 0:
         return pred
     with np.errstate(all="ignore"):
-        y0 = np.tile(eps.y[first], (n_var, 1)).T                    # (4, cols)
+        y0 = _unmeasured_start(np.tile(eps.y[first], (n_var, 1)).T, params, eps.measured)  # (4, cols)
         u0 = inputs(first)[0]
         internal = _initial_internal(model, params, effects, y0, np.array(u0))
         x = np.vstack([y0] + [np.broadcast_to(v, y0.shape[1:])[None] for v in internal])
         for s in range(b):
             x = rk4_step(f, x, inputs(first + s), h)
-            x[:len(CORE)] = np.tile(eps.y[first + s + 1], (n_var, 1)).T
+            x[meas] = np.tile(eps.y[first + s + 1], (n_var, 1)).T[meas]
         for s in range(horizon):
             x = rk4_step(f, x, inputs(starts + s), h)
             pred[:, :, s, :] = x[:len(CORE)].T.reshape(n_var, n_win, len(CORE))
@@ -364,7 +387,8 @@ def free_run(model: Model, eps: Episodes, *, burn_in: int = BURN_IN, substeps: i
     out = np.full((eps.n, len(CORE)), np.nan)
     off, w = substep_weights(model.delay, substeps, dt)
     off, w = off[0], w[0]
-    b = burn_in if len(model.state_names) > len(CORE) else 0      # burn-in only for internal states
+    meas = np.flatnonzero(eps.measured)
+    b = burn_in if len(model.state_names) > len(CORE) or len(meas) < len(CORE) else 0  # internal states
     sim = FreeSimulator(model, substeps, dt)
     for lo, hi in eps.bounds:
         if hi - lo <= burn_in + 1:
@@ -373,12 +397,12 @@ def free_run(model: Model, eps: Episodes, *, burn_in: int = BURN_IN, substeps: i
         U = (w[None, :, None] * eps.u[np.clip(m, lo, hi - 1)]
              + (1.0 - w[None, :, None]) * eps.u[np.clip(m + 1, lo, hi - 1)])   # (T - 1, S, 2)
         start, first = lo + burn_in, lo + burn_in - b
-        internal = _initial_internal(model, model.params, model.effects, eps.y[first],
-                                     U[first - lo, 0])
-        x = np.concatenate([eps.y[first], np.asarray(internal, dtype=float)])
+        y0 = _unmeasured_start(eps.y[first], model.params, eps.measured)
+        internal = _initial_internal(model, model.params, model.effects, y0, U[first - lo, 0])
+        x = np.concatenate([y0, np.asarray(internal, dtype=float)])
         for row in range(first, start):                               # burn-in (module docstring, 3)
             x = sim(model, x, U[row - lo:row - lo + 1])[0]
-            x[:len(CORE)] = eps.y[row + 1]
+            x[meas] = eps.y[row + 1][meas]
         with np.errstate(all="ignore"):
             traj = sim(model, x, U[start - lo:])[:, :len(CORE)]
         bad = ~np.all(np.isfinite(traj), axis=1)
@@ -463,8 +487,9 @@ def _episode_ends(eps: Episodes, rows: np.ndarray) -> np.ndarray:
 
 def rmse(prediction: pd.DataFrame, data: pd.DataFrame) -> pd.Series:
     """Root-mean-square error per state (units of the state) over rows where both are finite."""
-    err = prediction[list(STATES)].to_numpy() - data.loc[prediction.index, list(STATES)].to_numpy()
+    states = [s for s in STATES if s in data.columns and np.isfinite(data[s].to_numpy(dtype=float)).any()]
+    err = prediction[states].to_numpy() - data.loc[prediction.index, states].to_numpy()
     ok = np.all(np.isfinite(err), axis=1)
     if not ok.any():
         raise ValueError("no row has both a prediction and a measurement")
-    return pd.Series(np.sqrt(np.mean(err[ok] ** 2, axis=0)), index=list(STATES))
+    return pd.Series(np.sqrt(np.mean(err[ok] ** 2, axis=0)), index=states)

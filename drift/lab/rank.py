@@ -37,6 +37,13 @@ For a current model and training / held-out logs (split by whole log),
    ``drop_threshold`` of the remaining held-out error, the remaining error is
    structured and the library is incomplete: the verdict says so.
 
+**Mis-set, not missing** (``misset=True``, on by default in ``drift diagnose``): for each
+effect the model already has (with parameters), the candidate ``refit:<effect>`` re-fits that
+effect's parameters with the base ones, from the reference, and is scored, ranked and
+adopted by the same rule (its dBIC pays for the same number of parameters as adding the
+effect would). A wrong motor curve or combined-slip weight then shows as ``refit:motor_curve``
+or ``refit:combined_slip`` instead of ~1 % drops of effects the model does not lack.
+
 :func:`adopt` returns the adopted candidate's fitted model (a new object);
 :func:`greedy` loops rank -> adopt -> re-rank until the rule fails.
 """
@@ -60,6 +67,14 @@ ADOPTION = {"drop_threshold": 0.10, "drop_lower_above": 0.0, "delta_bic_below": 
 #: name of the reference row and of the residual-model row in the table.
 REFERENCE = "(re-fit only)"
 NONE_OF_THE_ABOVE = "(none of the above)"
+#: name prefix of a "mis-set, not missing" candidate (module docstring).
+MISSET = "refit:"
+
+
+def misset_candidates(model: Model, exclude: Iterable[str] = ()) -> list[str]:
+    """``refit:<effect>`` for every effect of ``model`` that has parameters, except ``exclude``."""
+    skip = set(exclude)
+    return [MISSET + e.name for e in model.effects if e.effect.params and e.name not in skip]
 
 
 def combine(frames) -> pd.DataFrame:
@@ -126,9 +141,18 @@ class Ranking:
         return None if cands.empty else str(cands.sort_values("heldout_error")["effect"].iloc[0])
 
 
-def _normalized_sq(pred: pd.DataFrame, data: pd.DataFrame, scale: pd.Series) -> np.ndarray:
-    """(N, 4) squared normalized errors (NaN where no prediction)."""
-    err = (pred[list(STATES)].to_numpy() - data[list(STATES)].to_numpy()) / scale.to_numpy()
+def measured_states(*frames: pd.DataFrame) -> tuple[str, ...]:
+    """The states of :data:`STATES` that every frame measures (a column with a finite value);
+    an unmeasured one (no wheel encoder: no ``omega``) is neither fitted nor scored."""
+    return tuple(s for s in STATES if all(s in f.columns and np.isfinite(f[s].to_numpy(dtype=float)).any()
+                                          for f in frames))
+
+
+def _normalized_sq(pred: pd.DataFrame, data: pd.DataFrame, scale: pd.Series,
+                   states: Sequence[str] = STATES) -> np.ndarray:
+    """(N, states) squared normalized errors (NaN where no prediction)."""
+    states = list(states)
+    err = (pred[states].to_numpy() - data[states].to_numpy()) / scale[states].to_numpy()
     return err ** 2
 
 
@@ -145,15 +169,16 @@ def _blocks(data: pd.DataFrame, block_rows: int) -> np.ndarray:
     return ids
 
 
-def _residual_features(data: pd.DataFrame, k: int) -> np.ndarray:
+def _residual_features(data: pd.DataFrame, k: int, states: Sequence[str] = STATES) -> np.ndarray:
     """Features of the window predicting each row from ``k`` rows earlier (NaN if none)."""
-    cols = list(STATES) + ["delta_cmd", "throttle_cmd"]
+    cols = list(states) + ["delta_cmd", "throttle_cmd"]
     X = data[cols].to_numpy(dtype=float)
     ep = data["episode"].to_numpy()
     n = len(X)
+    ns = len(states)
     start = np.full((n, X.shape[1]), np.nan)
     mean_u = np.full((n, 2), np.nan)
-    csum = np.vstack([np.zeros(2), np.cumsum(X[:, 4:6], axis=0)])
+    csum = np.vstack([np.zeros(2), np.cumsum(X[:, ns:ns + 2], axis=0)])
     for i in range(k, n):
         if ep[i - k] == ep[i]:
             start[i] = X[i - k]
@@ -163,10 +188,13 @@ def _residual_features(data: pd.DataFrame, k: int) -> np.ndarray:
     return np.hstack([base, np.column_stack(quad)])
 
 
-def _ridge_residual(train_df, train_pred, held_df, held_pred, scale, k, lam=1e-2):
+def _ridge_residual(train_df, train_pred, held_df, held_pred, scale, k, lam=1e-2,
+                    states: Sequence[str] = STATES):
     """Held-out predictions corrected by a ridge model of the k-step residual (step 6)."""
-    Xt = _residual_features(train_df, k)
-    Rt = (train_df[list(STATES)].to_numpy() - train_pred[list(STATES)].to_numpy()) / scale.to_numpy()
+    states = list(states)
+    scale = scale[states]
+    Xt = _residual_features(train_df, k, states)
+    Rt = (train_df[states].to_numpy() - train_pred[states].to_numpy()) / scale.to_numpy()
     ok = np.all(np.isfinite(Xt), axis=1) & np.all(np.isfinite(Rt), axis=1)
     if ok.sum() < Xt.shape[1] + 5:
         return None
@@ -175,11 +203,11 @@ def _ridge_residual(train_df, train_pred, held_df, held_pred, scale, k, lam=1e-2
     reg = lam * ok.sum() * np.eye(A.shape[1])
     reg[0, 0] = 0.0
     W = np.linalg.solve(A.T @ A + reg, A.T @ Rt[ok])
-    Xh = _residual_features(held_df, k)
+    Xh = _residual_features(held_df, k, states)
     Ah = np.hstack([np.ones((len(Xh), 1)), (Xh - mu) / sd])
     corr = (Ah @ W) * scale.to_numpy()
     out = held_pred.copy()
-    out[list(STATES)] = held_pred[list(STATES)].to_numpy() + corr
+    out[states] = held_pred[states].to_numpy() + corr
     return out
 
 
@@ -193,7 +221,8 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
                  k_fit: int | None = None, burn_in: int = BURN_IN, substeps: int | None = None,
                  drop_threshold: float = ADOPTION["drop_threshold"], n_boot: int = 200,
                  block_rows: int = 100, rng: np.random.Generator | None = None,
-                 fit_options: Mapping | None = None) -> Ranking:
+                 fit_options: Mapping | None = None, misset: bool | Sequence[str] = False
+                 ) -> Ranking:
     """Rank candidate effects for ``model`` on ``train`` / ``heldout`` logs (module docstring).
 
     Parameters
@@ -203,12 +232,17 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
         :func:`drift.lab.predict.predict` for the columns).
     candidates : effect names or :class:`~drift.vehicle.Effect` objects (default:
         every library effect not in ``model``).
-    fit_params : base parameters re-fitted with every hypothesis.
+    fit_params : parameters re-fitted with every hypothesis: base parameters, or parameters of
+        the model's own effects (``"motor_curve.v_free"``).
     horizon : held-out scoring horizon (control steps); ``k_fit`` the fitting
         horizon (default ``horizon``; a warning flag is set when shorter).
     drop_threshold : the adoption rule's minimum held-out error drop.
     n_boot, block_rows, rng : block bootstrap of the held-out rows (step 3).
     fit_options : extra keyword arguments of :func:`drift.lab.fit.fit`.
+    misset : also rank "mis-set, not missing" candidates (module docstring): True for every
+        effect of ``model`` with parameters, or a list of ``refit:<effect>`` names. Off by
+        default, so that the default candidates (and the stored confusion results) stay the
+        library's missing effects. ``candidates`` may name ``refit:<effect>`` too.
     """
     t0 = time.perf_counter()
     if not isinstance(model, Model):
@@ -219,25 +253,43 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
     k_fit = horizon if k_fit is None else k_fit
     train_df, held_df = combine(train), combine(heldout)
     scale = state_scale(as_episodes(train_df))
+    states = measured_states(train_df, held_df)       # an unmeasured state is not scored
     opts = dict(fit_options or {})
     if substeps is None:
         substeps = stable_substeps(model)
     opts.update(k_fit=k_fit, burn_in=burn_in, substeps=substeps, scale=scale)
     specs = model.parameter_specs()
-    unknown = [n for n in fit_params if n not in specs or "." in n]
+    unknown = [n for n in fit_params if n not in specs]
     if unknown:
-        raise KeyError(f"fit_params must be base parameters of the model; unknown: {unknown}")
+        raise KeyError(f"fit_params must be parameters of the model (base, or of its effects "
+                       f"{list(model.effect_names)}); unknown: {unknown}")
     if candidates is None:
         candidates = [e for name, e in EFFECTS.items() if name not in model.effect_names]
-    effects = {}
+    candidates = list(candidates)
+    if misset is True:
+        candidates += misset_candidates(model)
+    elif misset:
+        candidates += list(misset)
+    effects, refits = {}, {}
     for c in candidates:
+        if isinstance(c, str) and c.startswith(MISSET):
+            own = c[len(MISSET):]
+            if own not in model.effect_names:
+                raise ValueError(f"candidate {c!r}: {own!r} is not an effect of the model "
+                                 f"(effects: {list(model.effect_names)})")
+            if c in refits:
+                raise ValueError(f"candidate {c!r} given twice")
+            if not model.effect(own).effect.params:
+                raise ValueError(f"candidate {c!r}: effect {own!r} has no parameters to re-fit")
+            refits[c] = own
+            continue
         e = get_effect(c)
         if e.name in model.effect_names:
             raise ValueError(f"candidate {e.name!r} is already in the model")
         if e.name in effects or e.name in (REFERENCE, NONE_OF_THE_ABOVE):
             raise ValueError(f"candidate {e.name!r} given twice")
         effects[e.name] = e
-    if not effects:
+    if not effects and not refits:
         raise ValueError("no candidate effect to rank")
 
     # 1. reference: re-fit the base parameters
@@ -260,7 +312,11 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
             del effects[name]
             continue
         fits[name] = fit_one(m, tuple(fit_params) + tuple(f"{name}.{p.name}" for p in e.params))
-    if not effects:
+    for name, own in refits.items():        # mis-set: the model's own effect re-fitted
+        extra = tuple(f"{own}.{p.name}" for p in model.effect(own).effect.params
+                      if f"{own}.{p.name}" not in fit_params)
+        fits[name] = fit_one(reference.model, tuple(fit_params) + extra)
+    if not effects and not refits:
         raise ValueError(f"no candidate effect can be fitted: {skipped}")
 
     # 3. held-out k-step errors, per row
@@ -271,8 +327,8 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
 
     preds = {name: heldout_pred(res.model) for name, res in fits.items()}
     nominal_pred = heldout_pred(model)
-    sq = {name: _normalized_sq(p, held_df, scale) for name, p in preds.items()}
-    nominal_sq = _normalized_sq(nominal_pred, held_df, scale)
+    sq = {name: _normalized_sq(p, held_df, scale, states) for name, p in preds.items()}
+    nominal_sq = _normalized_sq(nominal_pred, held_df, scale, states)
     valid = np.all(np.isfinite(sq[REFERENCE]), axis=1)
     if not valid.any():
         raise ValueError(f"no held-out row can be scored at horizon {horizon} with burn-in "
@@ -291,14 +347,15 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
     nominal_error = float(np.sqrt(np.mean(np.where(np.isfinite(nominal_sq), nominal_sq, 100.0)[valid])))
 
     # 6. none of the above: residual model on top of the best candidate
-    cand_names = list(effects)
+    cand_names = list(effects) + list(refits)
     best = min(cand_names, key=lambda n: errors[n])
     top = best if errors[best] < errors[REFERENCE] else REFERENCE
     train_pred = predict(fits[top].model, train_df, (horizon,), free=False, burn_in=burn_in,
                          substeps=stable_substeps(fits[top].model, substeps))[horizon]
-    resid_pred = _ridge_residual(train_df, train_pred, held_df, preds[top], scale, horizon)
+    resid_pred = _ridge_residual(train_df, train_pred, held_df, preds[top], scale, horizon,
+                                 states=states)
     if resid_pred is not None:
-        sq[NONE_OF_THE_ABOVE] = _normalized_sq(resid_pred, held_df, scale)
+        sq[NONE_OF_THE_ABOVE] = _normalized_sq(resid_pred, held_df, scale, states)
         errors[NONE_OF_THE_ABOVE] = total(sq[NONE_OF_THE_ABOVE])[0]
 
     # 3b. block bootstrap
@@ -320,24 +377,24 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
     # 4-5. table and adoption rule
     rows = []
     e_ref = errors[REFERENCE]
-    rmse_ref = np.sqrt(np.nanmean(_normalized_sq(preds[REFERENCE], held_df, scale)[valid], axis=0)) \
-        * scale.to_numpy()
+    rmse_ref = np.sqrt(np.nanmean(_normalized_sq(preds[REFERENCE], held_df, scale, states)[valid],
+                                  axis=0)) * scale[list(states)].to_numpy()
     for name in [REFERENCE] + cand_names + ([NONE_OF_THE_ABOVE] if NONE_OF_THE_ABOVE in sq else []):
         res = fits.get(name)
         j = names_all.index(name)
         drops = 1.0 - boot[:, j] / boot[:, ref_j]
         rmse = np.sqrt(np.nanmean(np.where(np.isfinite(sq[name]), sq[name], 100.0)[valid], axis=0)) \
-            * scale.to_numpy()
+            * scale[list(states)].to_numpy()
         row = {"effect": name, "heldout_error": errors[name],
                "error_drop": 1.0 - errors[name] / e_ref,
                "drop_lower95": float(np.percentile(drops, 2.5)),
                "drop_upper95": float(np.percentile(drops, 97.5)),
                "error_factor": e_ref / errors[name]}
-        for s, before, after in zip(STATES, rmse_ref, rmse):
+        for s, before, after in zip(states, rmse_ref, rmse):
             row[f"{s}_before"] = before
             row[f"{s}_after"] = after
         if res is not None and name != REFERENCE:
-            own = [n for n in res.values if n.startswith(name + ".")]
+            own = [n for n in res.values if n not in reference.values]
             row.update(delta_bic=res.bic() - reference.bic(), delta_aicc=res.aicc() - reference.aicc(),
                        parameters=_param_text(res, own), health=res.health,
                        flags="; ".join(res.flags), fit_seconds=res.seconds)
@@ -440,16 +497,27 @@ def greedy(model: Model, train, heldout, candidates: Iterable | None = None, *,
            max_rounds: int = 4, **options) -> History:
     """rank -> adopt the best -> re-rank, until the adoption rule fails (or ``max_rounds``).
 
-    ``options`` go to :func:`rank_effects`. Returns a :class:`History`; its
+    ``options`` go to :func:`rank_effects` (``misset=True``: in every round, ``refit:<effect>``
+    for each effect of the current model not adopted or re-fitted in an earlier round).
+    Returns a :class:`History`; its
     ``model`` is the last adopted model (``model`` itself when nothing was adopted).
     """
-    pool = None if candidates is None else [get_effect(c) for c in candidates]
+    misset = options.pop("misset", False)
+    pool = None if candidates is None else [c if isinstance(c, str) and c.startswith(MISSET)
+                                            else get_effect(c) for c in candidates]
     rankings, adopted, current = [], [], model
     for _ in range(max_rounds):
-        cands = None if pool is None else [e for e in pool if e.name not in current.effect_names]
-        if cands is not None and not cands:
+        done = {a[len(MISSET):] if a.startswith(MISSET) else a for a in adopted}
+        def open_(c):
+            if isinstance(c, str):          # refit:<effect>: while the effect is there, once
+                return c[len(MISSET):] in current.effect_names and c not in adopted
+            return c.name not in current.effect_names
+
+        cands = None if pool is None else [c for c in pool if open_(c)]
+        own = misset_candidates(current, exclude=done) if misset else []
+        if cands is not None and not cands and not own:
             break
-        r = rank_effects(current, train, heldout, cands, **options)
+        r = rank_effects(current, train, heldout, cands, misset=own, **options)
         rankings.append(r)
         if r.adopted is None:
             break

@@ -5,12 +5,16 @@ Operating variables derived from the tidy data (:func:`operating_variables`):
 ============  ======  ==========================================================
 variable      unit    definition
 ============  ======  ==========================================================
-``beta``      deg     sideslip ``atan2(vy, vx)``
+``beta``      deg     sideslip ``atan2(vy, |vx|)``: the angle of the velocity to the car's
+                      axis in the direction of travel (reverse driving is not ~180 deg)
+``vx``        m/s     forward speed, signed: reverse driving has its own (negative) bins
 ``speed``     m/s     ``sqrt(vx^2 + vy^2)``
 ``steering``  1       ``delta_cmd`` (normalized command, + = left)
 ``throttle``  1       ``throttle_cmd``
 ``slip``      1       wheel-slip ratio ``(omega R - vx) / max(|vx|, slip_eps)``, ``R`` the
-                      wheel radius (``VehicleParams.wheel_radius``, DART 0.0233 m)
+                      wheel radius (``VehicleParams.wheel_radius``, DART 0.0233 m); NaN
+                      without a measured wheel speed (a variable with no finite value is
+                      skipped)
 ``yaw_rate``  rad/s   ``r``
 ============  ======  ==========================================================
 
@@ -33,8 +37,8 @@ import pandas as pd
 from drift.lab.compare import (DT, STATE_UNITS, STATES, LabDataError, check_measured,
                                check_prediction)
 
-VARIABLES: dict[str, str] = {"beta": "deg", "speed": "m/s", "steering": "1", "throttle": "1",
-                             "slip": "1", "yaw_rate": "rad/s"}
+VARIABLES: dict[str, str] = {"beta": "deg", "vx": "m/s", "speed": "m/s", "steering": "1",
+                             "throttle": "1", "slip": "1", "yaw_rate": "rad/s"}
 #: Default heat-map pairs.
 PAIRS: tuple[tuple[str, str], ...] = (("slip", "throttle"), ("beta", "speed"))
 
@@ -47,7 +51,9 @@ def operating_variables(data: pd.DataFrame, wheel_radius: float | None = None,
     (m/s): floor of the speed in the slip ratio's denominator (near rest the ratio is
     meaningless; 0.2 m/s keeps it finite).
     """
-    check_measured(data, ("vx", "vy", "r", "omega", "delta_cmd", "throttle_cmd"), "data")
+    has_omega = "omega" in data.columns and np.isfinite(data["omega"].to_numpy(dtype=float)).any()
+    check_measured(data, ("vx", "vy", "r", *(("omega",) if has_omega else ()), "delta_cmd",
+                          "throttle_cmd"), "data")
     if wheel_radius is None:
         from drift.vehicle import VehicleParams
 
@@ -56,11 +62,13 @@ def operating_variables(data: pd.DataFrame, wheel_radius: float | None = None,
         raise LabDataError(f"wheel_radius ({wheel_radius}) and slip_eps ({slip_eps}) must be positive")
     vx, vy = data.vx.to_numpy(dtype=float), data.vy.to_numpy(dtype=float)
     out = pd.DataFrame(index=data.index)
-    out["beta"] = np.degrees(np.arctan2(vy, vx))
+    out["beta"] = np.degrees(np.arctan2(vy, np.abs(vx)))
+    out["vx"] = vx
     out["speed"] = np.hypot(vx, vy)
     out["steering"] = data.delta_cmd.to_numpy(dtype=float)
     out["throttle"] = data.throttle_cmd.to_numpy(dtype=float)
-    out["slip"] = (data.omega.to_numpy(dtype=float) * wheel_radius - vx) / np.maximum(np.abs(vx), slip_eps)
+    omega = data.omega.to_numpy(dtype=float) if has_omega else np.full(len(data), np.nan)
+    out["slip"] = (omega * wheel_radius - vx) / np.maximum(np.abs(vx), slip_eps)
     out["yaw_rate"] = data.r.to_numpy(dtype=float)
     return out
 
@@ -137,7 +145,8 @@ def error_by_region(measured: pd.DataFrame, predicted: pd.DataFrame, variables: 
         raise LabDataError("rng must be a numpy.random.Generator")
     e = _errors(measured, predicted, states)
     ops = operating_variables(measured, wheel_radius)
-    variables = list(VARIABLES) if variables is None else list(variables)
+    variables = ([v for v in VARIABLES if np.isfinite(ops[v].to_numpy(dtype=float)).any()]
+                 if variables is None else list(variables))
     unknown = [v for v in variables if v not in VARIABLES]
     if unknown:
         raise LabDataError(f"unknown operating variable(s) {unknown}; known: {list(VARIABLES)}")
@@ -292,6 +301,8 @@ def worst_segments(measured: pd.DataFrame, predicted: pd.DataFrame, *, window: i
         for v, unit in VARIABLES.items():
             med = float(np.median(ops[v].to_numpy(dtype=float)[sl]))
             row[v] = med
+            if not np.isfinite(med):      # e.g. slip without a measured wheel speed
+                continue
             ranked = all_ops[v]  # mid-rank percentile: ties (a command at full lock) count half
             pct = 50.0 * (np.searchsorted(ranked, med, "left") + np.searchsorted(ranked, med, "right")) \
                 / max(len(ranked), 1)

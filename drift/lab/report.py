@@ -44,7 +44,7 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
                       overlay_episode=None, heldout_episodes: Sequence | None = None,
                       max_lag: int = 20, n_worst: int = 5, worst_window: int = 20,
                       seed: int = 0, title: str = "Model against measurements",
-                      figures: bool = True) -> str:
+                      figures: bool = True, states: Sequence[str] = cmp.STATES) -> str:
     """Write the lab's comparison tables and figures into ``out_dir``; return the Markdown.
 
     Parameters
@@ -62,6 +62,8 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
     max_lag : of the residual tests (steps).
     seed : seeds the one ``numpy.random.Generator`` of the bootstrap and the residual model.
     figures : False: write the tables and the Markdown only (drawing is most of the run time).
+    states : the measured states compared (default all four; leave out one the logs do not
+        measure, e.g. ``omega`` without a wheel encoder).
 
     Returns the Markdown summary (also written as ``out_dir/comparison.md``).
     """
@@ -69,8 +71,9 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
     from drift.plotting import save_figure, save_table
     import matplotlib.pyplot as plt
 
-    cmp.check_measured(measured, (*cmp.STATES, *cmp.INPUTS))
-    models = cmp.check_models(measured, predictions_by_model)
+    states = tuple(states)
+    cmp.check_measured(measured, (*states, *cmp.INPUTS))
+    models = cmp.check_models(measured, predictions_by_model, states)
     diagnose = list(models) if diagnose is None else [str(d) for d in diagnose]
     unknown = [d for d in diagnose if d not in models]
     if unknown:
@@ -100,14 +103,15 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
               f"{len(episodes)} episode(s); models: {', '.join(models)}.", ""]
 
     # 1. compare
-    table = cmp.compare(measured, models)
+    table = cmp.compare(measured, models, states=states)
     written.extend(save_table(table, out, "lab_compare"))
     wide = cmp.wide_table(table, "rmse")
     written.extend(save_table(wide, out, "lab_compare_rmse"))
     fit = cmp.wide_table(table, "fit_pct")
     fig_out("lab_error_vs_horizon", cmp.horizon_figure, table)
     lines += ["### 1. Prediction error", "",
-              "RMSE per state (vx, vy in m/s; r, omega in rad/s); horizon in control steps of "
+              f"RMSE per state ({', '.join(states)}; vx, vy in m/s; r, omega in rad/s); horizon "
+              "in control steps of "
               f"{DT:g} s, `free` = free simulation on the logged commands; every model scored "
               "on the same rows:", "", _md(wide), "",
               "Fit % (MATLAB `compare`: 100 (1 - |y - yhat| / |y - mean y|)):", "", _md(fit, ".1f"),
@@ -123,7 +127,7 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
         preds, slug = models[name], _slug(name)
         lines += [f"### 2. Where {name} fails", ""]
         if 1 in preds:
-            res = residuals.resid(measured, preds[1], max_lag=max_lag)
+            res = residuals.resid(measured, preds[1], max_lag=max_lag, states=states)
             written.extend(save_table(res.verdicts, out, f"lab_resid_{slug}"))
             fig_out(f"lab_resid_{slug}", residuals.resid_figure, res)
             lines += ["Residual tests (one-step residuals, 99% bounds; lag 0 = the command the "
@@ -133,11 +137,14 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
             lines += ["No one-step prediction: residual tests skipped.", ""]
         if region_horizon is not None and region_horizon in preds:
             pred = preds[region_horizon]
-            by_region = regions.error_by_region(measured, pred, rng=rng)
+            by_region = regions.error_by_region(measured, pred, rng=rng, states=states)
             written.extend(save_table(by_region, out, f"lab_regions_{slug}"))
             worst_state = (table[(table.model == name) & (table.horizon == region_horizon)]
                            .sort_values("nrmse", ascending=False).state.iloc[0])
-            for x, y in regions.PAIRS:
+            ops = regions.operating_variables(measured)
+            pairs = [(x, y) for x, y in regions.PAIRS
+                     if np.isfinite(ops[x]).any() and np.isfinite(ops[y]).any()]
+            for x, y in pairs:
                 r, c = regions.region_heatmap(measured, pred, x, y, worst_state)
                 fig_out(f"lab_heatmap_{slug}_{x}_{y}", regions.heatmap_figure, r, c, worst_state,
                         f"{name}: {region_horizon}-step error of {worst_state}")
@@ -146,9 +153,10 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
                       "the largest RMSE of each variable:", "",
                       _md(_worst_bins(by_region)), "",
                       f"Heat maps of {worst_state} (the state with the largest NRMSE): "
-                      + ", ".join(f"`lab_heatmap_{slug}_{x}_{y}`" for x, y in regions.PAIRS), ""]
+                      + ", ".join(f"`lab_heatmap_{slug}_{x}_{y}`" for x, y in pairs), ""]
             try:
-                worst = regions.worst_segments(measured, pred, window=worst_window, n=n_worst)
+                worst = regions.worst_segments(measured, pred, window=worst_window, n=n_worst,
+                                               states=states)
             except LabDataError as exc:
                 lines += [f"Worst segments: {exc}.", ""]
             else:
@@ -156,11 +164,11 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
                 show = {m: p[region_horizon] for m, p in models.items() if region_horizon in p}
                 fig_out(f"lab_worst_{slug}", regions.segments_figure, measured, show, worst)
                 cols = ["episode", "t_start", "t_end", "score",
-                        *[f"rmse_{s}" for s in cmp.STATES], "region"]
+                        *[f"rmse_{s}" for s in states], "region"]
                 lines += [f"Worst {worst_window * DT:g} s segments (score: RMS error in units of "
                           "each state's std):", "", _md(worst[cols], ".3g"), ""]
         if "free" in preds:
-            eng = engineering.engineering_comparison(measured, preds["free"])
+            eng = engineering.engineering_comparison(measured, preds["free"], states=states)
             for key, df in eng.items():
                 written.extend(save_table(df, out, f"lab_engineering_{slug}_{key}"))
             fig_out(f"lab_engineering_{slug}", engineering.engineering_figure, eng,
@@ -208,7 +216,10 @@ def _engineering_summary(eng: Mapping[str, pd.DataFrame]) -> str:
                      f"{log.radius.median():.2f} m against model {mod.radius.median():.2f} m, "
                      f"sideslip {log.beta.median():.1f} against {mod.beta.median():.1f} deg.")
     else:
-        parts.append("no steady circle segment detected.")
+        parts.append("no steady circle segment detected (a steady circle is at least 1 s of "
+                     "nearly constant commands, speed >= 0.3 m/s and |r| >= 0.2 rad/s, with "
+                     "|dv/dt| <= 0.5 m/s^2 and |dr/dt| <= 1 rad/s^2: these logs hold none, so the "
+                     "steady-circle panel is empty).")
     s = eng["step_steer"]
     log, mod = s[s.source == "log"], s[s.source == "model"]
     if len(log):

@@ -14,8 +14,9 @@ column              unit    meaning
 ``psi``             rad     heading of the car's axis, unwrapped (continuous)
 ``vx``, ``vy``      m/s     centre-of-mass velocity in the body frame (x forward, y left)
 ``r``               rad/s   yaw rate from the pose, + counter-clockwise
-``omega``           rad/s   wheel angular speed = ``wheel_speed / wheel_radius_m``
-``wheel_speed``     m/s     wheel surface speed omega R, as the encoder measures it
+``omega``           rad/s   wheel angular speed = ``wheel_speed / wheel_radius_m`` (only
+                            when the format records a wheel speed: never invented)
+``wheel_speed``     m/s     wheel surface speed omega R, as the encoder measures it (idem)
 ``r_imu``           rad/s   on-board gyro yaw rate (only when the format records it)
 ``delta_cmd``       1       normalized steering command, + = left (not an angle)
 ``throttle_cmd``    1       throttle as applied: command x dead-man (0 while released)
@@ -25,7 +26,9 @@ column              unit    meaning
 Processing steps (the code's comments carry the same numbers):
 
 1. **Validate** the raw values (:func:`validate`): every used column finite;
-   pose time stamps strictly increasing, no pose gap over ``max_pose_gap_s``;
+   pose time stamps strictly increasing, no pose gap over ``max_pose_gap_s``
+   (without a ``pose_time`` column, frame k is at ``k / pose_rate_hz``, the format's
+   declared rate, and the provenance says so);
    for a format with ``pose_frames_uniform``, frame numbers are counted from
    the rounded stamp intervals and the frame times rebuilt as the
    least-squares line through stamp against frame number (a stamp further
@@ -44,7 +47,8 @@ Processing steps (the code's comments carry the same numbers):
    ``psi = psi_m + yaw_offset_rad``.
 4. **Detect the on-board packets**: a packet starts at a row where the packet
    clock changes (or, without a packet clock, where any on-board column
-   changes); the rows that repeat it are zero-order-hold copies, not samples.
+   changes, or at every row for a format with ``onboard_every_row``); the rows
+   that repeat it are zero-order-hold copies, not samples.
    Rows before the first packet (packet clock at ``packet_time_missing``)
    are placeholders and carry no data.
 5. **Align the clocks**: packet j, first seen in pose row i, arrived between
@@ -66,6 +70,15 @@ Processing steps (the code's comments carry the same numbers):
    6 Hz, under the 10 Hz Nyquist frequency of the 20 Hz output.
    ``x, y, psi`` are the fitted values; ``vx = cos(psi) xdot + sin(psi) ydot``,
    ``vy = -sin(psi) xdot + cos(psi) ydot`` (rotation by -psi), ``r = psidot``.
+   **Recorded velocities and yaw rate** (formats with ``vx_world, vy_world``,
+   ``vx_body, vy_body`` or ``yaw_rate``) replace the derivatives: the yaw rate's
+   wrap spikes (``|yaw_rate| > pi pose_rate_hz``: a yaw difference taken
+   across the +/-pi wrap) are unwrapped by the multiple of ``2 pi pose_rate_hz``
+   (``yaw_rate_wrap``); a sample further than ``max_yaw_rate_error`` from the
+   pose's yaw rate (the same filter at the frame) is skipped (``yaw_rate_spike``);
+   the point velocity is shifted to the CoM (``v - r x d``, ``d`` the point's
+   offset) and rotated into the body frame at each frame; then both are smoothed
+   with the same local polynomial (its value at tau).
 7. **Resample the on-board signals** to the control times: commands and the
    dead-man zero-order hold (the latest packet at or before tau, as the car
    holds them); measurements interpolate linearly between their sample times:
@@ -74,7 +87,8 @@ Processing steps (the code's comments carry the same numbers):
    window).
 8. **Control grid**: ``tau_k = t0 + k / rate_hz`` over the span where every
    output is defined: from ``max(first pose + window/2, first packet)`` to
-   ``min(last pose - window/2, last wheel-speed sample)``. Rows outside it are
+   ``min(last pose - window/2, last wheel-speed sample)`` (the last pose only,
+   without a wheel speed). Rows outside it are
    counted in the provenance ("trimmed"), never silently lost.
 9. **Flag segments** (listed in the provenance with raw rows, times and output
    rows, and set in ``flag_mask``): dead-man released (``deadman``), on-board
@@ -86,8 +100,10 @@ Processing steps (the code's comments carry the same numbers):
    percentile step of that signal, and by more than ``outlier_floor_m`` /
    ``outlier_floor_rad``; the rows whose filter window holds such a frame
    are flagged, the frames are kept as recorded; a yaw step the signal keeps
-   flags the rest of the log, whose heading it offsets), and a file whose last
-   line has no newline (``truncated``: the last row may be cut short).
+   flags the rest of the log, whose heading it offsets), a file whose last
+   line has no newline (``truncated``: the last row may be cut short), and the
+   recorded yaw rate's unwrapped wrap spikes (``yaw_rate_wrap``) and skipped
+   samples (``yaw_rate_spike``), each on the rows whose filter window holds one.
 
 Nothing here invents a sample outside the measured span or drops one without
 saying so, and the raw table is never modified.
@@ -113,7 +129,7 @@ from drift.logs.raw import RawLog, missing_column_error
 
 # bit of the ``flag_mask`` column per segment kind
 FLAGS: dict[str, int] = {"deadman": 1, "packet_gap": 2, "clock": 4, "pose_outlier": 8,
-                         "truncated": 16}
+                         "truncated": 16, "yaw_rate_wrap": 32, "yaw_rate_spike": 64}
 
 COLUMN_UNITS: dict[str, str] = {
     "t": "s since the episode's first row",
@@ -151,12 +167,14 @@ class ConvertOptions:
     outlier_factor: float = 4.0
     outlier_floor_m: float = 0.005
     outlier_floor_rad: float = 0.02
+    # recorded yaw rate (step 6): a sample further than this from the pose's yaw rate is skipped
+    max_yaw_rate_error: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "sg_window_s", "max_pose_gap_s", "max_packet_gap_s",
                      "max_pose_speed_mps", "max_yaw_step_rad", "max_clock_residual_s",
                      "max_stamp_jitter_s", "outlier_factor", "outlier_floor_m",
-                     "outlier_floor_rad"):
+                     "outlier_floor_rad", "max_yaw_rate_error"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"ConvertOptions.{name} must be a positive number, got {value!r}")
@@ -201,6 +219,7 @@ class _Checked:
     y: np.ndarray          # [N] m
     yaw: np.ndarray        # [N] rad, unwrapped motion-capture yaw
     onboard: dict[str, np.ndarray]  # role -> [N]
+    pose_signals: dict[str, np.ndarray]  # recorded velocity / yaw-rate role -> [N]
     starts: np.ndarray     # [P] first raw row of each packet
     stamps: np.ndarray     # [P] packet clock stamps (arrival times without a packet clock)
     placeholder_rows: int
@@ -289,6 +308,8 @@ def _packets(raw: RawLog, t: np.ndarray, values: dict[str, np.ndarray],
     with it. Without one: a new packet wherever an on-board value changes, stamped with its pose time.
     """
     fmt = raw.fmt
+    if fmt.onboard_every_row:
+        return np.arange(len(t)), t.copy(), 0
     if not fmt.has("packet_time"):
         block = np.column_stack([values[r] for r in data_roles])
         starts = np.flatnonzero(np.r_[True, (block[1:] != block[:-1]).any(axis=1)])
@@ -362,15 +383,24 @@ def validate(raw: RawLog, options: ConvertOptions = ConvertOptions()) -> _Checke
             raise raw.error(f"value {_shown(raw, role, row)} is not finite", row=row, role=role)
     if len(raw.table) < 2:
         raise raw.error("only one row; a log needs at least two pose frames")
-    t, pose_clock = _pose_clock(raw, values["pose_time"], options)
+    if fmt.has("pose_time"):
+        t, pose_clock = _pose_clock(raw, values["pose_time"], options)
+    else:
+        t = np.arange(len(raw.table)) / fmt.pose_rate_hz
+        pose_clock = {"method": f"no time stamps: frame k at k / {fmt.pose_rate_hz:g} Hz, the "
+                                f"format's declared rate", "stamp_dt_median_s": 1.0 / fmt.pose_rate_hz,
+                      "stamp_dt_max_s": 1.0 / fmt.pose_rate_hz}
     yaw = _unwrapped_yaw(raw, t, values["x"], values["y"], values["yaw"], options)
     data_roles = [r for r in fmt.onboard_roles if r != "packet_time"]
     starts, stamps, placeholder = _packets(raw, t, values, data_roles)
     if starts.size < 2:
         raise raw.error(f"only {starts.size} on-board packet(s); a log needs at least two")
     _check_ranges(raw, values, data_roles, placeholder)
+    pose_signals = {r: values[r] for r in ("vx_world", "vy_world", "vx_body", "vy_body", "yaw_rate")
+                    if fmt.has(r)}
     return _Checked(t=t, pose_clock=pose_clock, x=values["x"], y=values["y"], yaw=yaw,
-                    onboard={r: values[r] for r in data_roles}, starts=starts, stamps=stamps,
+                    onboard={r: values[r] for r in data_roles}, pose_signals=pose_signals,
+                    starts=starts, stamps=stamps,
                     placeholder_rows=placeholder)
 
 
@@ -562,11 +592,13 @@ def convert(raw: RawLog, *, episode: int = 0, options: ConvertOptions = ConvertO
     psi = chk.yaw + fmt.yaw_offset_rad
     # 5: clock alignment (packet clock -> pose clock)
     packet_t, late, clock = _align_clocks(raw, chk, options)
+    has_wheel = fmt.has("wheel_speed")
     wheel_t = packet_t - 0.5 * fmt.wheel_speed_window_s
 
     # 8: control grid over the span where every output is defined
     half = 0.5 * options.sg_window_s
-    t_lo, t_hi = max(t[0] + half, packet_t[0]), min(t[-1] - half, wheel_t[-1])
+    t_lo = max(t[0] + half, packet_t[0])
+    t_hi = min(t[-1] - half, wheel_t[-1]) if has_wheel else t[-1] - half
     n_rows = int(math.floor((t_hi - t_lo) * options.rate_hz + 1e-9)) + 1 if t_hi >= t_lo else 0
     if n_rows < 2:
         raise raw.error(f"too short: the span with pose (+/-{half} s of filter window) and on-board "
@@ -585,17 +617,23 @@ def convert(raw: RawLog, *, episode: int = 0, options: ConvertOptions = ConvertO
     xdot, ydot, r_k = rate.T
     vx = np.cos(psi_k) * xdot + np.sin(psi_k) * ydot
     vy = -np.sin(psi_k) * xdot + np.cos(psi_k) * ydot
+    recorded, recorded_segments = {}, []
+    if chk.pose_signals:
+        vx, vy, r_k, recorded, recorded_segments = _recorded_motion(
+            raw, chk, psi, tau, (vx, vy, r_k), options)
 
     # 7: on-board signals: commands held, measurements interpolated
     held = np.searchsorted(packet_t, tau, side="right") - 1          # latest packet at or before tau
     per_packet = {role: v[chk.starts] for role, v in chk.onboard.items()}
     deadman = per_packet.get("deadman")
     gate = deadman[held] if deadman is not None else 1.0
-    wheel_speed = np.interp(tau, wheel_t, per_packet["wheel_speed"])
     columns: dict[str, np.ndarray] = {
         "t": t_out, "episode": np.full(n_rows, episode, dtype=np.int64),
-        "x": x_k, "y": y_k, "psi": psi_k, "vx": vx, "vy": vy, "r": r_k,
-        "omega": wheel_speed / fmt.wheel_radius_m, "wheel_speed": wheel_speed}
+        "x": x_k, "y": y_k, "psi": psi_k, "vx": vx, "vy": vy, "r": r_k}
+    if has_wheel:                       # no encoder: no wheel-speed columns (never invented)
+        wheel_speed = np.interp(tau, wheel_t, per_packet["wheel_speed"])
+        columns["omega"] = wheel_speed / fmt.wheel_radius_m
+        columns["wheel_speed"] = wheel_speed
     if "yaw_rate_imu" in per_packet:
         columns["r_imu"] = np.interp(tau, packet_t, per_packet["yaw_rate_imu"])
     columns["delta_cmd"] = per_packet["steering"][held] + 0.0     # + 0.0 turns a recorded -0.0 into 0.0
@@ -603,7 +641,7 @@ def convert(raw: RawLog, *, episode: int = 0, options: ConvertOptions = ConvertO
 
     # 9: flagged segments
     segments = (_segments(chk, packet_t, late, deadman, tau, options)
-                + _raw_segments(raw, chk, packet_t, tau, options))
+                + _raw_segments(raw, chk, packet_t, tau, options) + recorded_segments)
     flag_mask = np.zeros(n_rows, dtype=np.int64)
     for seg in segments:
         if seg.rows is not None:
@@ -622,6 +660,11 @@ def convert(raw: RawLog, *, episode: int = 0, options: ConvertOptions = ConvertO
                     "median_period_s": float(np.median(np.diff(packet_t))),
                     "max_period_s": float(np.max(np.diff(packet_t)))},
         "clock": clock,
+        "measured": {"wheel_speed": has_wheel,
+                     "velocity": (f"recorded ({fmt.velocity_frame} frame)" if fmt.velocity_frame
+                                  else "differentiated pose"),
+                     "yaw_rate": "recorded" if fmt.has("yaw_rate") else "differentiated pose",
+                     **recorded},
         "trimmed": {
             "note": "raw data outside the control grid (filter half-window, on-board span)",
             "pose_rows_before": int(np.argmax(used)),
@@ -632,6 +675,71 @@ def convert(raw: RawLog, *, episode: int = 0, options: ConvertOptions = ConvertO
         "segments": [asdict(s) for s in segments],
     }
     return TidyLog(data=pd.DataFrame(columns), segments=tuple(segments), provenance=provenance)
+
+
+def _recorded_motion(raw: RawLog, chk: _Checked, psi: np.ndarray, tau: np.ndarray,
+                     derived: tuple[np.ndarray, np.ndarray, np.ndarray], options: ConvertOptions):
+    """Step 6 with recorded velocities and yaw rate: ``(vx, vy, r, record, segments)`` at ``tau``.
+
+    ``derived``: the pose derivatives' ``(vx, vy, r)`` at ``tau``, kept for what the format
+    does not record. The yaw rate's wrap spikes are unwrapped, samples that disagree with the
+    pose's yaw rate skipped (both flagged); the point velocity is shifted to the CoM and rotated
+    into the body frame per frame; both are smoothed with the filter of the pose.
+    """
+    fmt, t, sig = raw.fmt, chk.t, chk.pose_signals
+    half, order = 0.5 * options.sg_window_s, options.sg_order
+    vx, vy, r_k = derived
+    _, r_pose = local_polynomial(t, psi[:, None], t, half, order)   # the pose's yaw rate per frame
+    r_pose = r_pose[:, 0]
+    record: dict[str, Any] = {}
+    segments: list[Segment] = []
+    r_frames = r_pose
+    if "yaw_rate" in sig:
+        r_raw = sig["yaw_rate"]
+        turn = 2 * math.pi * fmt.pose_rate_hz           # yaw rate of one full turn per frame
+        wraps = np.round(r_raw / turn)
+        r_rec = r_raw - wraps * turn
+        spike = np.abs(r_rec - r_pose) > options.max_yaw_rate_error
+        record.update(yaw_rate_wraps=int(np.count_nonzero(wraps)),
+                      yaw_rate_spikes=int(np.count_nonzero(spike)),
+                      yaw_rate_max_abs_raw=float(np.max(np.abs(r_raw))))
+        for kind, mask, note in (
+                ("yaw_rate_wrap", wraps != 0,
+                 f"recorded yaw rate {fmt.column('yaw_rate')} taken across the +/-pi wrap of the "
+                 f"yaw (|value| > pi x {fmt.pose_rate_hz:g} Hz): unwrapped by a multiple of "
+                 f"2 pi x {fmt.pose_rate_hz:g} rad/s"),
+                ("yaw_rate_spike", spike,
+                 f"recorded yaw rate {fmt.column('yaw_rate')} more than "
+                 f"{options.max_yaw_rate_error:g} rad/s off the pose's yaw rate: the sample is "
+                 f"skipped")):
+            for first, last in _runs(mask):
+                segments.append(Segment(
+                    kind=kind, t_start=float(t[first] - tau[0]), t_end=float(t[last] - tau[0]),
+                    raw_rows=(int(first), int(last)),
+                    rows=_rows_within(tau, t[first] - half, np.nextafter(t[last] + half, np.inf)),
+                    note=note))
+        keep = ~spike
+        r_frames = np.where(keep, r_rec, r_pose)
+        try:
+            r_k = local_polynomial(t[keep], r_rec[keep, None], tau, half, order)[0][:, 0]
+        except ValueError as exc:
+            raise raw.error(f"too few usable yaw-rate samples for the filter: {exc}",
+                            role="yaw_rate") from None
+    frame = fmt.velocity_frame
+    if frame is not None:
+        psi_m = chk.yaw
+        if frame == "world":
+            vxw, vyw = sig["vx_world"], sig["vy_world"]
+        else:                             # motion-capture body frame -> lab frame
+            vxw = np.cos(psi_m) * sig["vx_body"] - np.sin(psi_m) * sig["vy_body"]
+            vyw = np.sin(psi_m) * sig["vx_body"] + np.cos(psi_m) * sig["vy_body"]
+        f, l = fmt.pose_point_forward_m, fmt.pose_point_left_m
+        dx, dy = f * np.cos(psi_m) - l * np.sin(psi_m), f * np.sin(psi_m) + l * np.cos(psi_m)
+        vxw, vyw = vxw + r_frames * dy, vyw - r_frames * dx     # v_com = v_point - r x d
+        body = np.column_stack([np.cos(psi) * vxw + np.sin(psi) * vyw,
+                                -np.sin(psi) * vxw + np.cos(psi) * vyw])
+        vx, vy = local_polynomial(t, body, tau, half, order)[0].T
+    return vx, vy, r_k, record, segments
 
 
 #: the sidecar's schema; version 2 records the CSV's SHA-256 (``csv_sha256``).

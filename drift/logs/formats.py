@@ -15,16 +15,32 @@ Roles (``columns`` maps role -> column name in the raw file):
 =================  ========  ==========================================================
 role               unit      meaning
 =================  ========  ==========================================================
-``pose_time``      s         motion-capture time stamp of the row (one row per frame)
 ``x``, ``y``       m         position of the motion-capture point, lab frame
 ``yaw``            rad       heading of the motion-capture body, + counter-clockwise
 ``steering``       1         normalized steering command in [-1, 1], + = left
 ``throttle``       1         normalized throttle command in [-1, 1], before the dead-man
-``wheel_speed``    m/s       wheel surface speed omega R (an angular speed column in
-                             rad/s is given the scale ``wheel_radius_m``)
+``pose_time``      s         optional: motion-capture time stamp of the row (one row per
+                             frame). Without it the frames are taken at the declared
+                             ``pose_rate_hz``: frame k at k / pose_rate_hz.
+``vx_world``,      m/s       optional pair: velocity of the motion-capture point as the
+``vy_world``                 recorder gives it, lab frame. Used instead of
+                             differentiating the pose (then shifted to the CoM).
+``vx_body``,       m/s       optional pair: the same in the motion-capture body frame
+``vy_body``                  (x along the motion-capture yaw); not with the world pair.
+``yaw_rate``       rad/s     optional: the recorder's yaw rate (e.g. the motion-capture
+                             system's), used instead of differentiating the yaw. Wrap
+                             spikes (a yaw difference taken across the +/-pi wrap:
+                             |yaw_rate| > pi pose_rate_hz) are unwrapped and flagged;
+                             samples that disagree with the pose are flagged and skipped.
+``wheel_speed``    m/s       optional: wheel surface speed omega R from an encoder (an
+                             angular speed column in rad/s is given the scale
+                             ``wheel_radius_m``). Without it the tidy dataset has no
+                             ``omega``/``wheel_speed`` columns and the lab leaves the
+                             wheel speed out of fitting and scoring (it is never invented).
 ``packet_time``    s         optional: on-board clock stamp of the packet held in the
                              row; a change marks a new packet. Without it, a new
-                             packet is a row where any on-board column changes.
+                             packet is a row where any on-board column changes (or every
+                             row, with ``onboard_every_row``).
 ``deadman``        1         optional: dead-man switch, 1 = throttle applied, 0 = cut
 ``yaw_rate_imu``   rad/s     optional: on-board gyro yaw rate, + counter-clockwise
 =================  ========  ==========================================================
@@ -34,15 +50,18 @@ unit above (e.g. ``{"x": 0.001}`` for millimetres, ``{"yaw": pi/180}`` for
 degrees, ``{"steering": -1.0}`` for a recorder whose + is right). Roles not
 listed have scale 1.
 
-Pose (``pose_*`` roles) is sampled at ``pose_rate_hz`` (nominal: it counts
-frames when ``pose_frames_uniform``; the real rates are measured from the log
+Pose (``x, y, yaw``, ``pose_time`` and the recorded velocity and yaw-rate roles) is
+sampled at ``pose_rate_hz`` (nominal: it counts frames when ``pose_frames_uniform``, and it
+is the only clock when there is no ``pose_time``; the real rates are measured from the log
 and recorded in the provenance); the on-board columns
 (``steering``, ``throttle``, ``wheel_speed``, ``packet_time``, ``deadman``,
 ``yaw_rate_imu``) arrive in packets at ``packet_rate_hz`` and are held
 (zero-order) in the pose rows until the next packet. The motion-capture point
 sits ``pose_point_forward_m`` ahead of and ``pose_point_left_m`` left of the
 centre of mass, in the motion-capture body frame; the car's axis points
-``yaw_offset_rad`` counter-clockwise of the motion-capture yaw.
+``yaw_offset_rad`` counter-clockwise of the motion-capture yaw. ``wheel_radius_m`` is
+required with a ``wheel_speed`` column (it gives ``omega``) and refused without one;
+``drift diagnose`` refuses a dataset whose wheel radius is not the model's.
 
 Example: a lab that logs millimetres and degrees, with no dead-man::
 
@@ -54,6 +73,18 @@ Example: a lab that logs millimetres and degrees, with no dead-man::
         pose_rate_hz=120.0, packet_rate_hz=50.0,
         pose_point_forward_m=0.0, pose_point_left_m=0.0, yaw_offset_rad=0.0,
         wheel_radius_m=0.05)
+
+A recorder without wheel encoder or time stamps, at a fixed 30 Hz, that logs world-frame
+velocities and a yaw rate with commands in every row (the simulated second car of
+:mod:`drift.simcar.second_car`, whose format is ``drift.simcar.second_car.RECORDER``)::
+
+    LogFormat(
+        name="mocap30", car="second car",
+        columns={"x": "pos_x", "y": "pos_y", "yaw": "yaw", "vx_world": "vel_x",
+                 "vy_world": "vel_y", "yaw_rate": "yaw_rate", "steering": "steer",
+                 "throttle": "throttle"},
+        pose_rate_hz=30.0, packet_rate_hz=30.0, onboard_every_row=True,
+        pose_point_forward_m=0.0, pose_point_left_m=0.0, yaw_offset_rad=0.0)
 """
 
 from __future__ import annotations
@@ -67,11 +98,17 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping
 
-POSE_ROLES: tuple[str, ...] = ("pose_time", "x", "y", "yaw")
-ONBOARD_REQUIRED: tuple[str, ...] = ("steering", "throttle", "wheel_speed")
-ONBOARD_OPTIONAL: tuple[str, ...] = ("packet_time", "deadman", "yaw_rate_imu")
+POSE_ROLES: tuple[str, ...] = ("x", "y", "yaw")
+#: optional roles sampled with the pose frames (module docstring).
+POSE_OPTIONAL: tuple[str, ...] = ("pose_time", "vx_world", "vy_world", "vx_body", "vy_body",
+                                  "yaw_rate")
+ONBOARD_REQUIRED: tuple[str, ...] = ("steering", "throttle")
+ONBOARD_OPTIONAL: tuple[str, ...] = ("wheel_speed", "packet_time", "deadman", "yaw_rate_imu")
 REQUIRED_ROLES: tuple[str, ...] = POSE_ROLES + ONBOARD_REQUIRED
-ROLES: tuple[str, ...] = REQUIRED_ROLES + ONBOARD_OPTIONAL
+ROLES: tuple[str, ...] = POSE_ROLES + POSE_OPTIONAL + ONBOARD_REQUIRED + ONBOARD_OPTIONAL
+#: recorded velocity pairs (frame -> (x role, y role)).
+VELOCITY_PAIRS: dict[str, tuple[str, str]] = {"world": ("vx_world", "vy_world"),
+                                              "body": ("vx_body", "vy_body")}
 
 
 class LogFormatError(ValueError):
@@ -109,6 +146,9 @@ class LogFormat:
     taken at a fixed rate and the time stamps jitter only by transport, so the
     adapter rebuilds the frame times from the stamps (a straight line through
     stamp against frame number, frames counted from the rounded intervals).
+    ``wheel_radius_m``: m, required with a ``wheel_speed`` column, ``None`` without
+    (nothing to convert). ``onboard_every_row``: the recorder writes the on-board values
+    with every pose row (one loop at ``pose_rate_hz``), so each row is a packet.
     """
 
     name: str
@@ -119,7 +159,7 @@ class LogFormat:
     pose_point_forward_m: float
     pose_point_left_m: float
     yaw_offset_rad: float
-    wheel_radius_m: float
+    wheel_radius_m: float | None = None
     scale: Mapping[str, float] = field(default_factory=dict)
     wheel_speed_window_s: float = 0.0
     wheel_speed_step: float | None = None
@@ -127,6 +167,7 @@ class LogFormat:
     packet_time_missing: float | None = None
     yaw_wrapped: bool = True
     pose_frames_uniform: bool = False
+    onboard_every_row: bool = False
     description: str = ""
 
     def __post_init__(self) -> None:
@@ -137,7 +178,31 @@ class LogFormat:
             raise ValueError(f"LogFormat {self.name!r}: unknown role(s) {unknown}; roles are {list(ROLES)}")
         missing = [r for r in REQUIRED_ROLES if r not in columns]
         if missing:
-            raise ValueError(f"LogFormat {self.name!r}: no column given for required role(s) {missing}")
+            raise ValueError(f"LogFormat {self.name!r}: no column given for required role(s) "
+                             f"{missing}; roles are {list(ROLES)} (module drift.logs.formats: "
+                             f"only x, y, yaw, steering and throttle are required)")
+        for frame, pair in VELOCITY_PAIRS.items():
+            if (pair[0] in columns) != (pair[1] in columns):
+                raise ValueError(f"LogFormat {self.name!r}: recorded {frame}-frame velocities "
+                                 f"need both roles {list(pair)}; got only "
+                                 f"{[r for r in pair if r in columns]}")
+        if all(r in columns for pair in VELOCITY_PAIRS.values() for r in pair):
+            raise ValueError(f"LogFormat {self.name!r}: give recorded velocities in one frame, "
+                             f"world (vx_world, vy_world) or body (vx_body, vy_body), not both")
+        if "wheel_speed" in columns and self.wheel_radius_m is None:
+            raise ValueError(f"LogFormat {self.name!r}: wheel_radius_m is needed with a "
+                             f"wheel_speed column (omega = wheel_speed / wheel_radius_m)")
+        if "wheel_speed" not in columns and self.wheel_radius_m is not None:
+            raise ValueError(f"LogFormat {self.name!r}: wheel_radius_m = {self.wheel_radius_m} "
+                             f"is given but there is no wheel_speed column: nothing uses it (a "
+                             f"wrong guess would only mislead); leave it out (None)")
+        if "pose_time" not in columns and self.pose_frames_uniform:
+            raise ValueError(f"LogFormat {self.name!r}: pose_frames_uniform rebuilds frame times "
+                             f"from time stamps, but there is no pose_time column (without one "
+                             f"the frames are at the declared pose_rate_hz anyway)")
+        if self.onboard_every_row and "packet_time" in columns:
+            raise ValueError(f"LogFormat {self.name!r}: onboard_every_row and a packet_time column "
+                             f"contradict each other (the packet clock marks the packets)")
         names = list(columns.values())
         repeated = sorted({n for n in names if names.count(n) > 1})
         if repeated:
@@ -152,6 +217,8 @@ class LogFormat:
                                  f"non-zero, got {factor}")
         for name in ("pose_rate_hz", "packet_rate_hz", "wheel_radius_m"):
             value = getattr(self, name)
+            if value is None and name == "wheel_radius_m":
+                continue
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"LogFormat {self.name!r}: {name} must be positive, got {value}")
         for name in ("pose_point_forward_m", "pose_point_left_m", "yaw_offset_rad", "wheel_speed_window_s"):
@@ -178,6 +245,14 @@ class LogFormat:
     def onboard_roles(self) -> tuple[str, ...]:
         """On-board roles this format records, in :data:`ROLES` order."""
         return tuple(r for r in ONBOARD_REQUIRED + ONBOARD_OPTIONAL if r in self.columns)
+
+    @property
+    def velocity_frame(self) -> str | None:
+        """``"world"`` or ``"body"`` when the format records velocities, else None."""
+        for frame, pair in VELOCITY_PAIRS.items():
+            if pair[0] in self.columns:
+                return frame
+        return None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready dict of every field."""
