@@ -119,8 +119,11 @@ def optimize_policy(policy, dynamics, world, H: int, *, max_iter: int = 60, gamm
         try:
             J, g, _ = value_and_grad(policy.with_params(p), world.m0, world.S0, world.plant,
                                      dynamics, world.cost, H, gamma)
-        except MomentMatchingError as exc:
-            logger.debug("policy evaluation failed: %s", exc)
+        except (MomentMatchingError, ZeroDivisionError, FloatingPointError,
+                np.linalg.LinAlgError) as exc:
+            # a line search can try parameters so far out that the policy's own moments fail
+            # (an overflowing Gram matrix): that point has no finite cost; the search backs off
+            logger.debug("policy evaluation failed: %s: %s", type(exc).__name__, exc)
             return 1e10, np.zeros_like(p)
         if not (np.isfinite(J) and np.all(np.isfinite(g))):
             return 1e10, np.zeros_like(p)

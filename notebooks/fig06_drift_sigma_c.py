@@ -15,29 +15,41 @@
 #
 # **Paper claim (§V-B, Fig 6).** The optimal policy $\pi_s^*$ of the deterministic simple model
 # $\Sigma_s$ (GPOPS there, CasADi collocation here), represented as an RBF network fitted by
-# k-means, is applied to the stochastic $\Sigma_c$ and then improved by PILCO: "the car is able to
-# quickly initiate a drifting motion by turning into the drift, briefly counter steering, and then
-# settling on a near constant steering angle". Fig 6(b) shows the mean and one standard deviation
-# of five learning runs, each policy executed five times. **Asserted at the end:** the learned
-# policy's mean cost in $\Sigma_c$ is below the optimal-control policy's.
+# k-means, is applied to the stochastic $\Sigma_c$ and then improved by PILCO "after several policy
+# improvement steps": "the car is able to quickly initiate a drifting motion by turning into the
+# drift, briefly counter steering, and then settling on a near constant steering angle". Fig 6(b)
+# shows the mean and one standard deviation of five learning runs, each policy executed five times.
 #
-# Everything here is simulation: $\Sigma_s$ is `drift.vehicle.sigma_s()` (DART car single-track
-# model with `motor_curve`, `rolling_resistance`, `combined_slip`), $\Sigma_c$ is
-# `drift.vehicle.sigma_c()` ($\Sigma_s$ plus `servo_lag`, process noise and a per-episode
-# parameter perturbation). The target is $\Sigma_s$'s drift equilibrium at $R = 0.8$ m with the
-# throttle held at `throttle`; eq 7's width $\sigma$ is not given by the paper (we use 1).
+# **Recorded at the end** (the claims ledger, `drift.claims`; thresholds are ours, the paper gives
+# none): (1) the learned policy's mean cost is below the optimal-control policy's by more than two
+# standard errors (of the paired per-run differences); (2) over the last second the learned
+# executions' mean $V_y$ and $\dot\psi$ are within 15 % of $\Sigma_s$'s drift equilibrium at
+# $R = 0.8$ m; (3) the three phases the paper describes hold in at least 80 % of the learned
+# executions (`drift.studies.car_metrics.drift_phases`).
+#
+# **What is ours.** $\Sigma_s$ is $\Sigma_c$ without its stochasticity (servo lag included).
+# $\Sigma_c$'s stochasticity is process noise alone: the paper asks for "a more realistic
+# simulator with stochastic dynamics", and the per-episode parameter perturbation we had added is
+# off here (`perturbation_scale = 0`; its sensitivity study is `notebooks/sigma_c_sensitivity.py`,
+# `docs/sigma-c.md`). The number of updates: each run makes `n_iter` updates so that the
+# learning curve shows what happens after the one we keep; the claims use the policy after
+# `n_updates` updates, where the curves of the exploratory runs flattened (`docs/sigma-c.md`).
+# PILCO's loop keeps the last policy of those; the best update is reported beside it as a
+# diagnostic only. Everything here is simulation.
 
 # %% tags=["parameters"]
 figures_dir = "../figures"
 n_runs = 5
 n_eval = 5
 H = 60
-n_iter = 5
-opt_iter = 30
+n_iter = 8
+n_updates = 4
+opt_iter = 10
 max_points = 300
 n_basis = 30
 radius = 0.8
 throttle = 1.0
+perturbation_scale = 0.0
 jobs = 2
 check_claims = True
 
@@ -47,34 +59,63 @@ import time
 import numpy as np
 import pandas as pd
 
+from drift.claims import Ledger
 from drift.plotting import save_figure, save_table, use_style
 from drift.studies import car_sim
-from drift.studies.car_figures import draw_mean_std, draw_rollout_pair
+from drift.studies.car_figures import DARK, draw_learning_curves, draw_mean_std, draw_rollout_pair
+from drift.studies.car_metrics import counter_steer_summary, drift_phase_table
 
 use_style()
+ledger = Ledger("fig06_drift_sigma_c", figures_dir, full=check_claims)
 cfg = car_sim.CarStudyConfig(task="drift", H=H, n_iter=n_iter, opt_iter=opt_iter,
                              max_points=max_points, n_basis=n_basis, n_eval=n_eval,
-                             radius=radius, throttle=throttle)
+                             radius=radius, throttle=throttle,
+                             perturbation_scale=perturbation_scale)
 target = car_sim.drift_target(cfg)
 print(f"target drift of Σs at R = {target.radius:.2f} m, throttle {target.throttle}: "
       f"vx = {target.vx:.3f} m/s, vy = {target.vy:.3f} m/s, r = {target.r:.3f} rad/s, "
       f"sideslip = {np.degrees(np.arctan2(target.vy, target.vx)):.1f} deg")
 t0 = time.perf_counter()
-runs = car_sim.learning_runs(range(n_runs), cfg, "ocp", jobs=jobs, progress="Fig 6 learning runs")
-print(f"{n_runs} learning runs (or their cached results): {time.perf_counter() - t0:.1f} s")
+computed = car_sim.learning_runs(range(n_runs), cfg, "ocp", jobs=jobs, progress="Fig 6 learning runs")
+print(f"{n_runs} learning runs (or their stored results): {time.perf_counter() - t0:.1f} s")
+kept = min(n_updates, n_iter)
+runs = [r.at(kept) for r in computed]
+
+# %% [markdown]
+# ## Learning curves
+# The evaluated cost of each update's policy (`n_eval` executions in Σc, the same initial states
+# and noise for every policy of a run), mean ± 1 std over the runs, and the cost PILCO's model
+# predicted for the same policy. Where the dashed line lies far below the solid one, the model is
+# confidently wrong (`docs/sigma-c.md` looks at why).
+
+# %%
+fig = draw_learning_curves({"drift from the OC prior": (computed, DARK)}, kept=kept,
+                           title="Fig 6: PILCO in Σc, drift task (simulation)",
+                           ylabel="total cost of a 3 s episode (eq 7; 60 = worst)")
+save_figure(fig, figures_dir, "fig06c_learning_curves")
+curve = pd.DataFrame([{"run": r.seed, "update": k, "executed mean": r.curve[k].mean(),
+                       "executed std": r.curve[k].std(),
+                       "predicted": r.predicted[k - 1] if k else np.nan}
+                      for r in computed for k in range(r.n_updates + 1)])
+save_table(curve, figures_dir, "table_fig06_learning_curve")
+curve.groupby("update")[["executed mean", "predicted"]].mean()
 
 # %% [markdown]
 # ## Costs
 # Total cost over the 3 s episode (eq 7 summed over the steps; 60 is the worst possible) of the
-# optimal-control policy and of the learned policy, each executed `n_eval` times in Σc.
+# optimal-control policy and of the policy kept (after `n_updates` updates), each executed
+# `n_eval` times in Σc; the best update of each run is a diagnostic.
 
 # %%
 rows = []
-for run in runs:
+for run, full in zip(runs, computed):
     rows.append({"run": run.seed, "OC policy mean": run.initial_costs.mean(),
                  "OC policy std": run.initial_costs.std(),
                  "learned mean": run.learned_costs.mean(), "learned std": run.learned_costs.std(),
-                 "cost after each update": " ".join(f"{c:.1f}" for c in run.costs)})
+                 f"after {full.n_updates} updates": full.learned_costs.mean(),
+                 "best update (diagnostic)": full.best_update,
+                 "best update's mean": full.curve[full.best_update].mean(),
+                 "episode cost after each update": " ".join(f"{c:.1f}" for c in full.costs)})
 costs = pd.DataFrame(rows)
 save_table(costs, figures_dir, "table_fig06_costs")
 costs
@@ -87,7 +128,8 @@ costs
 order = np.argsort([r.learned_costs.mean() for r in runs])
 rep = runs[int(order[len(order) // 2])]
 fig = draw_rollout_pair(rep.initial[0], rep.learned[0], target,
-                        labels=("optimal-control policy (Σs) in Σc", "learned policy in Σc"))
+                        labels=("optimal-control policy (Σs) in Σc", "learned policy in Σc"),
+                        title=f"(a) run {rep.seed} (median learned cost)")
 save_figure(fig, figures_dir, "fig06a_drift_sigma_c")
 
 # %% [markdown]
@@ -97,39 +139,87 @@ save_figure(fig, figures_dir, "fig06a_drift_sigma_c")
 initial_eps = [e for r in runs for e in r.initial]
 learned_eps = [e for r in runs for e in r.learned]
 fig = draw_mean_std(initial_eps, learned_eps, target,
-                    labels=("optimal-control policy (Σs) in Σc", "learned policy in Σc"))
+                    labels=("optimal-control policy (Σs) in Σc", f"learned policy in Σc ({kept} updates)"),
+                    title=f"(b) {len(runs)} runs × {n_eval} executions")
 save_figure(fig, figures_dir, "fig06b_drift_sigma_c")
 
 # %% [markdown]
-# ## Counter-steering, as the paper describes it
-# The paper describes the learned policy in words: "turning into the drift, briefly counter
-# steering, and then settling on a near constant steering angle". `drift.studies.car_metrics` measures it:
-# a step counter-steers when the steering command is more than 5 % of full lock *against* the
-# drift's turning direction (the sign of the target yaw rate). Per episode: counter-steering
-# seconds, how many separate intervals (one interval is the paper's description, many one-step
-# blips are chatter), the longest interval. This is reported, not asserted: it is the paper's
-# description, not a number it gives.
+# ## The paper's three phases, and counter-steering
+# `drift.studies.car_metrics`: a step counter-steers when the steering command is more than 5 % of
+# full lock *against* the drift's turning direction (the sign of the target yaw rate). The three
+# phases, per execution: the first clear steering command turns into the drift within 1 s; a
+# counter-steer follows, at most 1 s in all and over before the last second; over the last second
+# the steering's standard deviation is at most 0.1 (of full lock).
 
 # %%
-from drift.studies.car_metrics import counter_steer_summary
-
-cs_summary = counter_steer_summary({"optimal-control policy": initial_eps, "learned policy": learned_eps},
-                                  np.sign(target.r))
+turn_sign = np.sign(target.r)
+groups = {"optimal-control policy": initial_eps, "learned policy": learned_eps}
+cs_summary = counter_steer_summary(groups, turn_sign)
 save_table(cs_summary, figures_dir, "table_fig06_counter_steer", floatfmt=".3g")
-for _, row in cs_summary.iterrows():
-    print(f"{row['group']}: counter-steers in {row['episodes_with_counter_steer']}/{row['episodes']} "
-          f"episodes, {row['counter_steer_s_mean']:.2f} s on average in "
-          f"{row['intervals_mean']:.1f} intervals (longest {row['longest_interval_s_mean']:.2f} s)")
-cs_summary
+phases = drift_phase_table(groups, turn_sign)
+phase_summary = phases.groupby("group", sort=False)[["turn_in", "counter_steer", "constant", "all"]].mean()
+save_table(phase_summary.reset_index(), figures_dir, "table_fig06_phases", floatfmt=".2f")
+phase_summary
 
 # %% [markdown]
-# ## The claim, numerically
+# ## Is the model confidently wrong? Predicted against executed, per update
+# For each update's policy: the cost the model predicted and the executions' mean; the predicted
+# state distribution against the executed states — the share of executed states within the
+# predicted mean ± 2 std, and the first time the executions' mean leaves that band
+# (`docs/sigma-c.md`).
 
 # %%
-oc = np.mean([r.initial_costs.mean() for r in runs])
-learned = np.mean([r.learned_costs.mean() for r in runs])
-better = sum(r.learned_costs.mean() < r.initial_costs.mean() for r in runs)
-print(f"mean cost in Σc: optimal-control policy {oc:.2f}, learned {learned:.2f}; "
-      f"learned better in {better}/{len(runs)} runs")
-if check_claims:
-    assert learned < oc, f"learned policy ({learned:.2f}) not below the OC policy ({oc:.2f})"
+names = ("vx", "vy", "r", "vw")
+diag = []
+for r in computed:
+    for k in range(1, r.n_updates + 1):
+        X = np.array([e.x for e in r.evaluations[k]])            # (n_eval, H+1, D)
+        M, S = r.pred_mean[k - 1], r.pred_std[k - 1]
+        inside = np.abs(X - M) <= 2 * S + 1e-12
+        out = np.flatnonzero(np.any(np.abs(X.mean(axis=0) - M)[:, :3] > 2 * S[:, :3] + 0.02, axis=1))
+        D = len(names)
+        ell = np.exp(r.log_hyp[k - 1][:D + 1])                    # length scales (inputs x outputs)
+        snr = np.exp(r.log_hyp[k - 1][-2] - r.log_hyp[k - 1][-1])
+        diag.append({"run": r.seed, "update": k, "predicted": r.predicted[k - 1],
+                     "executed": r.curve[k].mean(), "states within ±2 std": inside[:, 1:, :3].mean(),
+                     "executions leave the band at (s)": out[0] * 0.05 if out.size else np.nan,
+                     "steering length scale, r output": ell[D, 2], "SNR of r": snr[2]})
+diag = pd.DataFrame(diag)
+save_table(diag, figures_dir, "table_fig06_prediction", floatfmt=".3g")
+diag.groupby("update")[["predicted", "executed", "states within ±2 std"]].mean()
+
+# %% [markdown]
+# ## The claims, numerically
+
+# %%
+oc_means = np.array([r.initial_costs.mean() for r in runs])
+learned_means = np.array([r.learned_costs.mean() for r in runs])
+diff = learned_means - oc_means
+se = diff.std(ddof=1) / np.sqrt(len(diff)) if len(diff) > 1 else np.nan
+margin = (oc_means.mean() - learned_means.mean()) / se if se > 0 else np.nan
+print(f"mean cost in Σc: optimal-control policy {oc_means.mean():.2f}, learned {learned_means.mean():.2f}; "
+      f"difference {diff.mean():.2f} ± {se:.2f} (standard error over {len(runs)} runs)")
+print(ledger.claim("fig06.learned_below_prior", "Fig 6", "the improvement the policy search algorithm "
+                   "is able to make over the initial policy", margin, ">", 2.0,
+                   what="(OC mean − learned mean) / standard error of the paired differences",
+                   unit="SE", figure="fig06b_drift_sigma_c.png",
+                   note=f"{len(runs)} runs × {n_eval} executions, policy after {kept} updates, Σc"))
+k_last = int(round(1.0 / 0.05))
+last = np.array([e.x[-k_last:, :3].mean(axis=0) for e in learned_eps]).mean(axis=0)
+for name, i, ref in (("vy", 1, target.vy), ("r", 2, target.r)):
+    rel = abs(last[i] - ref) / abs(ref)
+    print(ledger.claim(f"fig06.steady_{name}", "Fig 6", "settling on ... a steady-state drift "
+                       "(the drift equilibrium of Σs at R = 0.8 m)", rel, "<=", 0.15,
+                       what=f"|mean {name} over the last second − target| / |target|",
+                       figure="fig06b_drift_sigma_c.png",
+                       note=f"mean {last[i]:.3f} against {ref:.3f}"))
+phase_all = float(phases[phases.group == "learned policy"]["all"].mean())
+for phase in ("turn_in", "counter_steer", "constant"):
+    print(f"  {phase}: {phases[phases.group == 'learned policy'][phase].mean():.0%} of the learned executions")
+print(ledger.claim("fig06.three_phases", "Fig 6", "turning into the drift, briefly counter steering, "
+                   "and then settling on a near constant steering angle", phase_all, ">=", 0.8,
+                   what="share of learned executions showing the three phases",
+                   figure="table_fig06_phases.md",
+                   note="per phase: " + ", ".join(
+                       f"{p} {phases[phases.group == 'learned policy'][p].mean():.0%}"
+                       for p in ("turn_in", "counter_steer", "constant"))))

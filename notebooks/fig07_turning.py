@@ -16,33 +16,39 @@
 # **Paper claim (§V-B, Fig 7).** The car starts at 2 m/s forward and must turn around in minimum
 # time, keeping 3 m/s in the opposite direction; steering and throttle are learned. "The problem is
 # sufficiently complex with enough local minima that PILCO is unable to solve the problem without
-# prior information": with random initial policy parameters, "in almost every case" PILCO fails,
-# while with the optimal-control prior it solves it. Fig 7(b): 20 learning runs of each.
+# prior information": with random initial policy parameters, "in almost every case" PILCO fails
+# ("showing converged policy"), while with the optimal-control prior it solves it. Fig 7(b): 20
+# learning runs of each.
 #
 # **Our definitions.** The cost is eq 7's saturating form on the world-frame velocity, target
-# $(-3, 0)$ m/s, width 1 m/s (`drift.domains.car.TurnTask`); the prior is the minimum-time
-# turn-around of $\Sigma_s$ solved by collocation (`drift.ocp.tasks.turning_task`, heading reversed,
-# 3 m/s forward, yaw rate 0 at the free final time) fitted by an RBF network. A run is **solved**
-# when its learned policy's mean instantaneous cost over the last `final_window_s` seconds of the
-# episode is below `solved_cost` (0.118 = the world-frame velocity within 0.5 m/s of the target).
-# **Asserted at the end:** the prior solves at least `min_prior_solved` of the runs and random
-# initialization at most `max_random_solved`: the issue's reading of the paper, 18 and 5 of 20
-# learning runs of each (compute: one run takes 2–4 minutes on this 2-core machine; the runs are
-# cached in `data/results/`). All of this is in simulation ($\Sigma_c$).
+# $(-3, 0)$ m/s, and on the forward speed, target $+3$ m/s, width 1 m/s
+# (`drift.domains.car.TurnTask`: without the forward-speed term, reversing at 3 m/s costs as
+# little as turning around, and random policies found that). The prior is the minimum-time
+# turn-around of $\Sigma_s$ solved by collocation and then the steady straight run its final
+# commands hold, over the whole episode (`drift.ocp`), fitted by an RBF network. A run is
+# **solved** when its learned policy's *final-window cost* — the mean instantaneous cost over the
+# last `final_window_s` seconds, averaged over the policy's `n_eval` executions — is below
+# `solved_cost` (0.118: the three velocities within 0.5 m/s of the target). Σc is process noise
+# alone (`docs/sigma-c.md`). **Recorded at the end** (the claims ledger): the prior solves at
+# least `min_prior_solved` of the runs and random initialization at most `max_random_solved` —
+# the issue's reading of "in almost every case", 18 and 5 of 20 — both after `n_iter` updates,
+# where the learning curves below are flat. All of this is simulation.
 
 # %% tags=["parameters"]
 figures_dir = "../figures"
 n_runs = 20
-n_eval = 2
+n_eval = 5
 H = 60
-n_iter = 3
-opt_iter = 20
+n_iter = 6
+opt_iter = 10
 max_points = 200
 n_basis = 30
+perturbation_scale = 0.0
 final_window_s = 0.5
 solved_cost = 0.118
 min_prior_solved = 18
 max_random_solved = 5
+prior_episodes = 10
 jobs = 2
 check_claims = True
 
@@ -52,85 +58,95 @@ import time
 import numpy as np
 import pandas as pd
 
+from drift.claims import Ledger
 from drift.plotting import save_figure, save_table, use_style
 from drift.studies import car_sim
-from drift.studies.car_figures import draw_turning
+from drift.studies.car_figures import PRIOR, RANDOM, draw_learning_curves, draw_turning
 
 use_style()
+ledger = Ledger("fig07_turning", figures_dir, full=check_claims)
 cfg = car_sim.CarStudyConfig(task="turn", H=H, n_iter=n_iter, opt_iter=opt_iter,
-                             max_points=max_points, n_basis=n_basis, n_eval=n_eval)
+                             max_points=max_points, n_basis=n_basis, n_eval=n_eval,
+                             perturbation_scale=perturbation_scale)
 solution = car_sim.ocp_solution(cfg)
 print(f"optimal control on Σs: T = {solution.t_final:.3f} s, IPOPT {solution.status}, "
       f"{solution.solve_time_s:.1f} s")
 t0 = time.perf_counter()
 prior = car_sim.learning_runs(range(n_runs), cfg, "ocp", jobs=jobs, progress="Fig 7 prior")
 random = car_sim.learning_runs(range(n_runs), cfg, "random", jobs=jobs, progress="Fig 7 random")
-print(f"{2 * n_runs} learning runs (or their cached results): {time.perf_counter() - t0:.1f} s")
+print(f"{2 * n_runs} learning runs (or their stored results): {time.perf_counter() - t0:.1f} s")
+
+# %% [markdown]
+# ## The prior before any learning
+# The optimal-control solution's own cost, then the RBF prior executed `prior_episodes` times in
+# Σs, in Σc without its noise (which must give Σs), in the figures' Σc, and with the per-episode
+# perturbation of the sensitivity study.
+
+# %%
+prior_before = car_sim.prior_table(cfg, prior_episodes, solution=solution,
+                                   final_window_s=final_window_s, solved_cost=solved_cost)
+save_table(prior_before, figures_dir, "table_fig07_prior", floatfmt=".3g")
+prior_before
+
+# %% [markdown]
+# ## Learning curves
+# The evaluated cost of each update's policy (`n_eval` executions), mean ± 1 std over the runs, and
+# the cost the model predicted for it.
+
+# %%
+fig = draw_learning_curves({"OC prior": (prior, PRIOR), "random init": (random, RANDOM)},
+                           kept=n_iter, title="Fig 7: PILCO in Σc, turning around (simulation)",
+                           ylabel="total cost of a 3 s episode (eq 7; 60 = worst)")
+save_figure(fig, figures_dir, "fig07_learning_curves")
+curve = pd.DataFrame([{"init": r.init, "run": r.seed, "update": k, "executed mean": r.curve[k].mean(),
+                       "final-window cost": r.final_window_curve(final_window_s)[k].mean(),
+                       "predicted": r.predicted[k - 1] if k else np.nan}
+                      for r in prior + random for k in range(r.n_updates + 1)])
+save_table(curve, figures_dir, "table_fig07_learning_curve")
+curve.groupby(["init", "update"])[["executed mean", "final-window cost", "predicted"]].mean().unstack(0)
 
 # %% [markdown]
 # ## Solved or not, run by run
 
 # %%
-k = int(round(final_window_s / 0.05))
-
-
-def final_cost_of(episodes):
-    """Mean instantaneous cost over the last ``final_window_s`` of each episode, averaged."""
-    return float(np.mean([ep.cost[-k:].mean() for ep in episodes]))
-
-
 def final_cost(run):
-    return final_cost_of(run.learned)
+    """The run's final-window cost: over its executions' mean (see the definitions above)."""
+    return float(run.final_window_curve(final_window_s)[-1].mean())
 
 
 rows = [{"init": run.init, "run": run.seed, "total cost (learned)": run.learned_costs.mean(),
          "final-window cost": final_cost(run), "solved": final_cost(run) < solved_cost,
-         "final vX (m/s)": np.mean([ep.x[-1, 4] for ep in run.learned])}
+         "solved before learning": run.final_window_curve(final_window_s)[0].mean() < solved_cost,
+         "final vx (m/s)": np.mean([ep.x[-1, 0] for ep in run.learned]),
+         "final vX (m/s)": np.mean([ep.x[-1, 4] for ep in run.learned]),
+         "best update (diagnostic)": run.best_update}
         for run in prior + random]
 table = pd.DataFrame(rows)
 save_table(table, figures_dir, "table_fig07_turning")
 summary = table.groupby("init").agg(runs=("solved", "size"), solved=("solved", "sum"),
+                                    solved_before=("solved before learning", "sum"),
                                     median_total=("total cost (learned)", "median"))
 summary
 
 # %%
 fig = draw_turning(prior, random, [final_cost(r) for r in prior], [final_cost(r) for r in random],
-                   solved_cost)
+                   solved_cost, final_window_s)
 save_figure(fig, figures_dir, "fig07_turning")
 
 # %% [markdown]
-# ## Before and after learning: does the prior itself solve the turn in Σc?
-# The same "solved" test on the evaluation episodes of each run's *initial* policy (the RBF fit of
-# the optimal-control solution, or the random policy) and of its learned policy, with the total
-# cost before and after and the episode costs after each update (PILCO keeps the last update).
-
-# %%
-before_after = pd.DataFrame([{"init": run.init, "run": run.seed,
-                              "solved before": final_cost_of(run.initial) < solved_cost,
-                              "solved after": final_cost(run) < solved_cost,
-                              "total before": run.initial_costs.mean(),
-                              "total after": run.learned_costs.mean(),
-                              "episode cost per update": " ".join(f"{c:.1f}" for c in run.costs)}
-                             for run in prior + random])
-save_table(before_after, figures_dir, "table_fig07_before_after")
-better = before_after["total after"] < before_after["total before"]
-ba = before_after.assign(improved=better).groupby("init").agg(
-    runs=("run", "size"), solved_before=("solved before", "sum"),
-    solved_after=("solved after", "sum"), improved=("improved", "sum"),
-    median_total_before=("total before", "median"), median_total_after=("total after", "median"))
-print(f"the optimal-control prior solves the turn in Σc before any PILCO update in "
-      f"{int(ba.loc['ocp', 'solved_before'])}/{int(ba.loc['ocp', 'runs'])} runs, after "
-      f"{n_iter} updates in {int(ba.loc['ocp', 'solved_after'])}")
-ba
-
-# %% [markdown]
-# ## The claim, numerically
+# ## The claims, numerically
 
 # %%
 n_prior = int(table[table.init == "ocp"].solved.sum())
 n_random = int(table[table.init == "random"].solved.sum())
-print(f"solved: with the optimal-control prior {n_prior}/{n_runs}, "
+print(f"solved after {n_iter} updates: with the optimal-control prior {n_prior}/{n_runs}, "
       f"from random initialization {n_random}/{n_runs}")
-if check_claims:
-    assert n_prior >= min_prior_solved, f"prior solved only {n_prior}/{n_runs}"
-    assert n_random <= max_random_solved, f"random initialization solved {n_random}/{n_runs}"
+print(ledger.claim("fig07.prior_solves", "Fig 7", "with the optimal control prior ... solves",
+                   n_prior, ">=", min_prior_solved, what=f"runs of {n_runs} solved with the prior",
+                   figure="fig07_turning.png",
+                   note=f"{n_eval} executions per policy, {n_iter} updates, Σc process noise"))
+print(ledger.claim("fig07.random_fails", "Fig 7", "without prior information, PILCO was rarely able "
+                   "to solve the problem", n_random, "<=", max_random_solved,
+                   what=f"runs of {n_runs} solved from random initialization",
+                   figure="fig07_turning.png",
+                   note=f"{n_eval} executions per policy, {n_iter} updates, Σc process noise"))

@@ -24,9 +24,12 @@
 # Algorithm 1 (mean ± std of 3 learning runs, 5 executions each); "the real car requires more counter
 # steering than the simulated car". Fig 9: from rest the car "quickly enters a controlled drifting
 # motion with a 0.8 m radius". Fig 1: the framework. The paper's point is sample efficiency.
-# **Asserted at the end:** the improved policy's mean cost on Σrw is below the Σc policy's; the
-# achieved radius is within 20 % of the target; Algorithm 1 needs fewer Σrw seconds than PILCO from
-# scratch to reach the stated cost (median over seeds).
+# **Recorded at the end** (the claims ledger, `drift.claims`): the final policy beats the Σc policy
+# on Σrw on every run; the learned policy counter-steers longer than the Σc policy (the paper: δ
+# from 0.7 to 1.5 s); the radius of Fig 9, drawn from the run of median final cost, is within 20 %
+# of the target; Algorithm 1 needs fewer Σrw seconds than PILCO from scratch to reach the stated
+# cost (median over seeds). Σc is process noise alone, 10 L-BFGS iterations per update
+# (`docs/sigma-c.md`).
 #
 # **Line 4 as §IV prescribes:** `n_sim_instances` PILCO runs in Σc, all from the optimal-control
 # prior, each with its own seed (its own Σc parameter draws, exploration episode and optimizer
@@ -42,7 +45,7 @@ H = 60
 sim_iter = 3
 real_iter = 2
 replan_iter = 1
-opt_iter = 25
+opt_iter = 10
 max_points = 250
 n_basis = 30
 n_sim_instances = 3
@@ -68,9 +71,12 @@ from drift.paths import DATA_DIR
 from drift.plotting import save_figure, save_table, use_style
 from drift.realworld import resolve_calibration
 from drift.studies import car_rw
-from drift.studies.car_figures import draw_framework, draw_mean_std, draw_rollout_pair, draw_snapshots
+from drift.claims import Ledger
+from drift.studies.car_figures import (DARK, LIGHT, draw_framework, draw_mean_std, draw_rollout_pair,
+                                       draw_rw_curves, draw_snapshots)
 
 use_style()
+ledger = Ledger("fig08_alg1_car", figures_dir, full=check_claims)
 calibration, described = resolve_calibration(calibration)
 print(described)
 rw_label = "Σrw (simulator calibrated to real logs)" if calibration else "Σrw (uncalibrated simulator)"
@@ -112,6 +118,21 @@ costs = pd.DataFrame([{"run": r.seed, "Σc policy on Σrw": np.mean([e.total_cos
 save_table(costs, figures_dir, "table_fig08_costs")
 costs
 
+# %% [markdown]
+# ## Learning curves on Σrw
+# Every policy each method ran on Σrw, in order (the first policy, then the policy after each Σrw
+# update), executed `n_eval` times on Σrw (the same draws for every policy): mean ± 1 std over the
+# seeds.
+
+# %%
+fig = draw_rw_curves({"Algorithm 1": (alg1, DARK), "forward transfer only": (forward, "#31a354"),
+                      "PILCO from scratch": (scratch, "#fdae6b")},
+                     title=f"Fig 8: learning on {rw_label}")
+save_figure(fig, figures_dir, "fig08c_learning_curves")
+pd.DataFrame([{"method": r.method, "seed": r.seed,
+               "cost of each Σrw policy (mean of executions)": " ".join(f"{c:.1f}" for c in r.curve.mean(axis=1))}
+              for r in alg1 + forward + scratch])
+
 # %%
 from types import SimpleNamespace
 
@@ -131,10 +152,14 @@ rep = alg1[int(np.argsort([np.mean([e.total_cost for e in r.final_eval]) for r i
 fig = draw_rollout_pair(as_episode(rep.sim_eval[0]), as_episode(rep.final_eval[0]), target,
                         labels=(f"Σc policy on {rw_label}", f"after Algorithm 1, on {rw_label}"))
 save_figure(fig, figures_dir, "fig08a_alg1_sigma_rw")
-n = min(len(e.traj) for r in alg1 for e in r.sim_eval + r.final_eval)
-cut = lambda ep: as_episode(SimpleNamespace(traj=ep.traj.iloc[:n], total_cost=ep.total_cost))
-fig = draw_mean_std([cut(e) for r in alg1 for e in r.sim_eval], [cut(e) for r in alg1 for e in r.final_eval],
-                    target, labels=(f"Σc policy on {rw_label}", "after Algorithm 1"))
+from drift.studies.car_figures import draw_episodes
+
+left = [len(e.x) - 1 < H for r in alg1 for e in r.sim_eval + r.final_eval]
+print(f"evaluation episodes that left the arena (ended early): {sum(left)} of {len(left)}")
+fig = draw_episodes([as_episode(e) for r in alg1 for e in r.sim_eval],
+                    [as_episode(e) for r in alg1 for e in r.final_eval], target, H * 0.05,
+                    labels=(f"Σc policy on {rw_label}", "after Algorithm 1"),
+                    title=f"(b) every evaluation episode to its end ({len(alg1)} runs × {n_eval})")
 save_figure(fig, figures_dir, "fig08b_alg1_sigma_rw")
 
 # %% [markdown]
@@ -162,11 +187,13 @@ cs_summary
 # ## Fig 9 — snapshots every 0.25 s of the final policy from rest (measured pose, converted log)
 
 # %%
-best = min(alg1, key=lambda r: np.mean([e.total_cost for e in r.final_eval]))
+order = np.argsort([np.mean([e.total_cost for e in r.final_eval]) for r in alg1])
+best = alg1[int(order[len(order) // 2])]         # the run of median final cost (not the best)
 ep9 = best.final_eval[0]
 radius, center = car_rw.fit_circle(ep9.traj, last_s=1.0)
 fig = draw_snapshots(ep9.traj, 0.25, radius, center, target.radius,
-                     title=f"{rw_label}: final policy of run {best.seed}")
+                     title=f"{rw_label}: final policy of run {best.seed}, the run of median final "
+                           f"cost of {len(alg1)}, first evaluation episode")
 save_figure(fig, figures_dir, "fig09_snapshots")
 print(f"achieved radius (circle fit to the last 1 s): {radius:.3f} m, target {target.radius:.2f} m")
 if write_dataset:
@@ -209,12 +236,28 @@ summary
 # %%
 sim_cost = float(costs["Σc policy on Σrw"].mean())
 final_cost = float(costs["final policy on Σrw"].mean())
+n_better = int((costs["final policy on Σrw"] < costs["Σc policy on Σrw"]).sum())
 med = summary["median_s"]
-print(f"Fig 8: mean cost on {rw_label}: Σc policy {sim_cost:.2f}, after Algorithm 1 {final_cost:.2f}")
-print(f"Fig 9: achieved radius {radius:.3f} m vs target {target.radius:.2f} m "
-      f"({abs(radius / target.radius - 1):.0%} off)")
+print(f"Fig 8: mean cost on {rw_label}: Σc policy {sim_cost:.2f}, after Algorithm 1 {final_cost:.2f}; "
+      f"better on {n_better} of {len(costs)} runs")
+print(ledger.claim("fig08.beats_sim_policy", "Fig 8", "Algorithm 1 improves the Σc policy on the car "
+                   "(mean ± std of the learning runs)", n_better, ">=", len(costs),
+                   what="runs whose final policy beats the Σc policy on Σrw",
+                   figure="fig08b_alg1_sigma_rw.png",
+                   note=f"mean {sim_cost:.2f} -> {final_cost:.2f}, {n_eval} executions each; Σrw is a simulator"))
+cs_sim, cs_final = (float(v) for v in cs_summary["counter_steer_s_mean"].iloc[:2])
+print(ledger.claim("fig08.longer_counter_steer", "Fig 8", "the real car requires more counter steering "
+                   "than the simulated car (δ from 0.7 to 1.5 s)", cs_final - cs_sim, ">", 0.0,
+                   what="counter-steering seconds per episode: final policy − Σc policy", unit="s",
+                   figure="table_fig08_counter_steer.md",
+                   note=f"Σc policy {cs_sim:.2f} s, final {cs_final:.2f} s, on Σrw (a simulator)"))
+print(ledger.claim("fig09.radius", "Fig 9", "a controlled drifting motion with a 0.8 m radius",
+                   abs(radius / target.radius - 1), "<=", radius_tolerance,
+                   what="|achieved radius / 0.8 m − 1| of the median run", figure="fig09_snapshots.png",
+                   note=f"radius {radius:.3f} m, run {best.seed} (median final cost)"))
 print(f"Σrw seconds to cost <= {threshold_cost}: " + ", ".join(f"{k} {v:.1f}" for k, v in med.items()))
-if check_claims:
-    assert final_cost < sim_cost, f"Algorithm 1 did not improve on the Σc policy ({final_cost:.2f} vs {sim_cost:.2f})"
-    assert abs(radius / target.radius - 1) <= radius_tolerance, f"radius {radius:.3f} m"
-    assert med["Algorithm 1"] < med["PILCO from scratch"], "Algorithm 1 not more sample-efficient"
+print(ledger.claim("sample_efficiency.alg1_vs_scratch", "§V-C", "the simulated data are necessary to "
+                   "solve the problem (sample efficiency)", float(med["PILCO from scratch"] - med["Algorithm 1"]),
+                   ">", 0.0, what="median Σrw seconds to reach the cost: scratch − Algorithm 1", unit="s",
+                   figure="table_sample_efficiency.md",
+                   note=f"threshold cost {threshold_cost}; ∞ when a method never reaches it"))

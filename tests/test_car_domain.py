@@ -41,6 +41,17 @@ def test_stage_cost_is_the_pilco_cost_at_a_point(target):
     assert task.stage_cost(target.z) == 0.0
 
 
+def test_turn_cost_rewards_turning_around_not_reversing():
+    """Driving forward at 3 m/s the opposite way costs nothing; reversing at 3 m/s without
+    turning (the same world-frame velocity) costs almost the maximum."""
+    turn = TurnTask()
+    turned = np.array([3.0, 0.0, 0.0, 3.0, -3.0, 0.0])
+    reversing = np.array([-3.0, 0.0, 0.0, -3.0, -3.0, 0.0])
+    assert turn.stage_cost(turned) == 0.0
+    assert turn.stage_cost(reversing) > 0.99
+    assert turn.stage_cost(turn.m0) > 0.99        # the start: 5 m/s from the target, flat
+
+
 def test_rollout_shapes_determinism_and_pickling(target):
     world = CarWorld(sigma_c(), DriftTask(target))
     policy = lambda x: np.array([target.steering])

@@ -63,3 +63,24 @@ def test_summary_per_group():
     assert s["episodes"] == 2 and s["episodes_with_counter_steer"] == 1
     assert s["counter_steer_s_mean"] == pytest.approx(0.075)
     assert s["intervals_mean"] == pytest.approx(1.0) and s["longest_interval_s_mean"] == pytest.approx(0.05)
+
+
+def test_drift_phases_detects_each_phase_and_its_absence():
+    from drift.studies.car_metrics import drift_phases
+
+    H = 60                                   # 3 s at 20 Hz; the drift turns clockwise (r < 0)
+    paper = np.r_[np.full(8, -0.8), np.full(6, 0.4), np.full(H - 14, -0.37)]
+    p = drift_phases(paper, -1.0)
+    assert p.turn_in and p.counter_steer and p.constant and p.all
+    no_counter = np.r_[np.full(8, -0.8), np.full(H - 8, -0.37)]
+    assert not drift_phases(no_counter, -1.0).counter_steer
+    long_counter = np.r_[np.full(8, -0.8), np.full(25, 0.4), np.full(H - 33, -0.37)]
+    assert not drift_phases(long_counter, -1.0).counter_steer      # 1.25 s is not brief
+    wrong_way_first = np.r_[np.full(8, 0.8), np.full(6, -0.8), np.full(H - 14, -0.37)]
+    assert not drift_phases(wrong_way_first, -1.0).turn_in
+    chatter = paper.copy()
+    chatter[-20:] = np.where(np.arange(20) % 2, 1.0, -1.0)        # bang-bang in the last second
+    q = drift_phases(chatter, -1.0)
+    assert not q.constant and not q.all and q.final_std > 0.9
+    # the same sequence mirrored is the same description of an anticlockwise drift
+    assert drift_phases(-paper, 1.0).all

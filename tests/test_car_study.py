@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -47,8 +49,32 @@ def test_learning_run_is_cached_and_resumes(tmp_path, monkeypatch):
     np.testing.assert_array_equal(a.costs, b.costs)
     assert len(a.costs) == TINY.n_iter + 1 and len(a.learned) == TINY.n_eval
     assert np.all((a.learned_costs >= 0) & (a.learned_costs <= TINY.H))
+    # every update's policy is evaluated, on the same draws (common random numbers)
+    assert a.curve.shape == (TINY.n_iter + 1, TINY.n_eval) and len(a.policies) == TINY.n_iter + 1
+    np.testing.assert_array_equal(a.curve[-1], a.learned_costs)
+    np.testing.assert_array_equal(a.curve[0], a.initial_costs)
+    assert a.pred_mean.shape == a.pred_std.shape == (TINY.n_iter, TINY.H + 1, 4)
+    assert np.all(a.pred_std >= 0) and np.all(np.isfinite(a.pred_mean))
+    np.testing.assert_allclose(a.pred_mean[:, 0], np.zeros((TINY.n_iter, 4)))   # m0: at rest
+    again = car_sim.evaluate(car_sim.sigma_c_world(TINY), a.initial_policy, TINY, 0)
+    np.testing.assert_array_equal([e.total_cost for e in again], a.initial_costs)
     with pytest.raises(ValueError, match="init"):
         car_sim.learning_run(0, TINY, "expert")
+
+
+def test_a_run_stopped_early_is_the_run_with_fewer_updates(tmp_path, monkeypatch):
+    """``at(k)`` is the run of ``k`` updates: later updates change nothing before them."""
+    monkeypatch.setenv("DRIFT_RESULTS", str(tmp_path))
+    two = car_sim.learning_run(0, replace(TINY, n_iter=2), "ocp")
+    one = car_sim.learning_run(0, TINY, "ocp")
+    cut = two.at(1)
+    np.testing.assert_array_equal(cut.costs, one.costs)
+    np.testing.assert_array_equal(cut.curve, one.curve)
+    np.testing.assert_array_equal(cut.predicted, one.predicted)
+    np.testing.assert_array_equal(cut.learned_policy.params, one.learned_policy.params)
+    assert cut.n_updates == 1 and two.best_update in (0, 1, 2)
+    with pytest.raises(ValueError, match="k must be"):
+        two.at(3)
 
 
 class _WallCar:

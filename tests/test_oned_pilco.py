@@ -105,3 +105,23 @@ def test_line4_instances_start_as_sim_start_says():
         Alg1Config(sim_start="best")
     with pytest.raises(ValueError, match="at least one instance"):
         Alg1Config(n_sim_instances=0)
+
+
+def test_a_policy_whose_moments_overflow_is_a_failed_point_not_a_crash(monkeypatch):
+    """Far out along a line search the policy's own moments can fail with an arithmetic error
+    (an overflowing Gram matrix ends in a division by zero in the compiled kernel): the
+    optimizer must treat that point as having no finite cost and keep the best finite one."""
+    import drift.pilco as pilco_mod
+
+    def value_and_grad(policy, m0, S0, plant, dynamics, cost, H, gamma):
+        p = policy.params
+        if np.any(np.abs(p) > 0.5):
+            raise ZeroDivisionError("division by zero")
+        return float(np.sum((p - 1.0) ** 2)), 2.0 * (p - 1.0), None
+
+    monkeypatch.setattr(pilco_mod, "value_and_grad", value_and_grad)
+    w = oned.sim_world()
+    pol = LinearPolicy(A=np.array([[0.0]]), b=np.array([0.0]), max_u=np.ones(1))
+    best, J, _ = pilco_mod.optimize_policy(pol, None, w, 10, max_iter=20)
+    assert np.isfinite(J) and np.all(np.abs(best.params) <= 0.5)
+    assert J < float(np.sum((pol.params - 1.0) ** 2))            # it moved toward the optimum

@@ -57,7 +57,9 @@ def test_the_perturbation_knob_scales_the_per_episode_spread():
     cfg = car_sim.CarStudyConfig(perturbation_scale=0.5)
     assert dict(car_sim.sigma_c_world(cfg).world.perturbation) == pytest.approx(
         {n: 0.5 * s for n, s in SIGMA_C_PERTURBATION.items()})
-    assert car_sim.sigma_c_world(car_sim.CarStudyConfig()).world == sigma_c()
+    # the figures' Σc is process noise alone: the study's default perturbation scale is 0
+    assert car_sim.sigma_c_world(car_sim.CarStudyConfig()).world == sigma_c(perturbation_scale=0.0)
+    assert car_sim.sigma_c_world(car_sim.CarStudyConfig(perturbation_scale=1.0)).world == sigma_c()
     with pytest.raises(ValueError, match="finite number >= 0"):
         sigma_c(perturbation_scale=-0.5)
 

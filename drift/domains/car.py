@@ -130,9 +130,12 @@ class TurnTask:
     """Paper Fig 7: from ``v_start`` forward, reverse the direction of travel in minimum time and
     keep moving at ``v_end`` the opposite way; steering and throttle learned.
 
-    "The opposite direction" is taken literally, in the world frame: the cost is eq 7's
-    saturating form on the world-frame velocity ``(vX, vY)`` with target ``(-v_end, 0)`` and
-    width ``sigma_v`` (m/s). Summing it over the horizon rewards arriving early ("minimum time").
+    The car must *turn around*: drive forward at ``v_end`` in the opposite direction. The cost
+    is eq 7's saturating form on the world-frame velocity ``(vX, vY)``, target ``(-v_end, 0)``,
+    and on the body-frame forward speed ``vx``, target ``+v_end``, width ``sigma_v`` (m/s).
+    Without the ``vx`` term, reversing at 3 m/s without turning would cost as little as the
+    turn (a random policy found exactly that: ``docs/sigma-c.md``). Summing the cost over the
+    horizon rewards arriving early ("minimum time").
     PILCO state ``(vx, vy, r, vw, vX, vY)``: the body-frame state plus the world-frame velocity
     (which carries the heading). From the start, the target is 5 m/s away: the cost is flat
     there, which is what makes the task hard for a randomly initialized policy."""
@@ -147,11 +150,11 @@ class TurnTask:
 
     @property
     def z(self) -> np.ndarray:
-        return np.array([0.0, 0.0, 0.0, 0.0, -self.v_end, 0.0])
+        return np.array([self.v_end, 0.0, 0.0, 0.0, -self.v_end, 0.0])
 
     @property
     def cost(self) -> SaturatingCost:
-        W = np.diag([0.0, 0.0, 0.0, 0.0, 1.0, 1.0]) / self.sigma_v ** 2
+        W = np.diag([1.0, 0.0, 0.0, 0.0, 1.0, 1.0]) / self.sigma_v ** 2
         return SaturatingCost(W=W, z=self.z)
 
     @property
@@ -164,7 +167,8 @@ class TurnTask:
 
     def stage_cost(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x)
-        d2 = ((x[..., 4] + self.v_end) ** 2 + x[..., 5] ** 2) / self.sigma_v ** 2
+        d2 = ((x[..., 0] - self.v_end) ** 2 + (x[..., 4] + self.v_end) ** 2
+              + x[..., 5] ** 2) / self.sigma_v ** 2
         return 1.0 - np.exp(-d2 / 2)
 
     def initial_state(self, rng: np.random.Generator, wheel_radius: float) -> dict:

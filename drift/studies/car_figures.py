@@ -48,11 +48,23 @@ STATE_PANELS = (("vx", "$V_x$ (m/s)"), ("vy", "$V_y$ (m/s)"), ("r", r"$\dot\psi$
                 ("steering", r"steering command $\delta$"))
 
 
+#: the panels of the mean ± std figures: the states of :data:`STATE_PANELS` and the wheel's
+#: surface speed (the fourth PILCO state, not in the cost).
+MEAN_PANELS = STATE_PANELS + (("vw", r"wheel speed $\omega r_w$ (m/s)"),)
+
+
 def _series(ep, name):
     tr = ep.traj
     if name == "steering":
         return tr.time[:-1], tr.commands[:, 0]
+    if name == "vw":
+        return tr.time, np.asarray(ep.x)[:, 3]
     return tr.time, getattr(tr, name)
+
+
+def _target_value(target, name):
+    return {"vx": target.vx, "vy": target.vy, "r": target.r, "steering": target.steering,
+            "vw": target.vw}[name]
 
 
 def draw_rollout_pair(initial_ep, learned_ep, target, *, labels=("initial policy", "learned policy"),
@@ -80,52 +92,162 @@ def draw_rollout_pair(initial_ep, learned_ep, target, *, labels=("initial policy
 
 def draw_mean_std(initial_eps, learned_eps, target, *, labels=("initial policy", "learned policy"),
                   title="(b)"):
-    """Mean and one standard deviation of the states over all executions (Figs 6b, 8b)."""
-    fig, axes = plt.subplots(1, 4, figsize=(13, 3.2))
-    for ax, (name, ylabel) in zip(axes, STATE_PANELS):
-        for eps, color, label in ((initial_eps, LIGHT, labels[0]), (learned_eps, DARK, labels[1])):
+    """Mean and one standard deviation of the states over all executions (Figs 6b, 8b): the
+    initial policy's band hatched with a dashed mean, the learned policy's filled with a solid
+    mean, both means drawn over both bands so neither hides the other; dotted: the target."""
+    fig, axes = plt.subplots(1, len(MEAN_PANELS), figsize=(16, 3.4))
+    for ax, (name, ylabel) in zip(axes, MEAN_PANELS):
+        lines = []
+        for eps, color, label, style in ((initial_eps, LIGHT, labels[0], "--"),
+                                         (learned_eps, DARK, labels[1], "-")):
             t = _series(eps[0], name)[0]
             V = np.array([_series(e, name)[1] for e in eps])
             m, s = V.mean(axis=0), V.std(axis=0)
-            ax.fill_between(t, m - s, m + s, color=color, alpha=0.3, lw=0)
-            ax.plot(t, m, color=color, lw=1.5, label=label)
-        ref = {"vx": target.vx, "vy": target.vy, "r": target.r, "steering": target.steering}[name]
-        ax.axhline(ref, color="k", ls=":", lw=0.8)
+            if style == "--":
+                ax.fill_between(t, m - s, m + s, facecolor="none", edgecolor=color, hatch="///",
+                                lw=0.0, alpha=0.9)
+            else:
+                ax.fill_between(t, m - s, m + s, color=color, alpha=0.25, lw=0)
+            lines.append((t, m, color, style, label))
+        for t, m, color, style, label in lines:
+            ax.plot(t, m, color=color, lw=2.0, ls=style, label=label + " (mean ± std)")
+        ax.axhline(_target_value(target, name), color="k", ls=":", lw=0.8, label="drift target")
         ax.set_ylabel(ylabel)
         ax.set_xlabel("t (s)")
-    axes[0].legend(fontsize=8)
+    axes[0].legend(fontsize=7.5, loc="lower right")
     axes[0].set_title(title, loc="left")
     fig.tight_layout()
     return fig
 
 
-def draw_turning(prior_runs, random_runs, final_prior, final_random, solved_cost: float):
-    """Fig 7: (a) representative paths of the learned policies with the prior and with random
-    initialization; (b) instantaneous and cumulative cost of every run, and the histogram of the
-    runs' final-window costs (``final_prior``, ``final_random``) with the "solved" threshold."""
-    fig, axes = plt.subplots(1, 4, figsize=(15, 3.8), gridspec_kw={"width_ratios": [1.2, 1, 1, 1]})
-    for runs, color, label in ((random_runs, RANDOM, "random init"), (prior_runs, PRIOR, "OC prior")):
-        for i, run in enumerate(runs[:3]):
-            draw_topdown(axes[0], run.learned[0].traj, color, label if i == 0 else None)
-        for run in runs:
+def _curve_band(ax, runs, color, label):
+    """Mean ± 1 std over ``runs`` of each policy's mean executed cost (``run.curve (k, n_eval)``;
+    runs of different lengths are averaged where they have a policy). Returns the x values."""
+    n = max(len(r.curve) for r in runs)
+    C = np.full((len(runs), n), np.nan)
+    for i, r in enumerate(runs):
+        C[i, :len(r.curve)] = np.asarray(r.curve).mean(axis=1)
+    k = np.arange(n)
+    m, s = np.nanmean(C, axis=0), np.nanstd(C, axis=0)
+    ax.fill_between(k, m - s, m + s, color=color, alpha=0.2, lw=0)
+    ax.plot(k, m, "o-", color=color, lw=1.8, ms=4, label=label)
+    return k
+
+
+def draw_learning_curves(groups, *, kept=None, title="learning curves", ylabel="total cost"):
+    """The evaluated cost of each update's policy (mean over a run's executions), mean ± 1 std
+    over the runs, for each group; dashed: the cost the model predicted for the same policy
+    (mean over the runs). ``groups`` maps a label to ``(runs, color)`` (runs of
+    :class:`drift.studies.car_sim.LearningRun`); ``kept`` marks the update whose policy the
+    figure's claims use."""
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    for label, (runs, color) in groups.items():
+        k = _curve_band(ax, runs, color, f"{label}: executed (mean ± std over {len(runs)} runs)")
+        P = np.array([r.predicted for r in runs])
+        ax.plot(k[1:], P.mean(axis=0), "s--", color=color, lw=1.0, ms=3,
+                label=f"{label}: predicted by the GP model")
+    if kept is not None:
+        ax.axvline(kept, color="0.3", ls=":", lw=1.0)
+        ax.annotate(f"policy kept: update {kept}", (kept, ax.get_ylim()[1]), xytext=(4, -12),
+                    textcoords="offset points", fontsize=8, color="0.3")
+    ax.set_xlabel("PILCO update (0: the initial policy)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=7.5)
+    fig.tight_layout()
+    return fig
+
+
+def draw_episodes(initial_eps, learned_eps, target, t_end: float, *,
+                  labels=("initial policy", "learned policy"), title="(b)"):
+    """Every episode to its own end (Fig 8b): thin lines, an ``x`` where an episode ended before
+    ``t_end`` (the car left the arena), dotted: the target; the states of :data:`STATE_PANELS`."""
+    fig, axes = plt.subplots(1, len(STATE_PANELS), figsize=(14, 3.6))
+    for ax, (name, ylabel) in zip(axes, STATE_PANELS):
+        for eps, color, label in ((initial_eps, LIGHT, labels[0]), (learned_eps, DARK, labels[1])):
+            for i, ep in enumerate(eps):
+                t, v = _series(ep, name)
+                ax.plot(t, v, color=color, lw=0.9, alpha=0.8, label=label if i == 0 else None)
+                if t[-1] < t_end - 0.051:
+                    ax.plot(t[-1], v[-1], "x", color=color, ms=6, mew=1.5)
+        ax.axhline(_target_value(target, name), color="k", ls=":", lw=0.8)
+        ax.set_xlim(0, t_end)
+        ax.set_ylabel(ylabel)
+        ax.set_xlabel("t (s)")
+    axes[0].plot([], [], "kx", label="episode ended: left the arena")
+    axes[0].plot([], [], "k:", lw=0.8, label="drift target")
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=4, fontsize=8,
+               frameon=False)
+    axes[0].set_title(title, loc="left", fontsize=9, y=1.0, pad=22)
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    return fig
+
+
+def draw_rw_curves(groups, *, title="learning curves", ylabel="total cost of a 3 s episode (eq 7)"):
+    """Learning curves of runs that keep a ``curve (k, n_eval)``: the mean over the executions of
+    each policy in the order it ran, mean ± 1 std over the runs (runs of different lengths are
+    averaged where they have a policy). ``groups`` maps a label to ``(runs, color)``."""
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    for label, (runs, color) in groups.items():
+        _curve_band(ax, runs, color, f"{label} ({len(runs)} runs)")
+    ax.set_xlabel("policy on Σrw (0: the first; then after each Σrw update)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def draw_turning(prior_runs, random_runs, final_prior, final_random, solved_cost: float,
+                 final_window_s: float = 0.5):
+    """Fig 7: (a) paths of the learned policies, a solved and an unsolved run of each group where
+    there is one; (b) instantaneous and (c) cumulative cost of every run's first execution (solid:
+    solved runs, thin: unsolved); (d) the runs' final-window costs (``final_prior``,
+    ``final_random``: per run, the mean over its executions), side by side, in bins with the
+    "solved" threshold as an edge."""
+    fig, axes = plt.subplots(1, 4, figsize=(16, 4.0), gridspec_kw={"width_ratios": [1.25, 1, 1, 1]})
+    groups = (("random init", random_runs, final_random, RANDOM),
+              ("OC prior", prior_runs, final_prior, PRIOR))
+    for label, runs, final, color in groups:
+        solved = [r for r, f in zip(runs, final) if f < solved_cost]
+        unsolved = [r for r, f in zip(runs, final) if f >= solved_cost]
+        for runs_of, what, ls in ((solved, "solved", "-"), (unsolved, "unsolved", "--")):
+            if runs_of:
+                draw_topdown(axes[0], runs_of[0].learned[0].traj, color,
+                             f"{label}, {what} (run {runs_of[0].seed})")
+                axes[0].lines[-1].set_linestyle(ls)
+        for run, f in zip(runs, final):
             ep = run.learned[0]
             t = ep.traj.time[1:]
-            axes[1].plot(t, ep.cost, color=color, alpha=0.5, lw=1)
-            axes[2].plot(t, np.cumsum(ep.cost), color=color, alpha=0.5, lw=1)
-    axes[0].legend(fontsize=8)
-    axes[0].set_title("(a) learned policies", loc="left")
-    axes[1].set_ylabel("instantaneous cost")
+            ok = f < solved_cost
+            for ax, y in ((axes[1], ep.cost), (axes[2], np.cumsum(ep.cost))):
+                ax.plot(t, y, color=color, alpha=0.7 if ok else 0.45, lw=1.4 if ok else 0.7,
+                        ls="-" if ok else "--")
+    axes[0].legend(fontsize=7, loc="best")
+    axes[0].set_title("(a) learned policies, first execution", loc="left", fontsize=9)
+    axes[1].set_ylabel("instantaneous cost (eq 7)")
     axes[2].set_ylabel("cumulative cost")
+    axes[1].set_title("(b) every run (solid: solved, dashed: not)", loc="left", fontsize=9)
+    axes[2].set_title("(c)", loc="left", fontsize=9)
     for ax in axes[1:3]:
         ax.set_xlabel("t (s)")
-    bins = np.linspace(0, 1, 21)
-    axes[3].hist(final_random, bins=bins, color=RANDOM, alpha=0.8, label="random init")
-    axes[3].hist(final_prior, bins=bins, color=PRIOR, alpha=0.8, label="OC prior")
-    axes[3].axvline(solved_cost, color="k", ls=":", lw=0.8, label="solved below")
-    axes[3].set_xlabel("final-window cost of the learned policy")
+    edges = np.r_[0.0, solved_cost, np.linspace(0.25, 1.0, 4)]
+    centres = np.arange(len(edges) - 1)
+    width = 0.38
+    for i, (label, runs, final, color) in enumerate(groups):
+        counts, _ = np.histogram(np.clip(final, 0, 1), bins=edges)
+        axes[3].bar(centres + (i - 0.5) * width, counts, width=width, color=color, label=label)
+    axes[3].axvline(0.5, color="k", ls=":", lw=0.8)
+    axes[3].text(0.45, axes[3].get_ylim()[1] * 0.95, "solved | not", ha="right", va="top",
+                 fontsize=7.5)
+    axes[3].set_xticks(centres)
+    axes[3].set_xticklabels([f"{a:.2f}–{b:.2f}" for a, b in zip(edges[:-1], edges[1:])],
+                            rotation=30, fontsize=7)
+    axes[3].set_xlabel(f"final-window cost: mean eq-7 cost over the last {final_window_s:g} s,\n"
+                       "averaged over the run's executions", fontsize=8)
     axes[3].set_ylabel("learning runs")
-    axes[3].legend(fontsize=8)
-    axes[1].set_title("(b)", loc="left")
+    axes[3].set_title("(d)", loc="left", fontsize=9)
+    axes[3].legend(fontsize=7.5)
     fig.tight_layout()
     return fig
 

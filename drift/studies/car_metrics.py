@@ -1,4 +1,5 @@
-"""Measurements of car roll-outs that the paper describes in words: counter-steering.
+"""Measurements of car roll-outs that the paper describes in words: counter-steering and the
+three phases of the learned drift (:func:`drift_phases`).
 
 The paper says of the learned drift policies that the car "quickly initiate[s] a drifting motion
 by turning into the drift, briefly counter steering, and then settling on a near constant steering
@@ -86,3 +87,60 @@ def counter_steer_summary(groups: dict, turn_sign: float, **kw):
         episodes_with_counter_steer=("seconds", lambda s: int((s > 0).sum())),
         intervals_mean=("intervals", "mean"), longest_interval_s_mean=("longest", "mean"),
         first_s_median=("first", "median"), last_s_median=("last", "median")).reset_index()
+
+
+@dataclass(frozen=True)
+class DriftPhases:
+    """The three phases of the paper's Fig 6 description in one episode (see :func:`drift_phases`):
+    ``turn_in`` the first clear steering command (beyond the threshold) turns into the drift
+    within ``turn_in_s``; ``counter_steer`` a counter-steer follows it, brief (at most
+    ``brief_s`` in all) and over before the final window; ``constant`` the steering over the
+    final window has a standard deviation of at most ``constant_std`` (normalized command);
+    ``all`` the three together. ``final_std`` is that standard deviation."""
+
+    turn_in: bool
+    counter_steer: bool
+    constant: bool
+    final_std: float
+
+    @property
+    def all(self) -> bool:
+        return self.turn_in and self.counter_steer and self.constant
+
+
+def drift_phases(steering, turn_sign: float, *, dt: float = DT, threshold: float = 0.05,
+                 turn_in_s: float = 1.0, brief_s: float = 1.0, final_s: float = 1.0,
+                 constant_std: float = 0.1) -> DriftPhases:
+    """"Turning into the drift, briefly counter steering, and then settling on a near constant
+    steering angle" (paper §V-B), measured on one sequence of normalized steering commands
+    ``steering (H,)`` of a drift turning with the sign ``turn_sign`` (of the target yaw rate).
+    The thresholds are ours (the paper gives none): they are the keyword arguments."""
+    d = np.asarray(steering, dtype=float).ravel()
+    c = counter_steer(d, turn_sign, dt=dt, threshold=threshold)      # validates the input
+    t = np.arange(d.size) * dt
+    s = np.sign(turn_sign) * d
+    clear = np.flatnonzero(np.abs(d) > threshold)
+    first = clear[0] if clear.size else None
+    turn_in = first is not None and s[first] > 0 and t[first] < turn_in_s
+    t_final = d.size * dt - final_s
+    cs = -s > threshold
+    after = cs & (t > (t[first] if first is not None else np.inf))
+    counter = bool(after.any()) and c.seconds <= brief_s + 1e-9 and bool(np.all(t[cs] < t_final))
+    final_std = float(np.std(d[t >= t_final]))
+    return DriftPhases(turn_in=bool(turn_in), counter_steer=counter,
+                       constant=final_std <= constant_std, final_std=final_std)
+
+
+def drift_phase_table(groups: dict, turn_sign: float, **kw):
+    """One row per (group, episode) of :func:`drift_phases` (steering in column 0 of ``u``):
+    ``group, episode, turn_in, counter_steer, constant, all, final_std``."""
+    import pandas as pd
+
+    rows = []
+    for label, episodes in groups.items():
+        for i, ep in enumerate(episodes):
+            p = drift_phases(np.asarray(ep.u)[:, 0], turn_sign, **kw)
+            rows.append({"group": label, "episode": i, "turn_in": p.turn_in,
+                         "counter_steer": p.counter_steer, "constant": p.constant, "all": p.all,
+                         "final_std": p.final_std})
+    return pd.DataFrame(rows)

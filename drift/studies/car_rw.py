@@ -57,7 +57,7 @@ class RealWorldConfig:
     sim_iter: int = 3
     real_iter: int = 2
     replan_iter: int = 1
-    opt_iter: int = 25
+    opt_iter: int = 10
     max_points: int = 250
     n_basis: int = 30
     n_sim_instances: int = 1
@@ -134,7 +134,10 @@ def rw_world(cfg: RealWorldConfig, seed: int, stream: int = 0) -> LiveCarWorld:
 class RealWorldRun:
     """One run on Σrw: the Σrw episodes in the order they were collected (``episodes``; their
     driven seconds in ``seconds``), the policies, and ``n_eval`` evaluation episodes of each
-    policy (``sim_policy`` = the Σc policy first applied to Σrw, ``final_policy``)."""
+    policy (``sim_policy`` = the Σc policy first applied to Σrw, ``final_policy``); ``curve
+    (k, n_eval)`` the total cost of each execution of every policy the method ran on Σrw, in
+    order (the learning curve: the first policy, then the policy after each Σrw update; the
+    same draws for every policy)."""
 
     method: str
     seed: int
@@ -144,6 +147,7 @@ class RealWorldRun:
     sim_eval: tuple = field(repr=False)
     final_eval: tuple = field(repr=False)
     info: dict = field(default_factory=dict)
+    curve: np.ndarray = field(default=None, repr=False)
 
     @property
     def costs(self) -> np.ndarray:
@@ -163,7 +167,7 @@ class RealWorldRun:
                 "final_policy": records.policy_data(self.final_policy),
                 "sim_eval": records.episodes_data(self.sim_eval),
                 "final_eval": records.episodes_data(self.final_eval),
-                "info": records.plain(self.info)}
+                "info": records.plain(self.info), "curve": self.curve}
 
     @classmethod
     def from_data(cls, d: dict) -> "RealWorldRun":
@@ -171,13 +175,25 @@ class RealWorldRun:
                    sim_policy=records.policy_from(d["sim_policy"]),
                    final_policy=records.policy_from(d["final_policy"]),
                    sim_eval=records.episodes_from(d["sim_eval"]),
-                   final_eval=records.episodes_from(d["final_eval"]), info=d["info"])
+                   final_eval=records.episodes_from(d["final_eval"]), info=d["info"],
+                   curve=d["curve"])
 
 
 def _evaluate(cfg, seed, policies):
     world = rw_world(cfg, seed, stream=99)
     rng = np.random.default_rng([seed, 99])
     return [tuple(world.rollout(p, cfg.H, rng) for _ in range(cfg.n_eval)) for p in policies]
+
+
+def _curve(cfg, seed, policies) -> np.ndarray:
+    """``(len(policies), n_eval)`` total costs of ``n_eval`` Σrw executions of each policy, every
+    policy on the same draws (``default_rng([seed, 98])``, its own stream of the car)."""
+    out = []
+    for p in policies:
+        world = rw_world(cfg, seed, stream=98)        # the car's own stream restarts too
+        rng = np.random.default_rng([seed, 98])
+        out.append([world.rollout(p, cfg.H, rng).total_cost for _ in range(cfg.n_eval)])
+    return np.array(out)
 
 
 def _alg1_config(cfg: RealWorldConfig, prior) -> Alg1Config:
@@ -200,9 +216,11 @@ def _alg1(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
     sim_policy = result.stage(4).run.policy
     final = real_stages[-1].run.policy
     sim_eval, final_eval = _evaluate(cfg, seed, [sim_policy, final])
+    curve = _curve(cfg, seed, [sim_policy] + [it.policy for st in real_stages
+                                              for it in st.run.iterations])
     return RealWorldRun(method="algorithm1", seed=seed, episodes=tuple(real_stages[-1].run.episodes),
                         sim_policy=sim_policy, final_policy=final, sim_eval=sim_eval,
-                        final_eval=final_eval,
+                        final_eval=final_eval, curve=curve,
                         info={"converged": result.converged, "policy_steps": result.policy_steps,
                               "eps": acfg.eps, "replans": len(result.policy_steps),
                               "sim_iterations": cfg.sim_iter * cfg.n_sim_instances,
@@ -242,9 +260,10 @@ def _forward_only(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
     run = pilco(real, pi_c, rng, cfg.pilco(cfg.forward_iter), episodes=[first],
                 prior_mean=stage4.run.model)
     sim_eval, final_eval = _evaluate(cfg, seed, [pi_c, run.policy])
+    curve = _curve(cfg, seed, [pi_c] + [it.policy for it in run.iterations])
     return RealWorldRun(method="forward only", seed=seed, episodes=run.episodes,
                         sim_policy=pi_c, final_policy=run.policy, sim_eval=sim_eval,
-                        final_eval=final_eval, info={"line4_scores": stage4.scores})
+                        final_eval=final_eval, info={"line4_scores": stage4.scores}, curve=curve)
 
 
 def forward_only_run(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
@@ -259,8 +278,10 @@ def _scratch(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
     first = real.rollout(lambda x: real.random_action(rng), cfg.H, rng)
     run = pilco(real, policy0, rng, cfg.pilco(cfg.scratch_iter), episodes=[first])
     (final_eval,) = _evaluate(cfg, seed, [run.policy])
+    curve = _curve(cfg, seed, [policy0] + [it.policy for it in run.iterations])
     return RealWorldRun(method="PILCO from scratch", seed=seed, episodes=run.episodes,
-                        sim_policy=None, final_policy=run.policy, sim_eval=(), final_eval=final_eval)
+                        sim_policy=None, final_policy=run.policy, sim_eval=(), final_eval=final_eval,
+                        curve=curve)
 
 
 def scratch_run(seed: int, cfg: RealWorldConfig) -> RealWorldRun:
@@ -299,7 +320,9 @@ def _from_params(run):
 #: alters none keeps the committed results; docs/results-store.md).
 #: 2: the compiled moment-matching kernels (other last bits); Σs with the servo state, the
 #: turn's prior over the whole episode (drift/ocp, drift/vehicle).
-NUMERICS = "2"
+#: 3: the learning curve on Σrw (every policy evaluated); Σc's per-episode perturbation off and
+#: 10 L-BFGS iterations per update by default (:mod:`drift.studies.car_sim`).
+NUMERICS = "3"
 #: the configuration of the canaries (the Fig 8 notebook's smoke sizes).
 CANARY_CONFIG = RealWorldConfig(H=20, sim_iter=1, real_iter=1, replan_iter=1, opt_iter=3,
                                 max_points=60, n_basis=10, n_sim_instances=1,

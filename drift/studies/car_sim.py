@@ -37,13 +37,17 @@ class CarStudyConfig:
     ``max_points`` training points kept by the dynamics GP; ``n_basis`` RBF centres;
     ``n_eval`` executions of each policy for the figures; drift target ``radius`` (m) and
     ``throttle``; ``perturbation_scale`` multiplies the standard deviations of Σc's
-    per-episode parameter perturbation (0, 0.5, 1 for the sensitivity study of
-    ``docs/sigma-c.md``; 1 is :data:`drift.vehicle.SIGMA_C_PERTURBATION` as it is)."""
+    per-episode parameter perturbation (:data:`drift.vehicle.SIGMA_C_PERTURBATION`): 0, the
+    default, is the paper's "stochastic dynamics" as process noise alone; 0.5 and 1 are the
+    sensitivity study's (``docs/sigma-c.md``). The defaults of ``n_iter`` and ``opt_iter``
+    come from the learning curves (``docs/sigma-c.md``): with 10 L-BFGS iterations an update
+    moves the policy less far from the data than with 30, and the curves are flat by the
+    fourth update."""
 
     task: str = "drift"
     H: int = 60
-    n_iter: int = 5
-    opt_iter: int = 30
+    n_iter: int = 4
+    opt_iter: int = 10
     gp_restarts: int = 1
     max_points: int = 300
     n_basis: int = 30
@@ -51,7 +55,7 @@ class CarStudyConfig:
     radius: float = 0.8
     throttle: float = 1.0
     sigma: float = 1.0
-    perturbation_scale: float = 1.0
+    perturbation_scale: float = 0.0
 
     def pilco_config(self) -> PilcoConfig:
         return PilcoConfig(H=self.H, n_iter=self.n_iter, opt_iter=self.opt_iter,
@@ -218,9 +222,12 @@ def ocp_policy(cfg: CarStudyConfig, rng: np.random.Generator, solution=None) -> 
 
 
 #: the worlds of :func:`prior_table`: label -> (per-episode perturbation scale, process-noise
-#: scale) of Σc; (0, 0) is Σs itself, built as Σc without its stochasticity.
-PRIOR_WORLDS = {"Σs": None, "Σc without noise": (0.0, 0.0), "Σc process noise only": (0.0, 1.0),
-                "Σc perturbation only": (1.0, 0.0), "Σc": (1.0, 1.0)}
+#: scale) of Σc; (0, 0) is Σs itself, built as Σc without its stochasticity. The figures' Σc is
+#: process noise only (``docs/sigma-c.md``); the perturbation rows are the sensitivity study's.
+PRIOR_WORLDS = {"Σs": None, "Σc without noise": (0.0, 0.0),
+                "Σc (process noise: the figures' Σc)": (0.0, 1.0),
+                "Σc perturbation ×1 only": (1.0, 0.0),
+                "Σc + perturbation ×0.5": (0.5, 1.0), "Σc + perturbation ×1": (1.0, 1.0)}
 
 
 def prior_table(cfg: CarStudyConfig, n_episodes: int = 10, *, seed: int = 0,
@@ -229,7 +236,7 @@ def prior_table(cfg: CarStudyConfig, n_episodes: int = 10, *, seed: int = 0,
     """The prior's results before learning: the optimal-control solution's own cost, then the
     RBF prior (:func:`ocp_policy`, ``default_rng(policy_seed)`` as in a learning run) executed
     ``n_episodes`` times in each of ``worlds`` (label -> Σc's (perturbation, process-noise)
-    scales, or None for Σs; the perturbation scale multiplies ``cfg.perturbation_scale``);
+    scales, or None for Σs; ``cfg.perturbation_scale`` is not used here);
     ``solution`` a solution of :func:`ocp_solution` (default: solved here).
 
     Episode ``i`` of every world draws from ``default_rng([seed, i])`` (common random
@@ -262,8 +269,8 @@ def prior_table(cfg: CarStudyConfig, n_episodes: int = 10, *, seed: int = 0,
         if scales is None:
             world = sigma_s_world(cfg)
         else:
-            world = sigma_c_world(replace(cfg, perturbation_scale=cfg.perturbation_scale
-                                          * scales[0]), process_noise_scale=scales[1])
+            world = sigma_c_world(replace(cfg, perturbation_scale=scales[0]),
+                                  process_noise_scale=scales[1])
         rows.append(row(label, [world.rollout(policy, cfg.H, np.random.default_rng([seed, i]))
                                 for i in range(n_episodes)]))
     return pd.DataFrame(rows)
@@ -271,11 +278,20 @@ def prior_table(cfg: CarStudyConfig, n_episodes: int = 10, *, seed: int = 0,
 
 @dataclass(frozen=True)
 class LearningRun:
-    """One PILCO learning run in Σc and its evaluation.
+    """One PILCO learning run in Σc and its evaluation after every update.
 
     ``costs`` the total cost of the episode after each update (index 0: the initial policy's
-    first episode); ``predicted`` the expected cost the model predicted for each update;
-    ``initial`` / ``learned`` the ``n_eval`` evaluation episodes of the initial and final policy.
+    first episode); ``predicted`` the expected cost the model predicted for each update's policy
+    (eq 7 summed over the horizon); ``policies`` the initial policy and the policy after each
+    update; ``evaluations[k]`` the ``n_eval`` executions of ``policies[k]`` in Σc (every policy
+    meets the same initial states and noise: common random numbers, ``default_rng([seed,
+    99])``); ``pred_mean`` / ``pred_std`` ``(n_iter, H+1, D)`` the state distribution the model
+    predicted for each update's policy (moment matching, the distribution its ``predicted``
+    cost is the expectation under); ``log_hyp (n_iter, D+U+2, E)`` the dynamics GP's
+    hyperparameters of each update (log length scales, log sf, log sn; reference layout). The
+    paper's loop keeps the last policy (``learned``);
+    :meth:`at` is the run stopped after ``k`` updates (the same numbers as a run of ``k``
+    updates: later updates do not change earlier ones).
     """
 
     task: str
@@ -283,10 +299,31 @@ class LearningRun:
     seed: int
     costs: np.ndarray
     predicted: np.ndarray
-    initial_policy: RBFPolicy
-    learned_policy: RBFPolicy
-    initial: tuple = field(repr=False)
-    learned: tuple = field(repr=False)
+    policies: tuple = field(repr=False)
+    evaluations: tuple = field(repr=False)
+    pred_mean: np.ndarray = field(repr=False)
+    pred_std: np.ndarray = field(repr=False)
+    log_hyp: np.ndarray = field(repr=False)
+
+    @property
+    def n_updates(self) -> int:
+        return len(self.policies) - 1
+
+    @property
+    def initial_policy(self) -> RBFPolicy:
+        return self.policies[0]
+
+    @property
+    def learned_policy(self) -> RBFPolicy:
+        return self.policies[-1]
+
+    @property
+    def initial(self) -> tuple:
+        return self.evaluations[0]
+
+    @property
+    def learned(self) -> tuple:
+        return self.evaluations[-1]
 
     @property
     def initial_costs(self) -> np.ndarray:
@@ -296,23 +333,46 @@ class LearningRun:
     def learned_costs(self) -> np.ndarray:
         return np.array([e.total_cost for e in self.learned])
 
+    @property
+    def curve(self) -> np.ndarray:
+        """``(n_updates + 1, n_eval)`` total cost of each execution of each update's policy."""
+        return np.array([[e.total_cost for e in eps] for eps in self.evaluations])
+
+    def final_window_curve(self, final_window_s: float = 0.5) -> np.ndarray:
+        """``(n_updates + 1, n_eval)`` mean instantaneous cost over the last ``final_window_s``."""
+        k = int(round(final_window_s / DT))
+        return np.array([[e.cost[-k:].mean() for e in eps] for eps in self.evaluations])
+
+    @property
+    def best_update(self) -> int:
+        """The update whose policy's executions cost least on average (a diagnostic only: the
+        paper's loop keeps the last policy)."""
+        return int(np.argmin(self.curve.mean(axis=1)))
+
+    def at(self, k: int) -> "LearningRun":
+        """The run stopped after ``k`` updates (``0 <= k <= n_updates``)."""
+        if not (isinstance(k, (int, np.integer)) and 0 <= k <= self.n_updates):
+            raise ValueError(f"k must be an integer in [0, {self.n_updates}], got {k!r}")
+        return replace(self, costs=self.costs[:k + 1], predicted=self.predicted[:k],
+                       policies=self.policies[:k + 1], evaluations=self.evaluations[:k + 1],
+                       pred_mean=self.pred_mean[:k], pred_std=self.pred_std[:k],
+                       log_hyp=self.log_hyp[:k])
+
     def to_data(self) -> dict:
         """The run as a data tree (:mod:`drift.records`); :meth:`from_data` is the inverse."""
         return {"task": self.task, "init": self.init, "seed": int(self.seed),
                 "costs": self.costs, "predicted": self.predicted,
-                "initial_policy": records.policy_data(self.initial_policy),
-                "learned_policy": records.policy_data(self.learned_policy),
-                "initial": records.episodes_data(self.initial),
-                "learned": records.episodes_data(self.learned)}
+                "policies": [records.policy_data(p) for p in self.policies],
+                "evaluations": [records.episodes_data(eps) for eps in self.evaluations],
+                "pred_mean": self.pred_mean, "pred_std": self.pred_std, "log_hyp": self.log_hyp}
 
     @classmethod
     def from_data(cls, d: dict) -> "LearningRun":
         return cls(task=d["task"], init=d["init"], seed=d["seed"], costs=d["costs"],
                    predicted=d["predicted"],
-                   initial_policy=records.policy_from(d["initial_policy"]),
-                   learned_policy=records.policy_from(d["learned_policy"]),
-                   initial=records.episodes_from(d["initial"]),
-                   learned=records.episodes_from(d["learned"]))
+                   policies=tuple(records.policy_from(p) for p in d["policies"]),
+                   evaluations=tuple(records.episodes_from(e) for e in d["evaluations"]),
+                   pred_mean=d["pred_mean"], pred_std=d["pred_std"], log_hyp=d["log_hyp"])
 
 
 def _learning_run_from_params(p: dict) -> LearningRun:
@@ -323,7 +383,9 @@ def _learning_run_from_params(p: dict) -> LearningRun:
 #: alters none keeps the committed results; docs/results-store.md).
 #: 2: the compiled moment-matching kernels (other last bits); Σs with the servo state, the
 #: turn's prior over the whole episode (drift/ocp, drift/vehicle).
-NUMERICS = "2"
+#: 3: every update's policy evaluated (common random numbers); the turn's cost on the forward
+#: speed too; Σc's per-episode perturbation off and 10 L-BFGS iterations per update by default.
+NUMERICS = "3"
 #: the stored learning runs (committed, ``data/results/``), keyed by seed, init and configuration.
 LEARNING_RUN = Study(
     "car_learning_run", NUMERICS, LearningRun.to_data, LearningRun.from_data,
@@ -340,7 +402,17 @@ def learning_run(seed: int, cfg: CarStudyConfig, init: str = "ocp") -> LearningR
     return LEARNING_RUN.get({"seed": int(seed), "init": init, "cfg": asdict(cfg)})
 
 
+def evaluate(world: CarWorld, policy, cfg: CarStudyConfig, seed: int) -> tuple:
+    """``cfg.n_eval`` executions of ``policy`` in ``world``, drawn from ``default_rng([seed,
+    99])`` (the same draws for every policy of a run)."""
+    rng = np.random.default_rng([seed, 99])
+    return tuple(world.rollout(policy, cfg.H, rng) for _ in range(cfg.n_eval))
+
+
 def _learning_run(seed: int, cfg: CarStudyConfig, init: str) -> LearningRun:
+    from drift.mm.propagate import value_and_grad
+    from drift.pilco import moment_dynamics
+
     world = sigma_c_world(cfg)
     rng = np.random.default_rng([seed, 6 if cfg.task == "drift" else 7])
     if init == "ocp":
@@ -349,14 +421,21 @@ def _learning_run(seed: int, cfg: CarStudyConfig, init: str) -> LearningRun:
         policy0 = random_rbf_policy(world.task, cfg.n_basis, rng)
     first = world.rollout(policy0, cfg.H, rng)
     run = pilco(world, policy0, rng, cfg.pilco_config(), episodes=[first])
-    eval_rng = np.random.default_rng([seed, 99])
-    initial = tuple(world.rollout(policy0, cfg.H, eval_rng) for _ in range(cfg.n_eval))
-    learned = tuple(world.rollout(run.policy, cfg.H, eval_rng) for _ in range(cfg.n_eval))
+    policies = (policy0,) + tuple(it.policy for it in run.iterations)
+    predictions = [value_and_grad(it.policy, world.m0, world.S0, world.plant,
+                                  moment_dynamics(it.model), world.cost, cfg.H, grad=False)[2]
+                   for it in run.iterations]
+    D = len(world.m0)
+    pred_mean = np.array([r.M for r in predictions]).reshape(len(predictions), cfg.H + 1, D)
+    pred_std = np.sqrt(np.array([np.diagonal(r.S, axis1=1, axis2=2) for r in predictions])
+                       .reshape(len(predictions), cfg.H + 1, D).clip(min=0.0))
     return LearningRun(task=cfg.task, init=init, seed=seed,
                        costs=np.array([first.total_cost] + list(run.real_costs)),
                        predicted=np.array([it.predicted_J for it in run.iterations]),
-                       initial_policy=policy0, learned_policy=run.policy,
-                       initial=initial, learned=learned)
+                       policies=policies,
+                       evaluations=tuple(evaluate(world, p, cfg, seed) for p in policies),
+                       pred_mean=pred_mean, pred_std=pred_std,
+                       log_hyp=np.array([it.model.log_hyp for it in run.iterations]))
 
 
 def _job(args):

@@ -1,0 +1,113 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Σc's stochasticity: the Fig 6 and Fig 7 verdicts at three sizes of the per-episode perturbation
+#
+# **What the paper says.** $\Sigma_c$ is "a more realistic simulator with stochastic dynamics" and
+# $\Sigma_s$ "a deterministic version of $\Sigma_c$" (§V-B). It says nothing of a per-episode
+# perturbation of the car's parameters: that was our choice. The figures use process noise alone
+# (`drift.vehicle.SIGMA_C_PROCESS_NOISE`, perturbation scale 0). This notebook measures what the
+# choice changes: the Fig 6 and Fig 7 learning runs repeated with the per-episode perturbation
+# (`drift.vehicle.SIGMA_C_PERTURBATION`, ±5 % tyre peak friction among others) at 0.5 and 1 times
+# its size, with the same process noise, the same sizes and the same verdicts as those notebooks
+# (Fig 7 with `n_turn_runs` runs of each initialization instead of 20, for compute; its thresholds
+# as shares of the runs).
+# The scale-0 column is the figures' own runs (stored results, not recomputed). `docs/sigma-c.md`
+# explains the choice. Simulation only.
+
+# %% tags=["parameters"]
+figures_dir = "../figures"
+scales = [0.0, 0.5, 1.0]
+figures_scale = 0.0
+n_drift_runs = 5
+n_turn_runs = 5
+n_eval = 5
+H = 60
+drift_iter = 8
+drift_kept = 4
+turn_iter = 6
+opt_iter = 10
+drift_points = 300
+turn_points = 200
+n_basis = 30
+final_window_s = 0.5
+solved_cost = 0.118
+prior_share = 0.9
+random_share = 0.25
+jobs = 2
+check_claims = True
+
+# %%
+import numpy as np
+import pandas as pd
+
+from drift.claims import Ledger
+from drift.plotting import save_table, use_style
+from drift.studies import car_sim
+
+use_style()
+ledger = Ledger("sigma_c_sensitivity", figures_dir, full=check_claims)
+rows = []
+for scale in scales:
+    # the figures' own runs make drift_iter updates (Fig 6 draws the curve beyond the kept one);
+    # elsewhere drift_kept are enough: a run stopped after k updates is the run of k updates
+    drift_cfg = car_sim.CarStudyConfig(task="drift", H=H, opt_iter=opt_iter,
+                                       n_iter=drift_iter if scale == figures_scale else drift_kept,
+                                       max_points=drift_points, n_basis=n_basis, n_eval=n_eval,
+                                       perturbation_scale=scale)
+    turn_cfg = car_sim.CarStudyConfig(task="turn", H=H, n_iter=turn_iter, opt_iter=opt_iter,
+                                      max_points=turn_points, n_basis=n_basis, n_eval=n_eval,
+                                      perturbation_scale=scale)
+    drift = [r.at(min(drift_kept, drift_iter)) for r in
+             car_sim.learning_runs(range(n_drift_runs), drift_cfg, "ocp", jobs=jobs,
+                                   progress=f"drift, scale {scale}")]
+    prior = car_sim.learning_runs(range(n_turn_runs), turn_cfg, "ocp", jobs=jobs,
+                                  progress=f"turn prior, scale {scale}")
+    random = car_sim.learning_runs(range(n_turn_runs), turn_cfg, "random", jobs=jobs,
+                                   progress=f"turn random, scale {scale}")
+    oc = np.array([r.initial_costs.mean() for r in drift])
+    learned = np.array([r.learned_costs.mean() for r in drift])
+    diff = learned - oc
+    se = diff.std(ddof=1) / np.sqrt(len(diff)) if len(diff) > 1 else np.nan
+    solved = lambda runs: int(sum(r.final_window_curve(final_window_s)[-1].mean() < solved_cost
+                                  for r in runs))
+    rows.append({"perturbation scale": scale,
+                 "Fig 6: OC policy cost": oc.mean(), "Fig 6: learned cost": learned.mean(),
+                 "Fig 6: margin (SE)": (oc.mean() - learned.mean()) / se if se > 0 else np.nan,
+                 "Fig 6 holds (margin > 2 SE)": bool(se > 0 and (oc.mean() - learned.mean()) / se > 2),
+                 "Fig 7: prior solved": solved(prior), "Fig 7: random solved": solved(random),
+                 "Fig 7: runs of each": n_turn_runs,
+                 "Fig 7 holds": bool(solved(prior) >= prior_share * n_turn_runs
+                                     and solved(random) <= random_share * n_turn_runs)})
+sensitivity = pd.DataFrame(rows)
+save_table(sensitivity, figures_dir, "table_sigma_c_sensitivity", floatfmt=".3g")
+sensitivity
+
+# %% [markdown]
+# ## What the perturbation does, recorded
+# Not a claim of the paper: the record of how the verdicts depend on our choice of Σc. The ledger
+# keeps the Fig 6 margin and the Fig 7 counts at the largest perturbation, so that a change of Σc
+# that moves them is seen.
+
+# %%
+big = sensitivity.iloc[-1]
+print(ledger.claim("sigma_c.fig06_with_perturbation", "§V-B (Σc)", "a more realistic simulator with "
+                   "stochastic dynamics: Fig 6's improvement under the per-episode perturbation",
+                   float(big["Fig 6: margin (SE)"]), ">", 2.0,
+                   what=f"Fig 6 margin at perturbation scale {big['perturbation scale']:g}", unit="SE",
+                   figure="table_sigma_c_sensitivity.md"))
+print(ledger.claim("sigma_c.fig07_with_perturbation", "§V-B (Σc)", "a more realistic simulator with "
+                   "stochastic dynamics: Fig 7's prior under the per-episode perturbation",
+                   int(big["Fig 7: prior solved"]), ">=", prior_share * n_turn_runs,
+                   what=f"prior runs of {n_turn_runs} solved at perturbation scale "
+                        f"{big['perturbation scale']:g}", figure="table_sigma_c_sensitivity.md"))
