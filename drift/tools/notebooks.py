@@ -24,7 +24,16 @@ suite) are in ``notebooks/smoke.json`` as ``{"notebook_stem": {name: value}}``.
 
 With ``--jobs N > 1`` notebooks run in N worker processes with
 ``OMP_NUM_THREADS=1`` (and the BLAS equivalents), so N kernels share the cores
-instead of each spawning one thread per core.
+instead of each spawning one thread per core. A notebook that reads what another
+one writes names it in its jupytext header (``drift: after: [fig08_alg1_car]``,
+:func:`notebook_after`) and runs once that one has finished, when both are run.
+
+At the end the notebooks' claims (:mod:`drift.claims`, ``figures/claims/``) are merged into
+``figures/claims.csv`` and checked against ``notebooks/known_differences.csv``, and the
+reproduction report and the README's results block are written
+(:func:`drift.tools.reproduction.finish`). The command exits non-zero when a notebook failed
+or the claims disagree with the known differences, and its last lines are the claims summary
+(``N claims: X reproduced, Y known differences (…)``) and its wall time.
 """
 
 from __future__ import annotations
@@ -293,6 +302,39 @@ def _run_one(path: Path, parameters: dict[str, Any], output_path: Path) -> Noteb
     return NotebookRun(path.stem, output_path, time.perf_counter() - start, error)
 
 
+AFTER_KEY = ("drift", "after")
+
+
+def notebook_after(path: str | os.PathLike[str]) -> tuple[str, ...]:
+    """The stems of the notebooks whose output ``path`` reads: its jupytext header's
+    ``drift: after:`` list (none when absent)."""
+    nb = read_notebook(path)
+    after = nb.metadata.get(AFTER_KEY[0], {}).get(AFTER_KEY[1], [])
+    if isinstance(after, str) or not all(isinstance(a, str) for a in after):
+        raise NotebookStructureError(f"notebook {Path(path).name}: 'drift: after:' must be a list "
+                                     f"of notebook names, got {after!r}")
+    return tuple(Path(a).stem for a in after)
+
+
+def waves(paths: Sequence[Path]) -> list[list[Path]]:
+    """``paths`` in groups that run one after the other: each notebook in a later group than
+    the notebooks (among ``paths``) that it runs :func:`notebook_after`; in each group in the
+    given order. Raises :class:`NotebookStructureError` when notebooks wait on each other."""
+    stems = {Path(p).stem for p in paths}
+    need = {Path(p).stem: set(notebook_after(p)) & stems for p in paths}
+    done: set[str] = set()
+    left, out = [Path(p) for p in paths], []
+    while left:
+        ready = [p for p in left if need[p.stem] <= done]
+        if not ready:
+            raise NotebookStructureError(f"notebooks wait on each other ('drift: after:'): "
+                                         f"{[p.stem for p in left]}")
+        out.append(ready)
+        done |= {p.stem for p in ready}
+        left = [p for p in left if p not in ready]
+    return out
+
+
 def run_notebooks(paths: Sequence[Path], parameters: Mapping[str, Mapping[str, Any]],
                   output_dir: Path, jobs: int = 1):
     """Execute several notebooks; yield a :class:`NotebookRun` for each as it finishes.
@@ -301,12 +343,15 @@ def run_notebooks(paths: Sequence[Path], parameters: Mapping[str, Mapping[str, A
     missing gets none). Executed notebooks go to ``output_dir/<stem>.ipynb``.
     With ``jobs > 1`` they run in that many processes, each with
     ``OMP_NUM_THREADS=1``; with ``jobs == 1`` they run one after another here,
-    with the environment unchanged. A failing notebook does not stop the others;
-    its ``NotebookRun.error`` holds the message.
+    with the environment unchanged. A notebook whose header names others
+    (:func:`notebook_after`) starts once they have finished (:func:`waves`).
+    A failing notebook does not stop the others; its ``NotebookRun.error``
+    holds the message.
     """
-    tasks = [(Path(p), dict(parameters.get(Path(p).stem, {})), Path(output_dir) / f"{Path(p).stem}.ipynb")
-             for p in paths]
-    yield from map_unordered(_run_one, tasks, jobs)
+    for wave in waves(paths):
+        tasks = [(p, dict(parameters.get(p.stem, {})), Path(output_dir) / f"{p.stem}.ipynb")
+                 for p in wave]
+        yield from map_unordered(_run_one, tasks, jobs)
 
 
 def _select(paths: list[Path], only: list[str] | None) -> list[Path]:
@@ -331,6 +376,9 @@ def add_arguments(parser) -> None:
 
 
 def main(args) -> int:
+    from drift.tools import reproduction
+
+    start = time.perf_counter()
     paths = _select(notebook_paths(), args.only)
     if not paths:
         print(f"no notebooks in {NOTEBOOKS_DIR.name}/")
@@ -357,4 +405,7 @@ def main(args) -> int:
     for run in failed:
         print(f"\n{run.error}")
     print(f"\n{len(paths) - len(failed)} of {len(paths)} notebooks succeeded")
-    return 1 if failed else 0
+    claims = reproduction.finish(figures_dir, smoke=args.smoke, known_path=reproduction.KNOWN_FILE,
+                                 readme=None if args.smoke else reproduction.README)
+    print(f"wall time: {time.perf_counter() - start:.0f} s")
+    return 1 if failed or claims else 0
