@@ -16,7 +16,8 @@
 # **Paper claim (§V-A, eq 6, Fig 3).** $\dot x = -a u^2$ for $u \ge 0$ and $-b u^2$ for $u < 0$,
 # $|u| \le 1$, $a = 3$; $b = 5$ in $\Sigma_c$ and $1.25$ in $\Sigma_{rw}$. "In the simulator, the
 # optimal solution involves negative $u$ while in the real world the optimal solution uses positive
-# $u$." Checked below: the fastest descent is at $u = -1$ in $\Sigma_c$ and at $u = +1$ in
+# $u$." Recorded below (the claims ledger, `drift.claims`): the fastest descent is at $u = -1$
+# in $\Sigma_c$ and at $u = +1$ in
 # $\Sigma_{rw}$, and the cost of the two bang-bang strategies (full action until $x \le 0$, then
 # stop) ranks them the same way in each world. Here $\Sigma_{rw}$ is a second simulator, as in the
 # paper's §V-A.
@@ -24,6 +25,7 @@
 # %% tags=["parameters"]
 figures_dir = "../figures"
 horizon_s = 3.0
+check_claims = True           # False: a smoke run, its claims rows are marked "smoke"
 
 # %%
 import numpy as np
@@ -51,10 +53,28 @@ costs = {(w.name, s): oned.bang_bang_cost(w, s, H) for w in (sim, real) for s in
 print({k: round(v, 2) for k, v in costs.items()})
 
 # %% [markdown]
-# ## The claim, checked
+# ## The claims, recorded
+# In the claims ledger (`figures/claims/fig03_oned_dynamics.csv`), each verdict computed from the
+# measured value and the threshold.
 
 # %%
-assert u[np.argmin(oned.velocity(u, sim.a, sim.b))] == -1.0
-assert u[np.argmin(oned.velocity(u, real.a, real.b))] == 1.0
-assert costs[("sim", -1.0)] < costs[("sim", 1.0)]
-assert costs[("real", 1.0)] < costs[("real", -1.0)]
+from drift.claims import Ledger
+
+assert all(np.isfinite(v) for v in costs.values())
+ledger = Ledger("fig03_oned_dynamics", figures_dir, full=check_claims)
+words = ("In the simulator, the optimal solution involves negative u while in the real world the "
+         "optimal solution uses positive u")
+fig = "fig03_oned_dynamics.png"
+ledger.claim("fig03.sim_fastest_negative", "Fig 3", words,
+             float(u[np.argmin(oned.velocity(u, sim.a, sim.b))]), "==", -1.0,
+             what="action of the fastest descent in Σc", figure=fig)
+ledger.claim("fig03.real_fastest_positive", "Fig 3", words,
+             float(u[np.argmin(oned.velocity(u, real.a, real.b))]), "==", 1.0,
+             what="action of the fastest descent in Σrw", figure=fig)
+ledger.claim("fig03.sim_bang_bang_negative", "Fig 3", words, costs[("sim", -1.0)], "<",
+             costs[("sim", 1.0)], what="Σc cost of full action u = −1 (against u = +1)",
+             note=f"bang-bang until x ≤ 0 over {horizon_s:g} s", figure=fig)
+ledger.claim("fig03.real_bang_bang_positive", "Fig 3", words, costs[("real", 1.0)], "<",
+             costs[("real", -1.0)], what="Σrw cost of full action u = +1 (against u = −1)",
+             note=f"bang-bang until x ≤ 0 over {horizon_s:g} s", figure=fig)
+ledger.table()

@@ -20,9 +20,10 @@
 # $\Sigma_{rw}$ data are passed back: $\Sigma_c$ re-plans with predictions mixed by $p_{(rw)}$
 # (eqs 1–5) and "converges to a policy that favors positive $u$ first". (g, h) That policy goes back
 # to $\Sigma_{rw}$, where it is "largely kept", and the algorithm terminates (line 8,
-# $\|\pi_{new} - \pi\| < \epsilon$). Asserted at the end: $u_0 < 0$ after (b) and after (d),
-# $u_0 > 0$ after (f), the final policy's $\Sigma_{rw}$ cost below the forward-only policy's, and
-# termination by the $\epsilon$ rule.
+# $\|\pi_{new} - \pi\| < \epsilon$). Recorded at the end (the claims ledger, `drift.claims`):
+# $u_0 < 0$ after (b) and after (d), $u_0 > 0$ after (f), the final policy's $\Sigma_{rw}$ cost
+# below the forward-only policy's (both evaluated means over `n_eval` episodes), and termination
+# by the $\epsilon$ rule.
 #
 # **Our reading of what the paper leaves open** (justified in the text below and measured in the
 # sweep): $\Sigma_{*(rw)}$ in eq 5 is the real-world GP's *latent* variance (observation noise
@@ -82,12 +83,21 @@ print(f"Algorithm 1 + evaluation: {time.perf_counter() - t0:.1f} s")
 # data it was trained on, and the true dynamics of the world (dashed). Panels e and f show the
 # *mixed* prediction of the re-planning that first chose $u_0 > 0$ (numbered when an earlier
 # re-planning kept $u_0 < 0$: then the loop went back to $\Sigma_{rw}$ once more and sent more data),
-# with $p_{(rw)}(u)$ in the inset; g and h the $\Sigma_{rw}$ visit after it. How many re-plannings
-# were needed is `outer_iterations` / `u0_first_replan` in the summary above.
+# with $p_{(rw)}(u)$ in the strip below each; (e) is the mixed model the re-planning starts from,
+# (f) the one it ends with, the Σc episode of the re-planned policy marked; g and h the
+# $\Sigma_{rw}$ visit after it. How many re-plannings were needed is `outer_iterations` /
+# `u0_first_replan` in the summary above. Each panel states its policy's first action $u_0$
+# (also the dotted line) and its cost: the mean total cost of evaluated episodes (Σc: the line-4
+# score over 5 episodes; Σrw: `n_eval` episodes, the seeds of the summary, so (d) is
+# `cost_forward`), or, in the re-planning panels e and f, where no episode is run, the cost the
+# mixed model predicts.
 
 # %%
-fig = draw_fig4(result, cfg)
+numbers = oned.fig4_numbers(result, cfg, seed, n_eval=n_eval)
+fig = draw_fig4(result, cfg, numbers)
 save_figure(fig, figures_dir, "fig04_oned")
+{k: (v[0] if v[0] is None else round(v[0], 3), v[1] if v[1] is None else round(v[1], 2), v[2])
+ for k, v in numbers.items()}
 
 # %% [markdown]
 # ## What reverse transfer adds beyond random restarts in Σrw
@@ -106,15 +116,34 @@ if summary_path:
                                                 for k, v in summary.items()}))
 
 # %% [markdown]
-# ## The claims, checked
-# `check_claims` is False only for the smoke run of the test suite, whose tiny budget is not meant
-# to learn anything.
+# ## The claims, recorded
+# In the claims ledger (`figures/claims/fig04_oned.csv`), each verdict computed from the measured
+# value and the threshold. `check_claims` is False only for the smoke run of the test suite
+# (and sweeps), whose tiny budget is not meant to learn anything: its rows are marked `smoke`.
 
 # %%
-if check_claims:
-    assert summary["claim_sim_negative"], f"Σc policy starts with u = {summary['u0_sim']:.2f}"
-    assert summary["claim_forward_negative"], f"forward transfer gave u0 = {summary['u0_forward']:.2f}"
-    assert summary["claim_replanned_positive"], f"re-planned u0 = {summary['u0_replanned']:.2f}"
-    assert summary["claim_final_cheaper"], (summary["cost_final"], summary["cost_forward"])
-    assert summary["claim_converged"], "Algorithm 1 did not stop by the eps rule"
+from drift.claims import Ledger
+
 assert np.isfinite(summary["cost_final"]) and np.isfinite(summary["cost_forward"])
+ledger = Ledger("fig04_oned", figures_dir, full=check_claims)
+fig, item = "fig04_oned.png", "Fig 4"
+ledger.claim("fig04.u0_sim_negative", item,
+             "quickly converges to the optimal policy ... the new data all in the negative u range",
+             summary["u0_sim"], "<", 0.0, what="(b) first action u0 of the Σc policy", figure=fig)
+ledger.claim("fig04.u0_forward_negative", item,
+             "The real-world policy is improved, but is stuck in a local minimum based on the "
+             "initialization", summary["u0_forward"], "<", 0.0,
+             what="(d) u0 after forward transfer and PILCO in Σrw", figure=fig)
+ledger.claim("fig04.u0_replanned_positive", item,
+             "uses data from Σrw where possible to find a policy involving positive u",
+             summary["u0_replanned"], ">", 0.0, what="u0 of the last re-planned policy", figure=fig)
+ledger.claim("fig04.final_cheaper", item,
+             "This optimal policy (with respect to Σrw) is passed to Σrw", summary["cost_final"],
+             "<", summary["cost_forward"],
+             what="(h) Σrw cost of the final policy (against the forward-only policy's, d)",
+             note=f"evaluated means over {n_eval} Σrw episodes each", figure=fig)
+ledger.claim("fig04.stops_by_eps", item, "and the algorithm terminates", summary["converged"],
+             "==", True, what="stopped by ‖π_new − π‖ < ε (line 8)",
+             note=f"after {summary['outer_iterations']} re-plannings, {summary['rw_episodes']} Σrw episodes",
+             figure=fig)
+ledger.table()

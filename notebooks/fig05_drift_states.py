@@ -25,16 +25,18 @@
 # largest real part of the linearisation's eigenvalues), and solves the drift-initiation problem
 # on $\Sigma_s$, replaying its open-loop 20 Hz commands in the simulator.
 #
-# **Checked at the end:** the $R = 0.8$ m drift of $\Sigma_s$ has a large sideslip ($> 20°$) with
-# a saturated rear axle; the optimal-control problem is solved (`Solve_Succeeded`) and ends on the
-# target drift; the open-loop replay stays within stated bounds of the collocated trajectory.
+# **Recorded at the end** (the claims ledger, `drift.claims`): the $R = 0.8$ m drift of
+# $\Sigma_s$ has a large sideslip ($> 20°$) with a saturated rear axle and spinning wheels, unlike
+# normal cornering; its stability (below); the optimal-control problem is solved
+# (`Solve_Succeeded`) and ends on the target drift. Asserted (a bug if it fails): the open-loop
+# replay stays within stated bounds of the collocated trajectory.
 #
 # **On stability — what the model says.** The classic result (rear-wheel-drive car, the
 # controller of the paper's ref. [18]) is that a steady drift countersteers and is open-loop
 # unstable. We find that for the rear-driven variant of the model (effect `rear_drive`,
-# positive eigenvalue, asserted below). The DART car of this project, and so $\Sigma_s$, is
+# positive eigenvalue, recorded below). The DART car of this project, and so $\Sigma_s$, is
 # four-wheel drive: its spinning front wheels pull the nose into the turn, and its drifts steer
-# into the turn and are *stable* at fixed commands (negative real parts, asserted below), as the
+# into the turn and are *stable* at fixed commands (negative real parts, recorded below), as the
 # DART logs show (a 20 s drift at constant full lock and full throttle). The paper does not state
 # the stability of its own car's drift; the policy search is needed because of the mismatch
 # between the worlds, not because the equilibrium is unstable.
@@ -51,6 +53,7 @@ radii_normal = [0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6]
 radii_rear_drive = [0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6]
 normal_throttle = 0.3
 rear_drive_throttle = 0.6
+check_claims = True           # False: a smoke run, its claims rows are marked "smoke"
 
 # %%
 import time
@@ -167,28 +170,35 @@ family.round(3)
 
 # %%
 groups = [("Σs (4WD)", "drift", "tab:red", f"Σs drift, throttle {throttle:g}"),
-          ("Σs (4WD)", "normal", "tab:blue", f"Σs normal, throttle {normal_throttle:g}"),
-          ("rear drive", "drift", "tab:purple", f"rear drive drift, throttle {rear_drive_throttle:g}")]
+          ("Σs (4WD)", "normal", "tab:blue", f"Σs normal cornering, throttle {normal_throttle:g}"),
+          ("rear drive", "drift", "tab:purple", f"rear-drive drift, throttle {rear_drive_throttle:g}")]
 panels = [("vx", "$V_x$ (m/s)"), ("vy", "$V_y$ (m/s)"), ("r", r"$\dot\psi$ (rad/s)"),
-          ("sideslip_deg", r"$\beta$ (deg)"), ("steering", "steering command"),
-          ("throttle", "throttle command"), ("max_re_eig", r"max Re $\lambda$ (1/s)")]
-fig, axes = plt.subplots(2, 4, figsize=(11, 5), sharex=True)
+          ("sideslip_deg", r"$\beta$ (deg)"), ("omega", r"wheel speed $\omega$ (rad/s)"),
+          ("steering", "steering command (−1 … 1)"), ("throttle", "throttle command (0 … 1)"),
+          ("max_re_eig", r"max Re $\lambda$ (1/s)")]
+# colour: the model and branch; marker: each solved equilibrium, filled when stable (max Re λ < 0)
+# and hollow when unstable — one meaning per marker
+fig, axes = plt.subplots(2, 4, figsize=(11, 5.4), sharex=True)
 for ax, (col, label) in zip(axes.flat, panels):
     for mdl, branch, color, name in groups:
         g = family[(family.model == mdl) & (family.branch == branch)]
-        ax.plot(g.radius, g[col], "-", color=color, label=name)
-        unstable = g[~g.stable]
-        ax.plot(unstable.radius, unstable[col], "x", color=color, ms=6)
+        ax.plot(g.radius, g[col], "-", color=color, lw=1.2)
+        ax.plot(g.radius[g.stable], g[col][g.stable], "o", color=color, ms=3.5)
+        ax.plot(g.radius[~g.stable], g[col][~g.stable], "o", mfc="white", mec=color, ms=3.5)
     ax.set_ylabel(label)
     if col == "max_re_eig":
         ax.axhline(0.0, color="k", lw=0.8)
-axes.flat[-1].axis("off")
-axes.flat[0].legend(loc="upper left", fontsize=7)
 for ax in axes[1]:
-    ax.set_xlabel("R (m)")
-axes.flat[-2].annotate("x = unstable", (0.05, 0.9), xycoords="axes fraction", fontsize=8)
-fig.suptitle("Steady circles (clockwise) against the radius")
-fig.tight_layout()
+    ax.set_xlabel("radius R (m)")
+from matplotlib.lines import Line2D
+handles = ([Line2D([], [], color=c, lw=1.2, label=n) for _, _, c, n in groups]
+           + [Line2D([], [], ls="", marker="o", color="0.3", ms=4, label="stable (max Re λ < 0)"),
+              Line2D([], [], ls="", marker="o", mfc="white", mec="0.3", ms=4,
+                     label="unstable (max Re λ > 0)")])
+fig.legend(handles=handles, loc="upper center", ncol=5, fontsize=7.5, frameon=False,
+           bbox_to_anchor=(0.5, 0.955))
+fig.suptitle("Steady circles (clockwise) against the radius: one marker per solved equilibrium")
+fig.tight_layout(rect=(0, 0, 1, 0.92))
 save_figure(fig, figures_dir, "fig05_equilibria")
 
 # %% [markdown]
@@ -231,26 +241,54 @@ fig.tight_layout()
 save_figure(fig, figures_dir, "fig05_drift_ocp")
 
 # %% [markdown]
-# ## The claims, checked
+# ## The claims, recorded
+# In the claims ledger (`figures/claims/fig05_drift_states.csv`), each verdict computed from the
+# measured value and the threshold. The paper states the task (a steady drift at constant
+# sideways velocity, from rest, by the optimal-control policy); the stability of the drift is what
+# this model says (the paper is silent on it), so those rows quote the literature the paper cites.
 
 # %%
+from drift.claims import Ledger
+
 drift_row = family[(family.model == "Σs (4WD)") & (family.branch == "drift")
                    & np.isclose(family.radius, radius)].iloc[0]
-print(f"R = {radius} m drift: sideslip {drift_row.sideslip_deg:.1f} deg, "
-      f"max Re(lambda) {drift_row.max_re_eig:.3f} 1/s")
-assert eq.branch == "drift" and eq.sideslip > np.radians(20.0), np.degrees(eq.sideslip)
-assert abs(q.alpha_r) > saturation_slip_angle(q.tire_r)          # rear axle saturated
-assert eq.wheel_surface_speed > 1.3 * eq.state.vx                 # power-on: the wheels spin
 normal_row = family[(family.model == "Σs (4WD)") & (family.branch == "normal")
                     & np.isclose(family.radius, radius)].iloc[0]
-assert abs(normal_row.sideslip_deg) < 5.0 < drift_row.sideslip_deg
-# stability, as the model has it: 4WD drift stable, rear-drive drift unstable
-assert eq.eigenvalues.real.max() < 0
 rear = family[family.model == "rear drive"]
-assert len(rear) > 0 and (rear.max_re_eig > 0).all()
-# the optimal-control problem
-assert solution.status == "Solve_Succeeded"
 end = solution.sample([solution.t_final])[0][0]
-np.testing.assert_allclose(end[:3], eq.state.to_array(names)[:3], atol=0.01)
 gap = played.max_gap
+# the open-loop replay of the 20 Hz commands: a bug in the simulator or the transcription if not
 assert gap["vx"] < 0.01 and gap["vy"] < 0.01 and gap["r"] < 0.1, gap
+assert len(rear) > 0, "no rear-drive equilibrium found"
+ledger = Ledger("fig05_drift_states", figures_dir, full=check_claims)
+task = "control the car in a steady-state drift, where the car maintains a constant sideways velocity"
+states, eqs, ocp = "fig05_state_variables.png", "fig05_equilibria.png", "fig05_drift_ocp.png"
+ledger.claim("fig05.drift_sideslip", "Fig 5", task, float(np.degrees(eq.sideslip)), ">", 20.0,
+             what=f"sideslip β of Σs's steady drift at R = {radius:g} m", unit="deg", figure=states)
+ledger.claim("fig05.rear_axle_saturated", "Fig 5", task, float(abs(q.alpha_r)), ">",
+             float(saturation_slip_angle(q.tire_r)),
+             what="|rear slip angle| (against the tire's saturation slip angle)", unit="rad",
+             figure=states)
+ledger.claim("fig05.wheels_spin", "Fig 5", task, float(eq.wheel_surface_speed / eq.state.vx), ">", 1.3,
+             what="wheel surface speed ωR over vx (power-on drift)", figure=eqs)
+ledger.claim("fig05.normal_cornering_small_slip", "Fig 5", task, float(abs(normal_row.sideslip_deg)),
+             "<", 5.0, what=f"|sideslip| of normal cornering at R = {radius:g} m", unit="deg",
+             figure=eqs)
+ledger.claim("fig05.drift_stable_4wd", "Fig 5 (stability)",
+             "Recent work demonstrated an LQR and backstepping control approach to stabilizing a "
+             "car under steady-state drift conditions [18]", float(eq.eigenvalues.real.max()), "<",
+             0.0, what=f"max Re λ of the 4WD drift at R = {radius:g} m (stable: < 0)", unit="1/s",
+             figure=eqs)
+ledger.claim("fig05.rear_drive_unstable", "Fig 5 (stability)",
+             "Recent work demonstrated an LQR and backstepping control approach to stabilizing a "
+             "car under steady-state drift conditions [18]", float(rear.max_re_eig.min()), ">", 0.0,
+             what="smallest max Re λ of the rear-drive drifts over R (unstable: > 0)", unit="1/s",
+             figure=eqs)
+ledger.claim("fig05.ocp_solved", "Fig 5 (optimal-control prior)",
+             "GPOPS is used to solve for π_s*, the optimal policy in the deterministic simulation",
+             solution.status, "==", "Solve_Succeeded", what="IPOPT status", figure=ocp)
+ledger.claim("fig05.ocp_ends_on_target", "Fig 5 (optimal-control prior)",
+             "GPOPS is used to solve for π_s*, the optimal policy in the deterministic simulation",
+             float(np.max(np.abs(end[:3] - eq.state.to_array(names)[:3]))), "<=", 0.01,
+             what="largest |vx, vy, r at the end − target drift|", unit="m/s or rad/s", figure=ocp)
+ledger.table()

@@ -27,7 +27,8 @@
 # drift cost of the sample-efficiency table, before and after — and the identification session's
 # own seconds, which are Σrw data too.
 #
-# **Asserted at the end:** the lab adopts at least one effect and the adopted model predicts the
+# **Recorded at the end** (the claims ledger, `drift.claims`): the lab adopts at least one
+# effect and the adopted model predicts the
 # held-out Σrw logs better than Σc's nominal model (k-step error), and the Σc⁺ policy's cost on Σrw
 # — before any Σrw learning — is below the Σc policy's (mean over seeds). The remaining numbers
 # (seconds to reach the cost, with and without the identification session) are reported as
@@ -61,7 +62,7 @@ max_outer = 2
 n_eval = 5
 threshold_cost = 35.0
 jobs = 2
-check_claims = True
+check_claims = True           # False: a smoke run, its claims rows are marked "smoke"
 
 # %%
 import dataclasses
@@ -194,17 +195,22 @@ summary = table.groupby("Σc", sort=False)[["Σc policy on Σrw", "final policy 
 summary
 
 # %%
-fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
 colors = {"Σc (nominal)": "C0", "Σc⁺ (lab model)": "C3"}
+# the Σc⁺ runs start after the identification session: it is Σrw driving too, counted on the axis
+offsets = {"Σc (nominal)": 0.0, "Σc⁺ (lab model)": logs.seconds}
+axes[0].axvspan(0.0, logs.seconds, color="C3", alpha=0.08, lw=0,
+                label=f"identification session for Σc⁺ ({logs.seconds:.0f} s of Σrw logs)")
 for label, runs_ in (("Σc (nominal)", before), ("Σc⁺ (lab model)", after)):
     for i, r in enumerate(runs_):
-        axes[0].plot(np.cumsum(r.seconds), r.costs, "o-", color=colors[label], alpha=0.8,
-                     label=f"Algorithm 1 with {label}" if i == 0 else None)
-axes[0].axhline(threshold_cost, color="k", lw=0.8, ls="--", label=f"cost {threshold_cost:g}")
-axes[0].set_xlabel("Σrw seconds used by Algorithm 1")
-axes[0].set_ylabel("episode cost on Σrw")
-axes[0].set_title("Σrw episodes of Algorithm 1 (one line per seed)")
-axes[0].legend(fontsize=8)
+        axes[0].plot(offsets[label] + np.cumsum(r.seconds), r.costs, "o-", color=colors[label],
+                     alpha=0.8, label=f"Algorithm 1 with {label}" if i == 0 else None)
+axes[0].axhline(threshold_cost, color="k", lw=0.8, ls="--",
+                label=f"cost {threshold_cost:g}: the sample-efficiency threshold")
+axes[0].set_xlabel("Σrw seconds (s), the identification session included")
+axes[0].set_ylabel(f"total episode cost on Σrw (of at most {H})")
+axes[0].set_title("Σrw episodes of Algorithm 1 (one line per seed)", loc="left")
+axes[0].legend(fontsize=7, loc="upper center")
 width = 0.38
 for k, (label, runs_) in enumerate((("Σc (nominal)", before), ("Σc⁺ (lab model)", after))):
     sim = [np.mean([e.total_cost for e in r.sim_eval]) for r in runs_]
@@ -215,10 +221,12 @@ for k, (label, runs_) in enumerate((("Σc (nominal)", before), ("Σc⁺ (lab mod
     for xi, vals in zip(x, (sim, fin)):
         axes[1].plot(np.full(len(vals), xi), vals, "k.", ms=4)
 axes[1].set_xticks(range(2), ["simulator policy on Σrw", "final policy on Σrw"])
-axes[1].set_ylabel(f"mean cost over {n_eval} executions")
-axes[1].set_title("before and after the Σrw learning (mean ± std over seeds)")
+axes[1].set_ylabel(f"total cost on Σrw, mean of {n_eval} executions")
+axes[1].set_title("before and after the Σrw learning (mean ± std over seeds)", loc="left")
 axes[1].legend(fontsize=8)
-fig.suptitle("Σrw is a simulator calibrated to real logs, not the real car", fontsize=9)
+fig.suptitle("The lab's model as Σc in Algorithm 1. Σrw is a simulator calibrated to real logs, "
+             "not the real car", fontsize=9)
+fig.tight_layout(rect=(0, 0, 1, 0.95))
 save_figure(fig, figures_dir, "fig_lab_closing_loop")
 
 # %% [markdown]
@@ -239,19 +247,36 @@ print(f"Σrw seconds to reach cost {threshold_cost:g}: Σc {reach['Σc (nominal)
          else " — less Σrw data than Σc alone, identification included"))
 
 # %% [markdown]
-# ## Claims
+# ## Claims, recorded
+# In the claims ledger (`figures/claims/lab_closing_loop.csv`), each verdict computed from the
+# measured value and the threshold; `check_claims` is False for smoke runs (rows marked `smoke`).
 
 # %%
+from drift.claims import Ledger
+
 first = history.rankings[0]
 k_rmse = rmse.set_index(["model", "state"])["rmse"]
 normalized = {name: float(np.mean([k_rmse[(name, s)] / held[s].std() for s in ("vx", "vy", "r", "omega")]))
               for name in models}
 print("held-out normalized k-step RMSE:", {k: round(v, 4) for k, v in normalized.items()})
-sim_before = summary.loc["Σc (nominal)", "Σc policy on Σrw"]
-sim_after = summary.loc["Σc⁺ (lab model)", "Σc policy on Σrw"]
-print(f"simulator policy on Σrw, median over seeds: Σc {sim_before:.2f}, Σc⁺ {sim_after:.2f}")
-if check_claims:
-    assert history.adopted, f"the lab adopted nothing: {first.verdict}"
-    assert normalized["Σc⁺ (lab)"] < normalized["Σc nominal"], normalized
-    sim_means = table.groupby("Σc", sort=False)["Σc policy on Σrw"].mean()
-    assert sim_means["Σc⁺ (lab model)"] < sim_means["Σc (nominal)"], sim_means
+sim_means = table.groupby("Σc", sort=False)["Σc policy on Σrw"].mean()
+print(f"simulator policy on Σrw, mean over seeds: {sim_means.round(2).to_dict()}")
+ledger = Ledger("lab_closing_loop", figures_dir, full=check_claims)
+item = "lab: closing the loop"
+ledger.claim("lab_loop.adopts_an_effect", item,
+             "the lab finds which physical effect the model lacks and adds it",
+             len(history.adopted), ">=", 1, what="effects the lab adopts from the identification session",
+             note=f"adopted: {', '.join(history.adopted) or 'nothing'}",
+             figure="table_lab_closing_loop_rounds.md")
+ledger.claim("lab_loop.heldout_better", item,
+             "the adopted model predicts the held-out Σrw logs better than Σc's nominal model",
+             normalized["Σc⁺ (lab)"], "<", normalized["Σc nominal"],
+             what=f"held-out {horizon}-step RMSE of Σc⁺, normalized per state (against Σc nominal)",
+             figure="table_lab_closing_loop_heldout_rmse.md")
+ledger.claim("lab_loop.first_transfer_cheaper", item,
+             "the Σc⁺ policy's cost on Σrw, before any Σrw learning, is below the Σc policy's",
+             float(sim_means["Σc⁺ (lab model)"]), "<", float(sim_means["Σc (nominal)"]),
+             what="mean Σrw cost of the simulator policy with Σc⁺ (against Σc)",
+             note=f"mean over {len(seeds)} seeds of {n_eval} evaluated executions each",
+             figure="fig_lab_closing_loop.png")
+ledger.table()

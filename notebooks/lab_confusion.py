@@ -43,9 +43,11 @@
 #
 # and with nothing hidden, nothing is adopted. Here every library effect and the null case are
 # run over `seeds` × both noise levels (`drift.lab.confusion.run_cases`, each case cached on
-# disk). The last section asserts the claims at the low level — allowing exactly the misses
-# that the acceptance suite documents as strict xfails for this size and seed — and reports
-# the high level with numbers, asserting nothing there: the issue makes no claim for it.
+# disk). The last section records the claims at the low level, over every seed run, in the
+# claims ledger (`drift.claims`; a claim that does not hold on some seed is a known difference,
+# listed with its reason in `notebooks/known_differences.csv`), checks that the misses on the
+# seeds the acceptance suite covers are exactly its documented strict xfails, and reports the
+# high level with numbers: the issue makes no claim for it.
 #
 # Default size: the CI size of the acceptance suite (`drift.lab.confusion.CI`: 3 training and
 # 2 held-out logs of 20 s, a 5-step horizon, two re-fitted base parameters) with seeds 0, 1, 2:
@@ -65,7 +67,7 @@ duration_s = 20.0            # length of each log (s)
 horizon = 5                  # fitting and scoring horizon (control steps)
 fit_params = ["tire_d_rear", "motor_force"]   # base parameters re-fitted with every hypothesis
 jobs = 2                     # cases run at once (processes)
-check_claims = True
+check_claims = True          # False: a smoke run, its claims rows are marked "smoke"
 
 # %%
 import time
@@ -113,25 +115,45 @@ for noise in noises:
     print(f"--- noise {noise!r}: hidden x ranked first")
     print(out.to_markdown(index=False))
 
+# %% [markdown]
+# The figure shows what the rule *adopted* (not only what ranked first): columns are the adopted
+# effect, or "nothing adopted"; the row "nothing hidden" is the null case. So "ranks first" in the
+# claims below is one definition, the acceptance check `ranks_first` of
+# `drift.lab.confusion.rank_problem`: the hidden effect (or a partner flagged inseparable) is at
+# the top of the ranking **and** the rule adopts it — the diagonal cells. A case whose hidden
+# effect tops the ranking but fails the rule counts under "nothing adopted" (the tables above
+# list the ranked-first candidate too). Right of each row: the cases whose adopted model is
+# within 10 % of the oracle's held-out error and ≥ 3× below the nominal's (`error_ok`), which is
+# where the two noise levels differ most.
+
 # %%
 use_style()
-fig, axes = plt.subplots(1, len(noises), figsize=(5.6 * len(noises), 4.4), squeeze=False)
+frame = pd.DataFrame(rows)
+fig, axes = plt.subplots(1, len(noises), figsize=(6.4 * len(noises), 5.2), squeeze=False)
 for ax, noise in zip(axes[0], noises):
-    t = tables[noise]
+    t = confusion(rows, noise, by="adopted")
+    shown = t.rename(index={NOTHING: "nothing hidden"}, columns={NOTHING: "nothing adopted"})
     ax.imshow(t.to_numpy(), cmap="Blues", vmin=0, vmax=max(len(seeds), 1), aspect="auto")
     ax.grid(False)
-    ax.set_xticks(range(t.shape[1]), t.columns, rotation=50, ha="right")
-    ax.set_yticks(range(t.shape[0]), t.index)
+    ax.set_xticks(range(t.shape[1]), shown.columns, rotation=50, ha="right")
+    ax.set_yticks(range(t.shape[0]), shown.index)
     for i in range(t.shape[0]):
         for j in range(t.shape[1]):
             n = int(t.iat[i, j])
             if n:
                 ax.text(j, i, str(n), ha="center", va="center",
                         color="white" if n > len(seeds) / 2 else "black", fontsize=8)
-    ax.set_xlabel("ranked first")
-    ax.set_ylabel("hidden")
-    ax.set_title(f"sensor noise {noise!r}: {len(seeds)} seed(s) per row")
-fig.tight_layout()
+        cases = frame[(frame["noise"] == noise) & (frame["hidden"] == t.index[i])]
+        ok = cases["error_ok"].dropna()
+        ax.text(t.shape[1] - 0.3, i, f"{int(ok.astype(bool).sum())}/{len(ok)}" if len(ok) else "–",
+                ha="left", va="center", fontsize=8, clip_on=False)
+    ax.text(t.shape[1] - 0.3, -0.8, "error ok", ha="left", va="center", fontsize=8, clip_on=False)
+    ax.set_xlabel("adopted by the rule (cases; a case is one seed)")
+    ax.set_ylabel("hidden effect")
+    ax.set_title(f"sensor noise {noise!r}: {len(seeds)} seed(s) per row", pad=14)
+fig.suptitle("Which hidden effect the lab adopts, at two noise levels (diagonal: the claim "
+             "'ranks first and is adopted'; right: adopted model's held-out error ok)", fontsize=9)
+fig.tight_layout(rect=(0, 0, 1, 0.95))
 save_figure(fig, figures_dir, "fig_lab_confusion")
 
 # %% [markdown]
@@ -221,10 +243,11 @@ def report(frame, noise):
     rel = par["rel_error"].abs()
     width_ratio = (par["upper"] - par["lower"]) / (par["noise_upper"] - par["noise_lower"])
     print(f"=== noise {noise!r}: {len(eff)} hidden-effect cases, {len(frame) - len(eff)} null cases")
-    print(f"ranked first: {int(first.sum())}/{len(eff)} (a flagged partner instead: "
+    print(f"at the top of the ranking: {int(first.sum())}/{len(eff)} (a flagged partner instead: "
           f"{int(np.sum(np.array(partner) & ~first.to_numpy()))}); adopted the hidden effect: "
           f"{int((eff['adopted'] == eff['hidden']).sum())}/{len(eff)}; nothing adopted: "
-          f"{int(eff['adopted'].isna().sum())}")
+          f"{int(eff['adopted'].isna().sum())}; ranks_first (top or partner, and adopted: the "
+          f"claim): {int(eff['ranks_first'].astype(bool).sum())}/{len(eff)}")
     print(f"main parameter |relative error|: median {rel.median():.1%}, max {rel.max():.1%} "
           f"({par.loc[rel.idxmax(), 'main']}, seed {par.loc[rel.idxmax(), 'seed']}); within 15 %: "
           f"{int((rel <= 0.15).sum())}/{len(par)}; interval contains the truth: simultaneous "
@@ -260,22 +283,67 @@ report(low, "low")
 # %%
 report(high, "high")
 
+# %% [markdown]
+# ## 5. The claims, recorded
+# At the low noise level, over every seed run (not only those the acceptance suite covers), in
+# the claims ledger (`figures/claims/lab_confusion.csv`), each verdict computed from the measured
+# value and the threshold; and that the misses on the seeds the suite covers are exactly its
+# documented strict xfails. The rows are the notebook's full claims only for the full default
+# set (every effect, the null case, the low level, `check_claims`); otherwise marked `smoke`.
+
 # %%
+from drift.claims import Ledger
+
 assert len(rows) == len(hidden_list) * len(seeds) * len(noises)
 assert all(np.isfinite(r["error_oracle"]) and np.isfinite(r["error_nominal"]) for r in rows)
-if check_claims:
-    assert "low" in noises, "the claims are stated at the low noise level"
+ledger = Ledger("lab_confusion", figures_dir,
+                full=check_claims and not effects and include_null and "low" in noises)
+if "low" in noises:
+    eff = low[low["hidden"] != NOTHING]
+    par = eff[eff["main"].notna()]
+    item, fig, cases_table_file = "lab: confusion", "fig_lab_confusion.png", "table_lab_cases.md"
+    words = "the hidden effect ranks first among all library candidates, or a partner flagged inseparable"
+    ledger.claim("lab_confusion.ranks_first", item, words, int(eff["ranks_first"].astype(bool).sum()),
+                 "==", len(eff), what="cases (low noise) whose hidden effect (or a flagged partner) "
+                 "tops the ranking and is adopted", note=f"{len(seeds)} seeds", figure=fig)
+    words = "its main parameter is recovered within 15 %, with an interval containing the truth"
+    ledger.claim("lab_confusion.parameter_within_15pct", item, words,
+                 float(par["rel_error"].abs().max()), "<=", 0.15,
+                 what="largest |relative error| of the main parameter (low noise)",
+                 figure=cases_table_file)
+    ledger.claim("lab_confusion.interval_covers", item, words,
+                 int(par["covers_family"].astype(bool).sum()), "==", len(par),
+                 what=f"simultaneous intervals (level 1 − 0.05/24) containing the truth (low noise)",
+                 figure=cases_table_file)
+    problem = coverage_problem(par.to_dict("records"))
+    ledger.claim("lab_confusion.coverage_95", item, words, problem is None, "==", True,
+                 what="the 95 % intervals miss no more often than their level allows "
+                      "(binomial test, α = 0.05)",
+                 note=f"{int(par['covers'].astype(bool).sum())} of {len(par)} contain the truth"
+                      + (f"; {problem}" if problem else ""), figure=cases_table_file)
+    words = ("the adopted model's held-out k-step error is within 10 % of the oracle's and at least "
+             "3× below the nominal model's")
+    ledger.claim("lab_confusion.error_vs_oracle", item, words, float(eff["ratio_to_oracle"].max()),
+                 "<=", 1.10, what="largest held-out error of the adopted model / the oracle's (low noise)",
+                 figure=cases_table_file)
+    ledger.claim("lab_confusion.error_vs_nominal", item, words,
+                 float(eff["nominal_over_adopted"].min()), ">=", 3.0,
+                 what="smallest held-out error of the nominal model / the adopted model's (low noise)",
+                 figure=cases_table_file)
+    ledger.claim("lab_confusion.null_adopts_nothing", item, "with nothing hidden, nothing is adopted",
+                 int(null_low["adopted"].isna().sum()), "==", len(null_low),
+                 what="null cases (low noise) in which nothing is adopted", figure=fig)
+    # the misses on the seeds the suite covers, against its documented strict xfails
     run = set(df["hidden"])
-    if not covered:
-        print("this size is not the suite's CI or FULL size: the four checks are reported above, "
-              "not asserted")
-    for check in CHECK_OF:
-        # exactly the suite's strict xfails, on the (size, seed) cases the suite covers
-        expected = {c for c in documented[check] if c[0] in run and c[1] in seeds}
-        assert set(claims[check]["failed_on_covered_seeds"]) == expected, (check, claims[check])
-    # the 95 % intervals of the covered cases miss no more often than their level allows
-    suite = [r for r in rows if r["noise"] == "low" and r["seed"] in covered
-             and r["covers"] is not None]
-    if suite:
-        assert coverage_problem(suite) is None, coverage_problem(suite)
-    assert null_low["adopted"].isna().all(), null_low[["seed", "adopted", "verdict"]]
+    wrong = {check: sorted(set(claims[check]["failed_on_covered_seeds"])
+                           ^ {c for c in documented[check] if c[0] in run and c[1] in seeds})
+             for check in CHECK_OF}
+    ledger.claim("lab_confusion.misses_as_documented", item,
+                 "the acceptance suite documents each miss of its cases as a strict xfail",
+                 sum(len(v) for v in wrong.values()), "==", 0,
+                 what="misses on the suite's (size, seed) cases that differ from its documented xfails",
+                 note="; ".join(f"{k}: {v}" for k, v in wrong.items() if v)
+                      or (f"seeds covered: {sorted(covered)}" if covered else
+                          "this size is not the suite's: nothing to compare"),
+                 figure=cases_table_file)
+ledger.table()

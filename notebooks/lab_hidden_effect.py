@@ -22,10 +22,10 @@
 # (Σs) with one library effect switched on at a stated strength — by default a steering servo
 # lag of $\tau = 0.15$ s that Σs does not have — driven in closed loop, written in the DART raw
 # format and read back through the logging adapter, split by whole log. The nominal model is
-# Σs. Asserted at the end: the hidden effect ranks first and is adopted, its parameter is
-# recovered within 15 % with a 95 % interval containing the truth (calibrated through the data
-# chain, section 6), and the adopted model's
-# held-out k-step error is within 10 % of the true model's and at least 3× below the nominal's.
+# Σs. Recorded at the end (the claims ledger, `drift.claims`): the hidden effect ranks first and
+# is adopted, its parameter is recovered within 15 % with a 95 % interval containing the truth
+# (calibrated through the data chain, section 6), and the adopted model's held-out k-step error
+# is within 10 % of the true model's and at least 3× below the nominal's.
 # A user-defined effect (written below in under 20 lines) is ranked like the built-in ones.
 
 # %% tags=["parameters"]
@@ -41,7 +41,7 @@ fit_params = ["tire_d_front", "tire_d_rear", "motor_force"]
 n_boot = 200
 n_calib = 8                   # bootstrap replicates of the chain-calibrated interval (section 6)
 candidate_names = []          # library effects to rank; empty: every library effect not in the model
-check_claims = True
+check_claims = True           # False: a smoke run, its claims rows are marked "smoke"
 
 # %%
 import time
@@ -156,30 +156,64 @@ k_table
 
 # %%
 states = ["vx", "vy", "r", "omega"]
+units = {"vx": "m/s", "vy": "m/s", "r": "rad/s", "omega": "rad/s"}
 rmse = compare(held, k_preds)
 rmse_train = compare(train, {name: predict(m, train, (horizon,), free=False)
                              for name, m in models.items()})
-fig, axes = plt.subplots(1, 6, figsize=(16, 2.8))
-x = np.arange(len(models))
-for ax, s in zip(axes[:4], states):
-    for offset, tab, label in ((-0.2, rmse_train, "train"), (0.2, rmse, "held-out")):
-        vals = [tab[(tab.model == m) & (tab.state == s)]["rmse"].iloc[0] for m in models]
-        ax.bar(x + offset, vals, width=0.4, label=label)
-    ax.set_xticks(x, list(models), rotation=60, ha="right", fontsize=7)
-    ax.set_title(f"{s}: {horizon}-step RMSE")
-axes[0].legend(fontsize=7)
+ranked = first.table[first.table["rank"] > 0].sort_values("rank")
+oracle_sq = ((k_preds["truth (oracle)"][horizon][states].to_numpy() - held[states].to_numpy())
+             / first.fits[REFERENCE].scale.to_numpy()) ** 2
+oracle_error = float(np.sqrt(np.nanmean(oracle_sq)))     # on the ranking's normalized scale
+fig = plt.figure(figsize=(15, 6.6))
+grid = fig.add_gridspec(2, 4, height_ratios=[1, 1], hspace=0.5, wspace=0.3)
+# the ranking: held-out error of the nominal model re-fitted with each candidate
+ax = fig.add_subplot(grid[0, :2])
+colors = ["tab:green" if a else "0.6" for a in ranked["adopted"]]
+ax.barh(np.arange(len(ranked)), ranked["heldout_error"], color=colors)
+ax.set_yticks(np.arange(len(ranked)), [f"{int(r)}. {e}" + (" (hidden)" if e == hidden else "")
+                                       for r, e in zip(ranked["rank"], ranked["effect"])])
+ax.invert_yaxis()
+ax.axvline(first.errors[REFERENCE], color="k", ls="--", lw=0.9, label="nominal, re-fitted (no new effect)")
+ax.axvline(oracle_error, color="tab:blue", ls=":", lw=1.2, label="truth (oracle)")
+ax.set_xlabel(f"held-out {horizon}-step error, normalized per state (dimensionless)")
+ax.set_title("1. the ranking: each candidate added and fitted (green: adopted by the rule)", loc="left")
+ax.legend(fontsize=7, loc="upper right")
+# a held-out stretch of r and vy, measured and predicted
 ep = held["episode"].iloc[0]
 rows = (held["episode"] == ep).to_numpy()
 t = held.loc[rows, "t"].to_numpy()
-for ax, s in zip(axes[4:], ("r", "vy")):
-    ax.plot(t, held.loc[rows, s], color="0.6", lw=2.4, label="measured")
+for col, s_ in zip((2, 3), ("r", "vy")):
+    ax = fig.add_subplot(grid[0, col])
+    ax.plot(t, held.loc[rows, s_], color="0.6", lw=2.4, label="measured")
     for name in ("nominal", "adopted"):
-        ax.plot(t, k_preds[name][horizon].loc[rows, s], lw=0.9, label=f"{name}, {horizon}-step")
+        ax.plot(t, k_preds[name][horizon].loc[rows, s_], lw=0.9, label=f"{name}, {horizon}-step")
     ax.set_xlim(t[0] + 2.0, t[0] + 8.0)
     ax.set_xlabel("t (s)")
-    ax.set_title(f"held-out {s}")
-axes[4].legend(fontsize=7)
-fig.tight_layout()
+    ax.set_ylabel(f"{s_} ({units[s_]})")
+    ax.set_title(f"2. held-out {s_}", loc="left")
+    if s_ == "r":
+        ax.legend(fontsize=7)
+# the error falls: k-step RMSE per state
+x = np.arange(len(models))
+for col, s_ in enumerate(states):
+    ax = fig.add_subplot(grid[1, col])
+    for offset, tab, label in ((-0.2, rmse_train, "train"), (0.2, rmse, "held-out")):
+        vals = [tab[(tab.model == m) & (tab.state == s_)]["rmse"].iloc[0] for m in models]
+        ax.bar(x + offset, vals, width=0.4, label=label)
+    ax.set_xticks(x, list(models), rotation=30, ha="right", fontsize=7)
+    ax.set_ylabel(f"RMSE ({units[s_]})")
+    ax.set_title(f"3. {s_}: {horizon}-step RMSE", loc="left")
+    if col == 0:
+        ax.legend(fontsize=7)
+unit_of = {q.name: q.unit for q in EFFECTS[hidden].params}
+adopted_text = ", ".join(history.adopted) or "nothing"
+values = "; ".join(f"{p_} = {first.fits[hidden].values[f'{hidden}.{p_}']:.4g} {unit_of[p_]}"
+                   for p_ in hidden_values) if first.adopted == hidden else ""
+truth_text = ", ".join(f"{k} = {v:g} {unit_of[k]}" for k, v in hidden_values.items())
+fig.suptitle(f"Logs with a hidden {hidden} ({truth_text}) "
+             f"in Σs; the lab adopts {adopted_text}" + (f" ({values})" if values else "")
+             + ": the held-out error falls to the truth's", fontsize=10)
+fig.subplots_adjust(top=0.9)
 save_figure(fig, figures_dir, "lab_hidden_effect")
 
 # %% [markdown]
@@ -221,15 +255,15 @@ print(f"held-out {horizon}-step error: fitted {hidden} model "
       f"{calibrated_error:.4f}, truth {heldout_error(first, truth, data.heldout, scoring):.4f}")
 
 # %% [markdown]
-# ## 7. The claim, checked
+# ## 7. The claims, recorded
+# In the claims ledger (`figures/claims/lab_hidden_effect.csv`), each verdict computed from the
+# measured value and the threshold; `check_claims` is False for smoke runs (rows marked `smoke`).
 
 # %%
 summary = {"adopted": list(history.adopted), "nominal_error": first.nominal_error,
            "refit_error": first.errors[REFERENCE],
            "adopted_error": first.errors[adopted] if adopted else np.nan}
-oracle_sq = ((k_preds["truth (oracle)"][horizon][states].to_numpy() - held[states].to_numpy())
-             / first.fits[REFERENCE].scale.to_numpy()) ** 2
-summary["oracle_error"] = float(np.sqrt(np.nanmean(oracle_sq)))
+summary["oracle_error"] = oracle_error
 summary["calibrated_error"] = calibrated_error
 for p, true in hidden_values.items():
     flat = f"{hidden}.{p}"
@@ -238,13 +272,30 @@ for p, true in hidden_values.items():
 summary
 
 # %%
+from drift.claims import Ledger
+
 assert np.isfinite(summary["nominal_error"]) and np.isfinite(summary["oracle_error"])
-if check_claims:
-    assert adopted == hidden, first.verdict
-    assert first.table.iloc[0]["effect"] == hidden
-    for p, true in hidden_values.items():
-        value, lo, hi, _ = summary[f"{hidden}.{p}"]
-        assert abs(value - true) <= 0.15 * true and lo <= true <= hi, (p, value, lo, hi, true)
-    assert summary["adopted_error"] <= 1.10 * summary["oracle_error"], summary
-    assert 3.0 * summary["adopted_error"] <= summary["nominal_error"], summary
-    assert history.adopted[0] == hidden and hidden not in nominal.effect_names
+assert hidden not in nominal.effect_names, "the nominal model already has the hidden effect"
+ledger = Ledger("lab_hidden_effect", figures_dir, full=check_claims)
+item, fig = "lab: a hidden effect", "lab_hidden_effect.png"
+words = ("Users compare a model with measurements, see where it fails, learn which physical effect "
+         "is missing, add it and watch the error fall")
+ledger.claim("lab_hidden.ranks_first", item, words, str(first.table.iloc[0]["effect"]), "==", hidden,
+             what="the candidate ranked first", figure="lab_hidden_effect_ranking.md")
+ledger.claim("lab_hidden.adopted", item, words, adopted or "nothing", "==", hidden,
+             what="the effect the rule adopts (drop ≥ 10 %, interval > 0, ΔBIC < 0)", figure=fig)
+for p, true in hidden_values.items():
+    value, lo, hi, _ = summary[f"{hidden}.{p}"]
+    ledger.claim(f"lab_hidden.{p}_within_15pct", item, words, abs(value - true) / true, "<=", 0.15,
+                 what=f"|fitted {hidden}.{p} − truth| / truth", note=f"fitted {value:.4g}, truth {true:g}",
+                 figure="lab_hidden_effect_ranking.md")
+    ledger.claim(f"lab_hidden.{p}_interval_covers", item, words, true, "between", (lo, hi),
+                 what=f"the true {hidden}.{p}, against the 95 % interval calibrated through the data chain",
+                 figure="lab_hidden_effect_ranking.md")
+ledger.claim("lab_hidden.error_vs_oracle", item, words,
+             summary["adopted_error"] / summary["oracle_error"], "<=", 1.10,
+             what=f"held-out {horizon}-step error of the adopted model / the truth's", figure=fig)
+ledger.claim("lab_hidden.error_vs_nominal", item, words,
+             summary["nominal_error"] / summary["adopted_error"], ">=", 3.0,
+             what=f"held-out {horizon}-step error of the nominal model / the adopted model's", figure=fig)
+ledger.table()

@@ -29,14 +29,14 @@
 # `drifting_clockwise` (stage 2); validation = free-driving runs 3–4 and the drift run
 # `drifiting_some_more`.
 #
-# **Claims checked at the end.** (i) On the held-out drift run and free driving, Σrw's k-step
-# error per state is reported against persistence ("no change"); asserted: Σrw beats persistence
-# in every state at every horizon from 5 steps (0.25 s) on, free run included, on every held-out
-# file (at 1 step persistence is hard to beat and the numbers are printed, not claimed). (ii) The issue's target:
-# driven open loop by the logged commands of the two drift runs, Σrw settles into a steady drift
+# **Claims recorded at the end** (the claims ledger, `drift.claims`). (i) On the held-out drift
+# run and free driving, Σrw's k-step error per state is reported against persistence ("no
+# change") and against Σc's nominal model (the simulator before calibration); claimed: Σrw beats
+# both in every state at every horizon from 5 steps (0.25 s) on, free run included, on every
+# held-out file (at 1 step persistence is hard to beat and the numbers are printed, not claimed).
+# (ii) The issue's target: driven open loop by the logged commands of the two drift runs, Σrw settles into a steady drift
 # whose mean vx, |vy|, r, wheel surface speed and sideslip are within 15 % of the logged means
-# (≈ 0.68 m/s, 0.75–0.80 m/s, −3.7 rad/s, 3.2 m/s, 50°). What holds is asserted; what does not is
-# printed as a stated failure with its numbers.
+# (the logged means are in `table_sigma_rw_steady_drift`).
 #
 # **Figures and tables written** (`figures/`): Fig `fig_sigma_rw_validation` (held-out k-step error
 # per state against persistence), Table `table_sigma_rw_validation`, Table
@@ -53,7 +53,7 @@ stride_drift = 10
 drift_weight = 12
 n_starts = 2
 max_nfev = 12
-check_claims = True
+check_claims = True           # False: a smoke run, its claims rows are marked "smoke"
 
 # %%
 import time
@@ -131,6 +131,22 @@ table = val[["file", "surface", "horizon", "state", "unit", "rmse", "rmse_persis
 save_table(table, figures_dir, "table_sigma_rw_validation")
 table.pivot_table(index=["file", "horizon"], columns="state", values="ratio", sort=False).round(3)
 
+# %% [markdown]
+# The same table for Σc's nominal model, the simulator before any calibration (with a neutral
+# floor friction scale, `friction_change.mu_scale = 1`, so that Σrw's per-floor rule applies to
+# it unchanged): what the calibration bought on the held-out files.
+
+# %%
+from drift.realworld.calibrate import validation_table
+from drift.vehicle.worlds import sigma_c
+
+nominal_val = validation_table(sigma_c().model.with_effect("friction_change", mu_scale=1.0),
+                               {p: logs[p] for p in validation_paths})
+nominal_val["file"] = nominal_val.file.map(short)
+val = val.merge(nominal_val[["file", "horizon", "state", "rmse"]].rename(columns={"rmse": "rmse_sigma_c"}),
+                on=["file", "horizon", "state"], how="left")
+val.pivot_table(index=["file", "horizon"], columns="state", values="rmse_sigma_c", sort=False).round(3)
+
 # %%
 files = list(dict.fromkeys(val.file))
 states = ["vx", "vy", "r", "omega"]
@@ -141,17 +157,20 @@ for i, f in enumerate(files):
         part = val[(val.file == f) & (val.state == s)]
         x = np.arange(len(part))
         ax.plot(x, part.rmse, "o-", label="Σrw (calibrated simulator)")
-        ax.plot(x, part.rmse_persistence, "s--", label="persistence")
+        ax.plot(x, part.rmse_sigma_c, "^-.", color="tab:green", label="Σc nominal (not calibrated)")
+        ax.plot(x, part.rmse_persistence, "s--", label="persistence (no change)")
         ax.set_xticks(x)
         ax.set_xticklabels([str(h) for h in part.horizon])
-        ax.set_title(f"{f}: {s}", fontsize=8)
+        ax.set_title(f"{f}: {s}", fontsize=8, loc="left")
         ax.set_ylabel(f"RMSE ({part.unit.iloc[0]})")
         if i == len(files) - 1:
             ax.set_xlabel("horizon (steps of 0.05 s)")
-axes[0, 0].legend(fontsize=7)
-fig.suptitle("Σrw is a simulator calibrated to real DART logs, not the real car: "
-             "held-out k-step error against persistence", fontsize=9)
-fig.tight_layout()
+handles, labels = axes[0, 0].get_legend_handles_labels()
+fig.legend(handles, labels, loc="upper center", ncol=3, fontsize=8, frameon=False,
+           bbox_to_anchor=(0.5, 0.965))
+fig.suptitle("Σrw is a simulator calibrated to real DART logs, not the real car: held-out k-step "
+             "error against Σc's nominal model and persistence (rows: held-out files)", fontsize=9)
+fig.tight_layout(rect=(0, 0, 1, 0.94))
 save_figure(fig, figures_dir, "fig_sigma_rw_validation")
 
 # %% [markdown]
@@ -192,30 +211,44 @@ for rel in [p for p in train_paths + validation_paths if "/81_drifting" in p]:
 pd.DataFrame(spread).round(3)
 
 # %% [markdown]
-# ## Claims
+# ## Claims, recorded
 #
-# `check_claims` is False only for the smoke run of the test suite (its tiny fit budget is not
-# meant to calibrate anything).
+# In the claims ledger (`figures/claims/sigma_rw_calibration.csv`), each verdict computed from
+# the measured value and the threshold. `check_claims` is False only for the smoke run of the
+# test suite (its tiny fit budget is not meant to calibrate anything): its rows are marked
+# `smoke`.
 
 # %%
+from drift.claims import Ledger
+from drift.realworld.calibrate import STEADY_CLAIMS
+
 long = val[val.horizon.map(lambda h: h == "free" or h >= 5)]
-missed = steady[~steady.within]
-if len(missed):
-    print(f"STATED FAILURE: steady-drift quantities outside {STEADY_TOLERANCE:.0%}:")
-    print(missed.round(3).to_string(index=False))
-else:
-    print(f"every steady-drift quantity of both runs is within {STEADY_TOLERANCE:.0%} of the log")
 worse = val[(val.ratio >= 1) & (val.horizon != "free")]
 print("held-out (file, horizon, state) where Σrw is not better than persistence:")
 print(worse[["file", "horizon", "state", "rmse", "rmse_persistence"]].round(3).to_string(index=False))
-
-if check_claims:
-    assert (long.ratio < 1).all(), long[long.ratio >= 1]
-    # the steady-drift claim: exactly what drift.realworld.calibrate.STEADY_CLAIMS lists (the test
-    # recomputes the same from the committed calibration)
-    from drift.realworld.calibrate import STEADY_CLAIMS
-    claimed = steady[steady.quantity.isin(STEADY_CLAIMS)]
-    assert claimed.within.all(), claimed
-    # the calibrated file loads into Σrw
-    if calibration_out:
-        assert sigma_rw(calibration_out).model.parameters() == cal.model.parameters()
+if calibration_out:       # the calibrated file loads into Σrw: a bug if not
+    assert sigma_rw(calibration_out).model.parameters() == cal.model.parameters()
+ledger = Ledger("sigma_rw_calibration", figures_dir, full=check_claims)
+item = "Σrw calibration"
+words = ("(the real-car issue) Σrw, a simulator calibrated to the real DART logs, stands in for the "
+         "real car")
+worst = long.loc[long.ratio.idxmax()]
+ledger.claim("sigma_rw.beats_persistence", item, words, float(long.ratio.max()), "<", 1.0,
+             what="largest held-out RMSE ratio Σrw / persistence, horizons ≥ 5 steps and free run",
+             note=f"worst: {worst.file}, {worst.state}, horizon {worst.horizon}",
+             figure="fig_sigma_rw_validation.png")
+ratio_c = long.rmse / long.rmse_sigma_c
+worst = long.loc[ratio_c.idxmax()]
+ledger.claim("sigma_rw.beats_sigma_c", item, words, float(ratio_c.max()), "<", 1.0,
+             what="largest held-out RMSE ratio Σrw / Σc nominal, horizons ≥ 5 steps and free run",
+             note=f"worst: {worst.file}, {worst.state}, horizon {worst.horizon}",
+             figure="fig_sigma_rw_validation.png")
+claimed = steady[steady.quantity.isin(STEADY_CLAIMS)]
+worst = claimed.loc[claimed.rel_error.abs().idxmax()]
+ledger.claim("sigma_rw.steady_drift", item,
+             "(the real-car issue) driven by the drift runs' logged commands, Σrw settles into a "
+             "steady drift within 15 % of the logged means", float(claimed.rel_error.abs().max()), "<=",
+             STEADY_TOLERANCE,
+             what="largest |simulated / logged − 1| of the steady-drift means, both drift runs",
+             note=f"worst: {worst.file}, {worst.quantity}", figure="table_sigma_rw_steady_drift.md")
+ledger.table()

@@ -16,7 +16,9 @@
 # **Paper claims (§V-A, Fig 4)**, per seed: the $\Sigma_c$ policy starts with $u < 0$; forward
 # transfer alone keeps $u < 0$ in $\Sigma_{rw}$; after reverse transfer the policy starts with
 # $u > 0$; the final policy's $\Sigma_{rw}$ cost is below the forward-only policy's; Algorithm 1
-# stops by the $\epsilon$ rule. Asserted: all claims hold on at least 9 of the 10 seeds.
+# stops by the $\epsilon$ rule. Recorded in the claims ledger (`drift.claims`): all claims hold on
+# at least 9 of the 10 seeds; Algorithm 1's median Σrw cost is below forward transfer's and below
+# the restart baseline's.
 # The table also reports the honest baseline — random restarts of the $\Sigma_{rw}$ policy
 # optimization on the forward-transfer model, without reverse transfer — and the number of
 # $\Sigma_{rw}$ episodes used. Configuration: as the Fig 4 notebook (`drift.studies.oned`), but
@@ -41,6 +43,7 @@ n_eval = 10
 n_restarts = 5
 jobs = 2
 min_fraction = 0.9
+check_claims = True           # False: a smoke run, its claims rows are marked "smoke"
 
 # %%
 import time
@@ -85,19 +88,15 @@ print("median Σrw cost: forward-only %.1f, Algorithm 1 %.1f, restart baseline %
     table["cost_forward"].median(), table["cost_final"].median(), table["cost_restart_baseline"].median()))
 
 # %% [markdown]
-# ## What the committed run found (the numbers above are recomputed on every run)
+# ## Reading the table
 #
-# **All claims hold on 10 of 10 seeds** (asserted: 9). Per claim: Σc u0 < 0 on 10, forward-only
-# u0 < 0 on 10, re-planned u0 > 0 on 10, final Σrw cost below forward-only on 10, stopped by ε on
-# 10; the first re-planning already flips to u0 > 0 on 6 seeds, the others need one or two more
-# Σrw visits (8–16 Σrw episodes in all). Median Σrw cost: forward transfer alone 47.3, Algorithm 1
-# 28.8. The restart baseline (no reverse transfer) finds u0 > 0 on 7 seeds, but its median Σrw
-# cost is 46.1 (one seed reaches 28.8).
+# The counts per claim and the median costs are printed above and recorded in the claims ledger
+# below (`figures/REPRODUCTION.md`); the first re-planning does not always flip to u0 > 0
+# (`u0_first_replan`): then the loop goes back to Σrw once or twice more before it does.
 #
-# **How many Σc instances were needed (§IV).** Each of the 30 instances is cheap (≈ 0.4 s); the
-# best one's basin (Σc cost within 10 % of the best, the u0 < 0 optimum at ≈ 19–20 against ≈ 29
-# for u0 > 0) was reached by 3 to 14 of the 30 (median 10.5), about one instance in three. An
-# earlier run of this table with 10 instances and at most 4 outer iterations held on 7 of 10
+# **How many Σc instances were needed (§IV).** Each of the 30 instances is cheap; the best one's
+# basin (Σc cost within 10 % of the best: the u0 < 0 optimum against the u0 > 0 one) is reached by
+# `sim_instances_at_best` of the 30 (a column of the table). An earlier run of this table with 10 instances and at most 4 outer iterations held on 7 of 10
 # seeds: on one seed none of the 10 instances reached the u0 < 0 optimum (all three u0 < 0
 # instances ended at Σc cost 60), on one the loop had not settled after 4 re-plannings, and on one
 # PILCO in Σrw moved the forward-transfer policy to a poor u0 = +0.42 and the re-planning then
@@ -105,8 +104,33 @@ print("median Σrw cost: forward-only %.1f, Algorithm 1 %.1f, restart baseline %
 # largest number of re-plannings used was 4.
 
 # %% [markdown]
-# ## The claim, checked
+# ## The claims, recorded
+# In the claims ledger (`figures/claims/table_1d_seeds.csv`), each verdict computed from the
+# measured value and the threshold; `check_claims` is False for the smoke run (its rows are
+# marked `smoke`).
 
 # %%
+from drift.claims import Ledger
+
 assert np.isfinite(table["cost_final"]).all() and len(table) == len(seeds)
-assert table["all_claims"].mean() >= min_fraction, table[["seed", "all_claims"]]
+ledger = Ledger("table_1d_seeds", figures_dir, full=check_claims)
+item, fig = "Fig 4 over 10 seeds", "table_1d_seeds.md"
+ledger.claim("seeds.all_claims", item,
+             "In (e) and (f), model data is passed back to Σc which uses data from Σrw where "
+             "possible to find a policy involving positive u", int(table["all_claims"].sum()), ">=",
+             min_fraction * len(seeds),
+             what=f"seeds (of {len(seeds)}) on which every Fig 4 claim holds", figure=fig)
+ledger.claim("seeds.final_below_forward", item,
+             "This optimal policy (with respect to Σrw) is passed to Σrw",
+             float(table["cost_final"].median()), "<", float(table["cost_forward"].median()),
+             what="median Σrw cost of Algorithm 1's final policy (against forward transfer alone)",
+             note=f"evaluated means over {n_eval} Σrw episodes per seed", figure=fig)
+ledger.claim("seeds.final_below_restarts", item,
+             "The reverse transfer framework provides a way ... to revisit the simulator and "
+             "verify ... whether or not a better policy exists for the real world",
+             float(table["cost_final"].median()), "<", float(table["cost_restart_baseline"].median()),
+             what="median Σrw cost of Algorithm 1 (against random restarts on the forward-transfer "
+                  "model, no reverse transfer)",
+             note=f"the restart baseline finds u0 > 0 on {int((table['u0_restart_baseline'] > 0).sum())} "
+                  f"of {len(seeds)} seeds", figure=fig)
+ledger.table()

@@ -30,19 +30,47 @@ def test_notebook_structure(path):
     first = nb.cells[0].source
     assert "Fig" in first or "Table" in first, f"{path.name}: the first cell names no figure or table"
     code = [cell for cell in nb.cells if cell.cell_type == "code"]
-    last = code[-1].source
-    asserts = [node for node in ast.walk(ast.parse(_without_magics(last))) if isinstance(node, ast.Assert)]
-    assert asserts, f"{path.name}: the last code cell checks nothing (no assert)"
+    last = ast.parse(_without_magics(code[-1].source))
+    checks = [node for node in ast.walk(last) if isinstance(node, ast.Assert)
+              or (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                  and node.func.attr == "claim")]
+    assert checks, f"{path.name}: the last code cell checks nothing (no assert, no claim recorded)"
+    ledgers = _ledger_names(nb)
+    assert set(ledgers) <= {path.stem}, f"{path.name}: its Ledger is named {ledgers}, not its stem"
+
+
+def _ledger_names(nb) -> list:
+    """The first argument of every ``Ledger(...)`` call in the notebook's code."""
+    names = []
+    for cell in nb.cells:
+        if cell.cell_type == "code":
+            for node in ast.walk(ast.parse(_without_magics(cell.source))):
+                if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "Ledger":
+                    names.append(ast.literal_eval(node.args[0]))
+    return names
+
+
+#: notebooks whose claims must hold even at their smoke size (a regression test of the lab)
+SMOKE_CLAIMS_HOLD = {"lab_hidden_effect"}
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=_ids(NOTEBOOKS))
 def test_notebook_runs_with_smoke_parameters(path, tmp_path):
+    from drift.claims import read_claims
+
     figures = tmp_path / "figures"
     figures.mkdir()
     parameters = {**load_smoke_parameters().get(path.stem, {}), "figures_dir": str(figures)}
     output = run_notebook(path, parameters, tmp_path / f"{path.stem}.ipynb")
     assert output.is_file()
     assert any(p.is_file() for p in figures.rglob("*")), f"{path.name} wrote no file into figures_dir"
+    if _ledger_names(read_notebook(path)):
+        ledger = read_claims(figures / "claims" / f"{path.stem}.csv")
+        assert len(ledger) and set(ledger["scale"]) == {"smoke"}, \
+            f"{path.name}: its smoke run recorded no claim, or claims not marked smoke"
+        if path.stem in SMOKE_CLAIMS_HOLD:
+            failed = ledger[ledger["verdict"] != "reproduced"]
+            assert failed.empty, failed[["claim", "measured", "op", "threshold"]]
 
 
 def test_smoke_file_names_existing_notebooks():

@@ -8,6 +8,7 @@ modules only draw. No library module imports a study; a study imports no tool
 ================================================  ==================================================
 paper                                             module
 ================================================  ==================================================
+§IV, the framework (Fig 1)                        :mod:`drift.studies.framework` (drawing only)
 §V-A, the 1-D domain (Fig 4, the seed table)      :mod:`drift.studies.oned`; drawing:
                                                   :mod:`drift.studies.oned_figures`
 §V-B, the car in Σs/Σc (Figs 6, 7)                :mod:`drift.studies.car_sim`

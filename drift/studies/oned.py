@@ -182,3 +182,54 @@ def summarize(result: Alg1Result, cfg: Alg1Config, seed: int, n_eval: int = 5,
     out["claim_converged"] = out["converged"]
     out["all_claims"] = all(out[k] for k in out if k.startswith("claim_"))
     return out
+
+
+def fig4_panels(result: Alg1Result) -> dict:
+    """The stages Fig 4 draws: ``s4`` (line 4), ``rw`` (the Σrw visits, line 6), ``replans``
+    (line 7), ``k`` (the index of the first re-planning whose policy starts with u0 > 0, else
+    the last), ``pi_in`` (the policy that re-planning ``k`` started from: π_c of line 4 or the
+    previous re-planning's), ``after`` (the Σrw visit after re-planning ``k``, or None)."""
+    s4 = result.stage(4)
+    rw = [s for s in result.stages if s.line == 6]
+    replans = [s for s in result.stages if s.line == 7]
+    k = next((i for i, s in enumerate(replans) if u_start(s.run.policy) > 0), len(replans) - 1)
+    pi_in = replans[k - 1].run.policy if k > 0 else s4.run.policy
+    return {"s4": s4, "rw": rw, "replans": replans, "k": k, "pi_in": pi_in,
+            "after": rw[k + 1] if len(rw) > k + 1 else None}
+
+
+def predicted_cost(policy, sim_model, rw_model, mixing: dict, H: int) -> float:
+    """Expected total cost of ``policy`` predicted by moment matching under the mixed model."""
+    world = oned.sim_world()
+    dyn = moment_dynamics(sim_model, rw_model=rw_model, **mixing)
+    J, _, _ = value_and_grad(policy, world.m0, world.S0, world.plant, dyn, world.cost, H,
+                             grad=False)
+    return float(J)
+
+
+def fig4_numbers(result: Alg1Result, cfg: Alg1Config, seed: int, n_eval: int = 10) -> dict:
+    """What each panel of Fig 4 states: panel letter -> ``(u0, cost, how)``, ``u0`` the policy's
+    first action at x0 = 3 (None for the random exploration of a), ``cost`` its total cost and
+    ``how`` what that cost is: the mean over fresh episodes of Σc (the line-4 score, 5 episodes)
+    or of Σrw (``n_eval`` episodes, seeded as in :func:`summarize`, so that (d) and the last Σrw
+    visit give its ``cost_forward`` and ``cost_final``), or the cost the mixed model predicts
+    (the re-planning panels e, f: no episode is run there)."""
+    H = cfg.real.H
+    st = fig4_panels(result)
+    s4, rw, rp = st["s4"], st["rw"], st["replans"][st["k"]]
+    rw_mean = lambda pol: real_cost(pol, H, n_eval, seed + 1000)[0]
+    on_rw = f"mean of {n_eval} evaluated Σrw episodes"
+    out = {"a": (None, None, "random actions"),
+           "b": (u_start(s4.run.policy), float(min(s4.scores)), "mean of 5 evaluated Σc episodes"),
+           "c": (u_start(s4.run.policy), rw_mean(s4.run.policy), on_rw),
+           "d": (u_start(rw[0].run.policy), rw_mean(rw[0].run.policy), on_rw),
+           "e": (u_start(st["pi_in"]), predicted_cost(st["pi_in"], rp.run.iterations[0].model,
+                                                      rp.rw_model, cfg.mixing, cfg.replan.H),
+                 "predicted by the mixed model"),
+           "f": (u_start(rp.run.policy), predicted_cost(rp.run.policy, rp.run.model, rp.rw_model,
+                                                        cfg.mixing, cfg.replan.H),
+                 "predicted by the mixed model")}
+    if st["after"] is not None:
+        out["g"] = (u_start(rp.run.policy), rw_mean(rp.run.policy), on_rw)
+        out["h"] = (u_start(st["after"].run.policy), rw_mean(st["after"].run.policy), on_rw)
+    return out
