@@ -50,6 +50,7 @@ n_basis = 30
 radius = 0.8
 throttle = 1.0
 perturbation_scale = 0.0
+prior_episodes = 10
 jobs = 2
 check_claims = True
 
@@ -80,6 +81,17 @@ computed = car_sim.learning_runs(range(n_runs), cfg, "ocp", jobs=jobs, progress=
 print(f"{n_runs} learning runs (or their stored results): {time.perf_counter() - t0:.1f} s")
 kept = min(n_updates, n_iter)
 runs = [r.at(kept) for r in computed]
+
+# %% [markdown]
+# ## The prior before any learning
+# The optimal-control solution's own cost, then the RBF prior executed `prior_episodes` times in
+# Σs, in Σc without its noise (which must give Σs), in the figures' Σc, and with the per-episode
+# perturbation of the sensitivity study (`drift.studies.car_sim.prior_table`).
+
+# %%
+prior_before = car_sim.prior_table(cfg, prior_episodes)
+save_table(prior_before, figures_dir, "table_fig06_prior", floatfmt=".3g")
+prior_before
 
 # %% [markdown]
 # ## Learning curves

@@ -11,7 +11,7 @@
 # ---
 
 # %% [markdown]
-# # Figs 1, 8, 9 and the sample-efficiency table — Algorithm 1 on the car, with Σrw standing in for the real car
+# # Figs 8, 9 and the sample-efficiency table — Algorithm 1 on the car, with Σrw standing in for the real car
 #
 # **Σrw is a simulator, not the real car.** No car is attached to this project. Σrw
 # (`drift.simcar.sigma_rw`) is a vehicle simulator with physical effects Σc lacks (`latency`,
@@ -23,7 +23,8 @@
 # **Paper claims (§V-C).** Fig 8: the $\Sigma_c$ policy first applied to the real car is improved by
 # Algorithm 1 (mean ± std of 3 learning runs, 5 executions each); "the real car requires more counter
 # steering than the simulated car". Fig 9: from rest the car "quickly enters a controlled drifting
-# motion with a 0.8 m radius". Fig 1: the framework. The paper's point is sample efficiency.
+# motion with a 0.8 m radius". The paper's point is sample efficiency. (Fig 1, annotated with the
+# first run here, is drawn by `fig01_framework.py` from `table_fig08_costs`.)
 # **Recorded at the end** (the claims ledger, `drift.claims`): the final policy beats the Σc policy
 # on Σrw on every run; the learned policy counter-steers longer than the Σc policy (the paper: δ
 # from 0.7 to 1.5 s); the radius of Fig 9, drawn from the run of median final cost, is within 20 %
@@ -72,8 +73,8 @@ from drift.plotting import save_figure, save_table, use_style
 from drift.realworld import resolve_calibration
 from drift.studies import car_rw
 from drift.claims import Ledger
-from drift.studies.car_figures import (DARK, LIGHT, draw_framework, draw_mean_std, draw_rollout_pair,
-                                       draw_rw_curves, draw_snapshots)
+from drift.studies.car_figures import (DARK, draw_rollout_pair, draw_rw_curves,
+                                       draw_snapshots)
 
 use_style()
 ledger = Ledger("fig08_alg1_car", figures_dir, full=check_claims)
@@ -91,19 +92,6 @@ forward = car_rw.runs("forward only", seeds, cfg, jobs=jobs, progress="forward t
 scratch = car_rw.runs("PILCO from scratch", seeds, cfg, jobs=jobs, progress="PILCO from scratch")
 print(f"{3 * len(seeds)} runs (or their cached results): {time.perf_counter() - t0:.1f} s")
 target = car_rw.sigma_c_world(cfg.car_config()).task.target
-
-# %% [markdown]
-# ## Fig 1 — the framework, annotated with the first run of Algorithm 1
-
-# %%
-first = alg1[0]
-numbers = {"sim_iterations": first.info["sim_iterations"], "replans": first.info["replans"],
-           "rw_episodes": len(first.episodes), "rw_seconds": float(first.seconds.sum()),
-           "converged": first.info["converged"], "rw_world": "simulator calibrated to real logs"
-           if calibration else "uncalibrated simulator"}
-fig = draw_framework(numbers)
-save_figure(fig, figures_dir, "fig01_framework")
-numbers
 
 # %% [markdown]
 # ## Fig 8 — the Σc policy on Σrw and the policy Algorithm 1 ends with
@@ -192,8 +180,8 @@ best = alg1[int(order[len(order) // 2])]         # the run of median final cost 
 ep9 = best.final_eval[0]
 radius, center = car_rw.fit_circle(ep9.traj, last_s=1.0)
 fig = draw_snapshots(ep9.traj, 0.25, radius, center, target.radius,
-                     title=f"{rw_label}: final policy of run {best.seed}, the run of median final "
-                           f"cost of {len(alg1)}, first evaluation episode")
+                     title=f"{rw_label}: final policy of run {best.seed}\n(the run of median final "
+                           f"cost of {len(alg1)}), first evaluation episode, from rest")
 save_figure(fig, figures_dir, "fig09_snapshots")
 print(f"achieved radius (circle fit to the last 1 s): {radius:.3f} m, target {target.radius:.2f} m")
 if write_dataset:

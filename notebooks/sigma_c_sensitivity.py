@@ -22,15 +22,16 @@
 # its size, with the same process noise, the same sizes and the same verdicts as those notebooks
 # (Fig 7 with `n_turn_runs` runs of each initialization instead of 20, for compute; its thresholds
 # as shares of the runs).
-# The scale-0 column is the figures' own runs (stored results, not recomputed). `docs/sigma-c.md`
-# explains the choice. Simulation only.
+# The scale-0 column is the figures' own runs (stored results, not recomputed). A second table
+# measures the optimiser's budget per update. `docs/sigma-c.md` explains both choices.
+# Simulation only.
 
 # %% tags=["parameters"]
 figures_dir = "../figures"
 scales = [0.0, 0.5, 1.0]
 figures_scale = 0.0
 n_drift_runs = 5
-n_turn_runs = 5
+n_turn_runs = 3
 n_eval = 5
 H = 60
 drift_iter = 8
@@ -44,6 +45,8 @@ final_window_s = 0.5
 solved_cost = 0.118
 prior_share = 0.9
 random_share = 0.25
+ablation_opt_iter = [10, 30]
+ablation_runs = 2
 jobs = 2
 check_claims = True
 
@@ -94,6 +97,31 @@ save_table(sensitivity, figures_dir, "table_sigma_c_sensitivity", floatfmt=".3g"
 sensitivity
 
 # %% [markdown]
+# ## The optimiser's budget per update: 10 against 30 L-BFGS iterations
+# The figures' Σc (scale 0), the drift task, `ablation_runs` learning runs of `drift_iter`
+# updates each with either budget: the learning curve (evaluated mean cost of each update's
+# policy, mean over the runs) and what the model predicted for it. 30 iterations per update was
+# the setting before; the curves decided for 10 (`docs/sigma-c.md`).
+
+# %%
+curves = []
+for oi in ablation_opt_iter:
+    cfg = car_sim.CarStudyConfig(task="drift", H=H, n_iter=drift_iter, opt_iter=oi,
+                                 max_points=drift_points, n_basis=n_basis, n_eval=n_eval,
+                                 perturbation_scale=figures_scale)
+    for r in car_sim.learning_runs(range(ablation_runs), cfg, "ocp", jobs=jobs,
+                                   progress=f"drift, {oi} L-BFGS iterations"):
+        for k in range(r.n_updates + 1):
+            curves.append({"L-BFGS iterations per update": oi, "run": r.seed, "update": k,
+                           "executed mean": r.curve[k].mean(),
+                           "predicted": r.predicted[k - 1] if k else np.nan})
+ablation = (pd.DataFrame(curves).groupby(["L-BFGS iterations per update", "update"])
+            [["executed mean", "predicted"]].mean().unstack(0))
+ablation.columns = [f"{a}, {b} its" for a, b in ablation.columns]
+save_table(ablation.reset_index(), figures_dir, "table_learning_ablation", floatfmt=".3g")
+ablation
+
+# %% [markdown]
 # ## What the perturbation does, recorded
 # Not a claim of the paper: the record of how the verdicts depend on our choice of Σc. The ledger
 # keeps the Fig 6 margin and the Fig 7 counts at the largest perturbation, so that a change of Σc
@@ -111,3 +139,31 @@ print(ledger.claim("sigma_c.fig07_with_perturbation", "§V-B (Σc)", "a more rea
                    int(big["Fig 7: prior solved"]), ">=", prior_share * n_turn_runs,
                    what=f"prior runs of {n_turn_runs} solved at perturbation scale "
                         f"{big['perturbation scale']:g}", figure="table_sigma_c_sensitivity.md"))
+
+# %% [markdown]
+# ## Compute: what the car figures' results cost
+# The compute time each stored car result recorded when it was made (`created.seconds` in the
+# store), summed per study; the wall time of a recomputation two at a time on this 2-core machine
+# is about half the sum (the runs were made two at a time, sharing the machine with other work,
+# so the sum is an upper bound for a quiet machine).
+
+# %%
+import json
+
+from drift import cache
+
+store = cache.cache_dir("results")
+car_studies = ("car_learning_run", "car_alg1", "car_forward_only", "car_scratch")
+spent = {}
+for entry in cache.scan(store) if store is not None else []:
+    if entry.status == "ok" and entry.name in car_studies:
+        seconds = json.loads(entry.path.read_text())["created"]["seconds"]
+        spent.setdefault(entry.name, []).append(float(seconds))
+compute = pd.DataFrame([{"study": n, "results": len(v), "compute (min)": sum(v) / 60}
+                        for n, v in spent.items()])
+if len(compute):
+    compute.loc[len(compute)] = {"study": "all car results", "results": int(compute["results"].sum()),
+                                 "compute (min)": compute["compute (min)"].sum()}
+    compute["two at a time (h)"] = compute["compute (min)"] / 60 / 2
+save_table(compute, figures_dir, "table_car_compute", floatfmt=".3g")
+compute

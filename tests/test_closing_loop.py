@@ -93,8 +93,12 @@ def test_run_key_hashes_the_model_file_and_leaves_it_out_when_none(tmp_path):
 def test_lab_sigma_c_keeps_sigma_c_noise_and_the_perturbation_it_can_apply():
     plus = lab_loop.lab_sigma_c(_lab_like_model())
     assert dict(plus.process_noise) == dict(SIGMA_C_PROCESS_NOISE)
+    assert not plus.perturbation                                   # as the figures' Σc: none
+    plus = lab_loop.lab_sigma_c(_lab_like_model(), perturbation_scale=1.0)
     assert dict(plus.perturbation) == dict(SIGMA_C_PERTURBATION)   # all of Σc's names exist
-    bare = lab_loop.lab_sigma_c(Model())                                  # no servo lag, no motor curve
+    half = lab_loop.lab_sigma_c(_lab_like_model(), perturbation_scale=0.5)
+    assert dict(half.perturbation) == pytest.approx({k: 0.5 * v for k, v in SIGMA_C_PERTURBATION.items()})
+    bare = lab_loop.lab_sigma_c(Model(), perturbation_scale=1.0)          # no servo lag, no motor curve
     assert "servo_lag.tau" not in bare.perturbation and "mass" in bare.perturbation
     assert "delta" not in bare.process_noise and bare.process_noise["vx"] == SIGMA_C_PROCESS_NOISE["vx"]
 

@@ -252,77 +252,38 @@ def draw_turning(prior_runs, random_runs, final_prior, final_random, solved_cost
     return fig
 
 
-def draw_framework(numbers: dict | None = None):
-    """Fig 1: the framework Σs -> Σc -> Σrw with forward and reverse transfer, boxes labelled with
-    the modules that implement them, annotated with ``numbers`` of one run of Algorithm 1
-    (keys used when present: ``sim_iterations``, ``rw_episodes``, ``rw_seconds``,
-    ``replans``, ``converged``, ``rw_world``)."""
-    from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
-
-    numbers = numbers or {}
-    fig, ax = plt.subplots(figsize=(11, 4.2))
-    ax.set_xlim(0, 11)
-    ax.set_ylim(0, 4.2)
-    ax.axis("off")
-    boxes = {
-        "s": (0.3, 1.5, r"$\Sigma_s$  simple model" "\n" "drift.vehicle.sigma_s" "\n"
-              "optimal control: drift.ocp" "\n" "RBF fit (k-means): drift.ocp.rbf_from_samples"),
-        "c": (4.0, 1.5, r"$\Sigma_c$  complex simulator" "\n" "drift.vehicle.sigma_c" "\n"
-              "PILCO: drift.pilco" "\n" "moment matching: drift.mm"),
-        "rw": (7.7, 1.5, r"$\Sigma_{rw}$  " + numbers.get("rw_world", "real world") + "\n"
-               "drift.logs.LiveCar -> drift.logs.convert" "\n" "PILCO with prior-mean GP"),
-    }
-    for key, (x, y, text) in boxes.items():
-        ax.add_patch(FancyBboxPatch((x, y), 3.0, 1.3, boxstyle="round,pad=0.08",
-                                    fc="#eff3ff" if key != "rw" else "#fee6ce", ec="k"))
-        ax.text(x + 1.5, y + 0.65, text, ha="center", va="center", fontsize=8.5)
-
-    def arrow(x0, y0, x1, y1, text, ty, rad=0.0):
-        ax.add_patch(FancyArrowPatch((x0, y0), (x1, y1), arrowstyle="-|>", mutation_scale=14,
-                                     connectionstyle=f"arc3,rad={rad}", lw=1.2))
-        ax.text((x0 + x1) / 2, ty, text, ha="center", va="center", fontsize=8)
-
-    arrow(3.35, 2.15, 3.95, 2.15, r"$\pi_s^*$", 2.35)
-    arrow(7.05, 2.55, 7.65, 2.55, "forward: policy,\nGP as prior mean\n(drift.mm.transfer.\nTransferDynamics)",
-          3.45, rad=-0.3)
-    arrow(7.65, 1.75, 7.05, 1.75, "reverse: real data,\nmixed by p_rw, eqs 1-5\n(MixedDynamics)",
-          0.75, rad=-0.3)
-    parts = []
-    if "sim_iterations" in numbers:
-        parts.append(f"Σc PILCO updates: {numbers['sim_iterations']}")
-    if "replans" in numbers:
-        parts.append(f"re-plannings: {numbers['replans']}")
-    if "rw_episodes" in numbers:
-        parts.append(f"Σrw episodes: {numbers['rw_episodes']}")
-    if "rw_seconds" in numbers:
-        parts.append(f"Σrw data used: {numbers['rw_seconds']:.1f} s")
-    if "converged" in numbers:
-        parts.append("stopped by ||π_new − π|| < ε" if numbers["converged"] else "stopped at max iterations")
-    if parts:
-        ax.text(5.5, 0.12, "one run of Algorithm 1 (drift.algorithm1): " + "; ".join(parts),
-                ha="center", va="bottom", fontsize=8.5, style="italic")
-    return fig
-
-
 def draw_snapshots(tidy, every_s: float = 0.25, radius: float | None = None, center=None,
                    target_radius: float | None = None, title: str = ""):
     """Fig 9: the car every ``every_s`` seconds, top-down, from a converted episode (columns
     ``t, x, y, psi, vx, vy``: the measured pose), as an oriented rectangle with its velocity
     vector; the fitted circle of the achieved ``radius`` (m, centred at ``center``) and the
     target radius are marked."""
-    fig, ax = plt.subplots(figsize=(6, 6))
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+    from matplotlib.lines import Line2D
+
+    fig, ax = plt.subplots(figsize=(6.6, 6))
     ax.plot(tidy.x, tidy.y, color="0.7", lw=1)
     step = max(1, int(round(every_s / float(tidy.t.iloc[1] - tidy.t.iloc[0]))))
     rows = tidy.iloc[::step]
     cmap = plt.get_cmap("viridis")
+    norm = Normalize(float(rows.t.iloc[0]), float(rows.t.iloc[-1]))
     for i, (_, row) in enumerate(rows.iterrows()):
-        color = cmap(i / max(1, len(rows) - 1))
+        color = cmap(norm(row.t))
         ax.add_patch(Polygon(car_outline(row.x, row.y, row.psi), closed=True, fill=False, ec=color, lw=1.2))
         c, s = np.cos(row.psi), np.sin(row.psi)
         vX, vY = row.vx * c - row.vy * s, row.vx * s + row.vy * c
         ax.arrow(row.x, row.y, 0.2 * vX, 0.2 * vY, color=color, width=0.005, head_width=0.03,
                  length_includes_head=True)
-        ax.annotate(f"{row.t:.2f}", (row.x, row.y), fontsize=6, xytext=(3, 3), textcoords="offset points")
+        if i % 4 == 0:                  # a time label every 4th snapshot: the first ones overlap
+            ax.annotate(f"{row.t:.2f} s", (row.x, row.y), fontsize=7, xytext=(4, -10),
+                        textcoords="offset points")
+    fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=ax, fraction=0.04, pad=0.02,
+                 label="time of the snapshot (s)")
+    ax.add_line(Line2D([], [], color="k", marker=r"$\rightarrow$", ls="", ms=12,
+                       label=f"velocity (length: 0.2 s of travel)"))
+    ax.add_line(Line2D([], [], color="k", marker="s", mfc="none", ls="", ms=8,
+                       label=f"car outline every {every_s:g} s"))
     th = np.linspace(0, 2 * np.pi, 200)
     if radius is not None and center is not None:
         ax.plot(center[0] + radius * np.cos(th), center[1] + radius * np.sin(th), "k--", lw=0.8,
@@ -333,7 +294,7 @@ def draw_snapshots(tidy, every_s: float = 0.25, radius: float | None = None, cen
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.legend(fontsize=8, loc="upper right")
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=2, frameon=False)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     return fig

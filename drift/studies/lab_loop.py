@@ -63,12 +63,15 @@ def identification_logs(calibration=None, *, seed: int = 0, train_mixes: Sequenc
     return IdentificationLogs(tidy[:n], tidy[n:], mixes, seconds)
 
 
-def lab_sigma_c(model) -> NoisyModel:
+def lab_sigma_c(model, perturbation_scale: float = 0.0) -> NoisyModel:
     """Σc⁺: ``model`` (a :class:`~drift.vehicle.Model`, e.g. the lab's) with Σc's process noise
-    on the states it has and Σc's per-episode perturbation of the parameters it has."""
+    on the states it has and Σc's per-episode perturbation of the parameters it has, times
+    ``perturbation_scale`` (0, the default: none, as the figures' Σc, ``docs/sigma-c.md``)."""
     specs, states = model.parameter_specs(), set(model.state_names)
+    perturbation = ({k: perturbation_scale * v for k, v in SIGMA_C_PERTURBATION.items() if k in specs}
+                    if perturbation_scale > 0 else {})
     return NoisyModel(model, {k: v for k, v in SIGMA_C_PROCESS_NOISE.items() if k in states},
-                      {k: v for k, v in SIGMA_C_PERTURBATION.items() if k in specs})
+                      perturbation)
 
 
 def improve_sigma_c(logs: IdentificationLogs, *, rng: np.random.Generator, **greedy_options):
