@@ -38,7 +38,8 @@
 # steps in every state on the held-out drift run.
 #
 # **Figures and tables written** (`figures/`): Fig `fig_lab_dart_drift_horizon` (error against
-# horizon on the drift runs), Fig `fig_lab_dart_worst_segments`, Table `table_lab_dart_drift_rmse`,
+# horizon on the drift runs), Fig `fig_lab_dart_worst_segments`, Fig `fig_lab_dart_error_by_effect`
+# and Table `table_lab_dart_error_by_effect` (the held-out drift error stage by stage), Table `table_lab_dart_drift_rmse`,
 # Table `table_lab_dart_ranking`, Table `table_lab_dart_heldout_drift`.
 
 # %% tags=["parameters"]
@@ -46,8 +47,11 @@ figures_dir = "../figures"
 horizon = 10
 fit_params = ["tire_d_front", "tire_d_rear", "motor_force", "tire_b_front", "tire_b_rear",
               "steer_left", "steer_right"]
-rank_params = ["tire_d_front", "tire_d_rear", "motor_force"]
-candidates = ["servo_lag", "latency", "friction_change", "load_transfer", "motor_deadband"]
+rank_params = ["tire_d_front", "tire_d_rear", "motor_force", "combined_slip.slip_weight",
+               "tire_d_long", "tire_b_long"]
+candidates = ["servo_lag", "latency", "friction_change", "load_transfer", "motor_deadband",
+              "kinetic_friction", "motor_lag"]
+drift_train_rows = 200
 stride = 40
 max_nfev = 8
 n_starts = 2
@@ -160,14 +164,22 @@ res.summary()
 # %% [markdown]
 # ## Which effect is missing: rank, adopt (greedy), re-rank
 #
-# Ranked on held-out logs that are *not* the final test: the ranking scores on the first drift run
-# and the first held-out free-driving run; the second drift run and the second free-driving run
-# are kept for the final comparison below.
+# A user who wants the model to drift trains on drift too: the lab's training logs are the
+# nominal model's plus the first `drift_train_rows` rows of the first drift run (the entry into
+# the drift and its first seconds). The ranking scores on held-out logs that are *not* the final
+# test: the rest of the first drift run and the first held-out free-driving run; the second
+# drift run is kept for the final comparison below. Every hypothesis re-fits `rank_params`, which
+# include the longitudinal tire curve and the combined-slip weight: at the drift's wheel slip
+# (surface speed ≈ 3.2 m/s, car ≈ 0.7 m/s, κ ≈ 3) the longitudinal force comes from the far end
+# of a curve the grip logs never reach. The candidates include the library's large-slip
+# hypotheses `kinetic_friction` (friction falling past the peak with the contact patch's
+# sliding speed) and `motor_lag` (the DART authors' motor time constant).
 
 # %%
-rank_held = combine([logs[held_drift_paths[0]], logs[held_free_paths[0]]])
+rank_held = combine([logs[held_drift_paths[0]].iloc[drift_train_rows:], logs[held_free_paths[0]]])
+lab_train = train + [logs[held_drift_paths[0]].iloc[:drift_train_rows]]
 test = combine([logs[held_drift_paths[1]]])
-history = greedy(nominal, train, rank_held, candidates, fit_params=rank_params, horizon=horizon,
+history = greedy(nominal, lab_train, rank_held, candidates, fit_params=rank_params, horizon=horizon,
                  max_rounds=max_rounds, n_boot=n_boot,
                  fit_options={"stride": stride, "n_starts": n_starts, "max_nfev": max_nfev})
 for r in history.rankings:
@@ -203,6 +215,49 @@ save_table(wide_test, figures_dir, "table_lab_dart_heldout_drift")
 wide_test[wide_test.horizon == horizon].round(3)
 
 # %% [markdown]
+# ### The error falling effect by effect
+#
+# Each stage of the lab's path scored on the held-out drift run at `horizon` steps, per state,
+# relative to persistence (below 1: better than persistence): the nominal model; the first
+# round's re-fit of `rank_params` on the lab's training logs (drift included) with no new effect;
+# then the model after each adopted effect. Σrw's calibration for reference.
+
+# %%
+import matplotlib.pyplot as plt
+
+from drift.lab.rank import REFERENCE
+
+stages = {"nominal": nominal}
+if history.rankings:
+    stages["re-fit (drift in training)"] = history.rankings[0].fits[REFERENCE].model
+names_so_far = []
+for r in history.rankings:
+    if r.adopted:
+        names_so_far.append(r.adopted)
+        stages["+ " + " + ".join(names_so_far)] = r.fits[r.adopted].model
+S_ = ["vx", "vy", "r", "omega"]
+stage_preds = {"persistence": {horizon: preds_test["persistence"][horizon]},
+               **{name: predict(m, test, (horizon,)) for name, m in stages.items()},
+               "Σrw calibration": {horizon: preds_test["Σrw calibration"][horizon]}}
+by_stage = wide_table(compare(test, stage_preds))
+by_stage = by_stage[by_stage.horizon == horizon].set_index("model")[S_]
+save_table(by_stage.reset_index(), figures_dir, "table_lab_dart_error_by_effect")
+ratio = by_stage / by_stage.loc["persistence"]
+fig, ax = plt.subplots(figsize=(6.0, 3.2))
+order = list(stages) + ["Σrw calibration"]
+for s_, mk in zip(S_, "osD^"):
+    ax.plot(range(len(order)), ratio.loc[order, s_], marker=mk, label={"omega": "wheel ω"}.get(s_, s_))
+ax.axhline(1.0, color="k", lw=0.8, ls="--", label="persistence")
+ax.axvline(len(stages) - 0.5, color="0.6", lw=0.6)
+ax.set_xticks(range(len(order)), order, rotation=15, ha="right", fontsize=7)
+ax.set_ylabel(f"{horizon}-step RMSE / persistence")
+ax.set_title("held-out DART drift run: the error effect by effect", fontsize=9)
+ax.legend(fontsize=7, ncol=5, loc="upper right")
+fig.tight_layout()
+save_figure(fig, figures_dir, "fig_lab_dart_error_by_effect")
+by_stage.round(3)
+
+# %% [markdown]
 # ## The same lab on the drift floor's own logs
 #
 # The drift runs are on tape and tiles, a low-friction floor; the model above is fitted on four
@@ -230,7 +285,8 @@ wide_floor[wide_floor.horizon == horizon].round(3)
 # %% [markdown]
 # ## Claims and what the real data say
 #
-# `check_claims` is False only for the smoke run of the test suite.
+# Recorded in the claims ledger (`drift.claims`); `check_claims` is False only for the smoke run
+# of the test suite (its rows are then marked smoke size).
 
 # %%
 S = ["vx", "vy", "r", "omega"]
@@ -252,19 +308,41 @@ if not all(floor_beats.values()):
           f"{horizon} steps: "
           "those circles (steering ramps up to 0.3) never reach the drift's wheel slip and "
           "sideslip, so no re-fit on them can learn the tire and drivetrain at large slip.")
-if not lab_beats:
-    print("STATED RESULT: the lab's effect library, added one effect at a time to a model fitted on "
-          "mixed floors, does not reach the issue's goal on the held-out drift run (numbers above); "
-          "its residual-model row says the library is incomplete for these logs. What does reach it "
-          "is the drift-floor calibration (Σrw): a floor-specific friction scale with the tire and "
-          "drivetrain curves at large wheel slip refitted on that floor.")
+if lab_beats:
+    print(f"STATED RESULT: with drift in its training logs and the longitudinal tire curve and "
+          f"combined-slip weight re-fitted with every hypothesis, the lab adopts "
+          f"{' + '.join(history.adopted) or 'nothing'} and its final model beats persistence and "
+          f"the nominal model on the held-out drift run in every state at {horizon} steps "
+          f"(figure fig_lab_dart_error_by_effect: which stage did how much).")
+else:
+    worst_s = max(S, key=lambda s_: kt.loc[lab_name, s_] / min(kt.loc["persistence", s_],
+                                                              kt.loc["nominal", s_]))
+    print(f"STATED RESULT: the lab's final model ({lab_name}) does not beat both persistence and "
+          f"the nominal model on the held-out drift run in every state; its worst state is "
+          f"{worst_s} (numbers above; the Σrw calibration does reach it).")
 f1 = wide_table(cmp_free).set_index(["model", "horizon"])
-if check_claims:
-    for h in (5, 10, 20):
-        assert (f1.loc[("nominal", h)] < f1.loc[("persistence", h)]).all(), (h, f1)
-    assert k.loc["nominal", "vx"] > k.loc["persistence", "vx"], k
-    assert k.loc["nominal", "vy"] > k.loc["persistence", "vy"], k
-    for s in S:
-        assert kt.loc["Σrw calibration", s] < kt.loc["persistence", s], (s, kt)
-        assert kt.loc["Σrw calibration", s] < kt.loc["nominal", s], (s, kt)
+from drift.claims import Ledger
+
+ledger = Ledger("lab_dart_logs", figures_dir, full=check_claims)
+item = "lab: real DART logs"
+free = max(float((f1.loc[("nominal", h)] / f1.loc[("persistence", h)]).max()) for h in (5, 10, 20))
+print(ledger.claim("lab_dart.nominal_beats_persistence_free", item, "the nominal model predicts "
+                   "the real free driving better than persistence", free, "<", 1.0,
+                   what="worst RMSE ratio nominal / persistence over the states, 5, 10, 20 steps",
+                   figure="fig_lab_dart_drift_horizon.png"))
+for s_ in ("vx", "vy"):
+    print(ledger.claim(f"lab_dart.nominal_fails_drift_{s_}", item, "at large slip the nominal model "
+                       "is worse than persistence (the lab's starting point)",
+                       float(k.loc["nominal", s_] / k.loc["persistence", s_]), ">", 1.0,
+                       what=f"{s_} RMSE ratio nominal / persistence on the drift runs, {horizon} steps",
+                       figure="table_lab_dart_drift_rmse.md"))
+for name, cid, words in (("Σrw calibration", "lab_dart.sigma_rw_beats_both",
+                          "Σrw's calibration beats persistence and the nominal model on the held-out drift run"),
+                         (lab_name, "lab_dart.lab_beats_both",
+                          "the lab's final model beats persistence and the nominal model on the held-out "
+                          "drift run in vx, vy, r and wheel speed (issue 18)")):
+    ratio = max(float(kt.loc[name, s_] / min(kt.loc["persistence", s_], kt.loc["nominal", s_])) for s_ in S)
+    print(ledger.claim(cid, item, words, ratio, "<", 1.0,
+                       what=f"worst RMSE ratio {name} / min(persistence, nominal) over vx, vy, r, ω, "
+                            f"{horizon} steps", figure="table_lab_dart_heldout_drift.md"))
 print(f"total {time.perf_counter() - t0:.0f} s")

@@ -46,6 +46,7 @@ solved_cost = 0.118
 prior_share = 0.9
 random_share = 0.25
 ablation_opt_iter = [10, 30]
+ablation_noise_opt_iter = [10]
 ablation_runs = 2
 jobs = 2
 check_claims = True
@@ -97,27 +98,31 @@ save_table(sensitivity, figures_dir, "table_sigma_c_sensitivity", floatfmt=".3g"
 sensitivity
 
 # %% [markdown]
-# ## The optimiser's budget per update: 10 against 30 L-BFGS iterations
+# ## The optimiser's budget per update, and the GP's noise propagated
 # The figures' Σc (scale 0), the drift task, `ablation_runs` learning runs of `drift_iter`
-# updates each with either budget: the learning curve (evaluated mean cost of each update's
-# policy, mean over the runs) and what the model predicted for it. 30 iterations per update was
-# the setting before; the curves decided for 10 (`docs/sigma-c.md`).
+# updates each: with 10 or 30 L-BFGS iterations per update (30 was the setting before; the
+# curves decided for 10), and with 10 and the dynamics GP's learned noise propagated as process
+# noise (`drift.mm.propagate.WithNoise`; the reference PILCO propagates none). Per arm: the
+# learning curve (evaluated mean cost of each update's policy, mean over the runs) and what the
+# model predicted for it (`docs/sigma-c.md`).
 
 # %%
+arms = [(f"{oi} its", oi, False) for oi in ablation_opt_iter]
+arms += [(f"{oi} its, noise propagated", oi, True) for oi in ablation_noise_opt_iter]
 curves = []
-for oi in ablation_opt_iter:
+for arm, oi, noise in arms:
     cfg = car_sim.CarStudyConfig(task="drift", H=H, n_iter=drift_iter, opt_iter=oi,
                                  max_points=drift_points, n_basis=n_basis, n_eval=n_eval,
-                                 perturbation_scale=figures_scale)
+                                 perturbation_scale=figures_scale, propagate_noise=noise)
     for r in car_sim.learning_runs(range(ablation_runs), cfg, "ocp", jobs=jobs,
-                                   progress=f"drift, {oi} L-BFGS iterations"):
+                                   progress=f"drift, {arm}"):
         for k in range(r.n_updates + 1):
-            curves.append({"L-BFGS iterations per update": oi, "run": r.seed, "update": k,
+            curves.append({"arm": arm, "run": r.seed, "update": k,
                            "executed mean": r.curve[k].mean(),
                            "predicted": r.predicted[k - 1] if k else np.nan})
-ablation = (pd.DataFrame(curves).groupby(["L-BFGS iterations per update", "update"])
-            [["executed mean", "predicted"]].mean().unstack(0))
-ablation.columns = [f"{a}, {b} its" for a, b in ablation.columns]
+ablation = (pd.DataFrame(curves).groupby(["arm", "update"])[["executed mean", "predicted"]]
+            .mean().unstack(0))
+ablation.columns = [f"{a}: {b}" for a, b in ablation.columns]
 save_table(ablation.reset_index(), figures_dir, "table_learning_ablation", floatfmt=".3g")
 ablation
 

@@ -165,3 +165,24 @@ def test_bad_inputs_are_named():
         GPDynamics.from_data(np.zeros((3, 1)), np.zeros((3, 1)), np.array([[0.0], [0.0], [-40.0]]))
     with pytest.raises(MomentMatchingError, match="policy shapes inconsistent"):
         RBFPolicy(inputs=np.zeros((4, 2)), targets=np.zeros((3, 1)), hyp=np.zeros((4, 1)), max_u=1.0)
+
+
+def test_propagated_noise_adds_the_noise_variance_and_keeps_the_gradient_exact(models):
+    """WithNoise: each step's predicted change carries sn^2 on its diagonal (the variance grows
+    by it), the mean is unchanged, and dJ/dp still matches finite differences."""
+    from drift.mm.propagate import WithNoise
+    from drift.pilco import moment_dynamics
+
+    world, pol, sim_gp, _ = models
+    plain = moment_dynamics(sim_gp)
+    noisy = WithNoise.from_model(plain, sim_gp)
+    np.testing.assert_allclose(noisy.noise_var, np.exp(2 * sim_gp.log_hyp[-1]))
+    m, s = world.m0, world.S0
+    r_plain = value_and_grad(pol, m, s, world.plant, plain, world.cost, 1, grad=False)[2]
+    r_noisy = value_and_grad(pol, m, s, world.plant, noisy, world.cost, 1, grad=False)[2]
+    np.testing.assert_allclose(r_noisy.M, r_plain.M, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(np.diag(r_noisy.S[1] - r_plain.S[1]), noisy.noise_var, rtol=1e-10)
+    J, g, _ = value_and_grad(pol, world.m0, world.S0, world.plant, noisy, world.cost, 30)
+    f = lambda q: value_and_grad(pol.with_params(q), world.m0, world.S0, world.plant, noisy,
+                                 world.cost, 30, grad=False)[0]
+    np.testing.assert_allclose(g, _fd(f, pol.params, 1e-4), rtol=2e-5, atol=1e-7)

@@ -122,6 +122,32 @@ class GPDynamics:
         return gp_moments_stacked(self.stacked, self.log_l, self.log_sf2, m, s)
 
 
+@dataclass(frozen=True)
+class WithNoise:
+    """Dynamics whose predicted change also carries ``noise_var (E,)`` on its diagonal: a GP's
+    learned noise variance treated as process noise and propagated. The reference PILCO does not
+    (its last version removed it; :func:`propagate` adds no noise), so this is an option, off
+    unless asked for (the learning study of ``docs/sigma-c.md``). The added variance does not
+    depend on the input distribution, so the vector-Jacobian product is the inner one's."""
+
+    inner: object
+    noise_var: np.ndarray
+
+    @classmethod
+    def from_model(cls, dynamics, model) -> "WithNoise":
+        """``dynamics`` with the noise variances ``sn^2`` of the trained ``model`` (its
+        ``log_hyp``'s last row)."""
+        return cls(dynamics, np.exp(2.0 * np.asarray(model.log_hyp)[-1]))
+
+    @property
+    def input_dim(self) -> int:
+        return self.inner.input_dim
+
+    def moments(self, m, s):
+        M, S, V, vjp = self.inner.moments(m, s)
+        return M, S + np.diag(self.noise_var), V, vjp
+
+
 @lru_cache(maxsize=256)
 def _index(idx: tuple):
     """``(idx, np.ix_(idx, idx))`` as arrays, for indexing a state's mean and covariance."""

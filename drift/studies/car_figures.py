@@ -114,9 +114,10 @@ def draw_mean_std(initial_eps, learned_eps, target, *, labels=("initial policy",
         ax.axhline(_target_value(target, name), color="k", ls=":", lw=0.8, label="drift target")
         ax.set_ylabel(ylabel)
         ax.set_xlabel("t (s)")
-    axes[0].legend(fontsize=7.5, loc="lower right")
-    axes[0].set_title(title, loc="left")
-    fig.tight_layout()
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=3, fontsize=8,
+               frameon=False)
+    axes[0].set_title(title, loc="left", fontsize=9, pad=22)
+    fig.tight_layout(rect=(0, 0, 1, 0.92))
     return fig
 
 
@@ -140,7 +141,7 @@ def draw_learning_curves(groups, *, kept=None, title="learning curves", ylabel="
     (mean over the runs). ``groups`` maps a label to ``(runs, color)`` (runs of
     :class:`drift.studies.car_sim.LearningRun`); ``kept`` marks the update whose policy the
     figure's claims use."""
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    fig, ax = plt.subplots(figsize=(7.6, 4.6))
     for label, (runs, color) in groups.items():
         k = _curve_band(ax, runs, color, f"{label}: executed (mean ± std over {len(runs)} runs)")
         P = np.array([r.predicted for r in runs])
@@ -148,12 +149,12 @@ def draw_learning_curves(groups, *, kept=None, title="learning curves", ylabel="
                 label=f"{label}: predicted by the GP model")
     if kept is not None:
         ax.axvline(kept, color="0.3", ls=":", lw=1.0)
-        ax.annotate(f"policy kept: update {kept}", (kept, ax.get_ylim()[1]), xytext=(4, -12),
-                    textcoords="offset points", fontsize=8, color="0.3")
+        ax.annotate(f"policy kept: update {kept}", (kept, ax.get_ylim()[1]), xytext=(-4, -12),
+                    textcoords="offset points", fontsize=8, color="0.3", ha="right")
     ax.set_xlabel("PILCO update (0: the initial policy)")
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=7.5)
+    ax.legend(fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
     fig.tight_layout()
     return fig
 
@@ -238,8 +239,9 @@ def draw_turning(prior_runs, random_runs, final_prior, final_random, solved_cost
         counts, _ = np.histogram(np.clip(final, 0, 1), bins=edges)
         axes[3].bar(centres + (i - 0.5) * width, counts, width=width, color=color, label=label)
     axes[3].axvline(0.5, color="k", ls=":", lw=0.8)
-    axes[3].text(0.45, axes[3].get_ylim()[1] * 0.95, "solved | not", ha="right", va="top",
-                 fontsize=7.5)
+    axes[3].annotate("← solved | not solved →", (0.5, 1.0), xycoords=("data", "axes fraction"),
+                     xytext=(0, 4), textcoords="offset points", ha="center", va="bottom",
+                     fontsize=7.5)
     axes[3].set_xticks(centres)
     axes[3].set_xticklabels([f"{a:.2f}–{b:.2f}" for a, b in zip(edges[:-1], edges[1:])],
                             rotation=30, fontsize=7)

@@ -42,7 +42,9 @@ class CarStudyConfig:
     sensitivity study's (``docs/sigma-c.md``). The defaults of ``n_iter`` and ``opt_iter``
     come from the learning curves (``docs/sigma-c.md``): with 10 L-BFGS iterations an update
     moves the policy less far from the data than with 30, and the curves are flat by the
-    fourth update."""
+    fourth update. ``propagate_noise``: PILCO's predictions also carry the dynamics GP's learned
+    noise (:class:`drift.mm.propagate.WithNoise`; the reference does not, and neither do the
+    figures: an option of the learning study)."""
 
     task: str = "drift"
     H: int = 60
@@ -56,6 +58,7 @@ class CarStudyConfig:
     throttle: float = 1.0
     sigma: float = 1.0
     perturbation_scale: float = 0.0
+    propagate_noise: bool = False
 
     def pilco_config(self) -> PilcoConfig:
         return PilcoConfig(H=self.H, n_iter=self.n_iter, opt_iter=self.opt_iter,
@@ -379,6 +382,15 @@ def _learning_run_from_params(p: dict) -> LearningRun:
     return _learning_run(int(p["seed"]), CarStudyConfig(**p["cfg"]), p["init"])
 
 
+def _cfg_key(cfg: CarStudyConfig) -> dict:
+    """The configuration as the store's key: an option at its default that was added after
+    results were stored (``propagate_noise=False``) is left out, so those results stay theirs."""
+    d = asdict(cfg)
+    if not d["propagate_noise"]:
+        del d["propagate_noise"]
+    return d
+
+
 #: numerics version of a learning run: bump it when a change alters its numbers (a change that
 #: alters none keeps the committed results; docs/results-store.md).
 #: 2: the compiled moment-matching kernels (other last bits); Σs with the servo state, the
@@ -391,15 +403,15 @@ LEARNING_RUN = Study(
     "car_learning_run", NUMERICS, LearningRun.to_data, LearningRun.from_data,
     compute=_learning_run_from_params, store="results", depends=DEPENDS,
     canaries=({"seed": 0, "init": "ocp",
-               "cfg": asdict(CarStudyConfig(H=20, n_iter=1, opt_iter=3, max_points=60,
-                                            n_basis=10, n_eval=1))},))
+               "cfg": _cfg_key(CarStudyConfig(H=20, n_iter=1, opt_iter=3, max_points=60,
+                                              n_basis=10, n_eval=1))},))
 
 
 def learning_run(seed: int, cfg: CarStudyConfig, init: str = "ocp") -> LearningRun:
     """PILCO in Σc from the ``init`` policy (``"ocp"`` or ``"random"``) for one seed (stored)."""
     if init not in ("ocp", "random"):
         raise ValueError(f"init must be 'ocp' or 'random', got {init!r}")
-    return LEARNING_RUN.get({"seed": int(seed), "init": init, "cfg": asdict(cfg)})
+    return LEARNING_RUN.get({"seed": int(seed), "init": init, "cfg": _cfg_key(cfg)})
 
 
 def evaluate(world: CarWorld, policy, cfg: CarStudyConfig, seed: int) -> tuple:
@@ -419,11 +431,17 @@ def _learning_run(seed: int, cfg: CarStudyConfig, init: str) -> LearningRun:
         policy0 = ocp_policy(cfg, np.random.default_rng(0))
     else:
         policy0 = random_rbf_policy(world.task, cfg.n_basis, rng)
+    if cfg.propagate_noise:
+        from drift.mm.propagate import WithNoise
+
+        dynamics_of = lambda model: WithNoise.from_model(moment_dynamics(model), model)
+    else:
+        dynamics_of = moment_dynamics
     first = world.rollout(policy0, cfg.H, rng)
-    run = pilco(world, policy0, rng, cfg.pilco_config(), episodes=[first])
+    run = pilco(world, policy0, rng, cfg.pilco_config(), episodes=[first], make_dynamics=dynamics_of)
     policies = (policy0,) + tuple(it.policy for it in run.iterations)
     predictions = [value_and_grad(it.policy, world.m0, world.S0, world.plant,
-                                  moment_dynamics(it.model), world.cost, cfg.H, grad=False)[2]
+                                  dynamics_of(it.model), world.cost, cfg.H, grad=False)[2]
                    for it in run.iterations]
     D = len(world.m0)
     pred_mean = np.array([r.M for r in predictions]).reshape(len(predictions), cfg.H + 1, D)
