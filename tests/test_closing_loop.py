@@ -67,7 +67,7 @@ def test_model_file_bad_input_is_named(tmp_path):
 def test_sim_world_is_sigma_c_unless_a_model_file_is_named(tmp_path):
     cfg = car_rw.RealWorldConfig(H=20)
     default = car_rw.sim_world(cfg)
-    assert default.world == sigma_c() and default.task == car_sim.sigma_c_world(cfg.car_config()).task
+    assert default.world == sigma_c(perturbation_scale=0.0) and default.task == car_sim.sigma_c_world(cfg.car_config()).task
     plus = lab_loop.lab_sigma_c(_lab_like_model())
     path = save_model(tmp_path / "plus.json", plus)
     world = car_rw.sim_world(car_rw.RealWorldConfig(H=20, sim_model=str(path)))
