@@ -239,8 +239,8 @@ def draw_turning(prior_runs, random_runs, final_prior, final_random, solved_cost
         counts, _ = np.histogram(np.clip(final, 0, 1), bins=edges)
         axes[3].bar(centres + (i - 0.5) * width, counts, width=width, color=color, label=label)
     axes[3].axvline(0.5, color="k", ls=":", lw=0.8)
-    axes[3].annotate("← solved | not solved →", (0.5, 1.0), xycoords=("data", "axes fraction"),
-                     xytext=(0, 4), textcoords="offset points", ha="center", va="bottom",
+    axes[3].annotate("solved ← | → not solved", (0.5, 0.6), xycoords=("data", "axes fraction"),
+                     xytext=(3, 0), textcoords="offset points", ha="left", va="center",
                      fontsize=7.5)
     axes[3].set_xticks(centres)
     axes[3].set_xticklabels([f"{a:.2f}–{b:.2f}" for a, b in zip(edges[:-1], edges[1:])],

@@ -14,7 +14,7 @@ from matplotlib.patches import FancyArrowPatch, FancyBboxPatch, Rectangle
 
 #: (key, title, the module lines) of the three boxes, left to right
 BOXES = (
-    ("s", r"$\Sigma_s$: simple model", ("drift.vehicle.sigma_s", "optimal control: drift.ocp",
+    ("s", r"$\Sigma_s$: simple model", ("drift.vehicle.sigma_s_world", "optimal control: drift.ocp",
                                         "RBF fit of π*: drift.ocp.rbf_init")),
     ("c", r"$\Sigma_c$: complex simulator", ("drift.vehicle.sigma_c", "PILCO: drift.pilco",
                                              "moment matching: drift.mm")),
