@@ -52,6 +52,7 @@ rank_params = ["tire_d_front", "tire_d_rear", "motor_force", "combined_slip.slip
 candidates = ["servo_lag", "latency", "friction_change", "load_transfer", "motor_deadband",
               "kinetic_friction", "motor_lag"]
 drift_train_rows = 200
+floor_rank_params = ["tire_d_front", "tire_d_rear", "motor_force"]
 stride = 40
 max_nfev = 8
 n_starts = 2
@@ -264,12 +265,14 @@ by_stage.round(3)
 # floors at once, so a floor-specific friction is out of its reach, and `friction_change` can only
 # scale every floor alike. Here the lab starts from the same nominal model but re-fits and ranks on
 # the drift floor's own circles only (`81_circles_tape_and_tiles`, 2 files: slow steering ramps,
-# no drift), ranking on the first drift run as above and testing on the second.
+# no drift), ranking on the whole first drift run and the first held-out free driving (its training
+# has no drift, so the whole run is held out), re-fitting `floor_rank_params`, testing on the second.
 
 # %%
 floor_paths = sorted(pick("/81_circles"))
-floor_history = greedy(nominal, [logs[p] for p in floor_paths], rank_held, candidates,
-                       fit_params=rank_params, horizon=horizon, max_rounds=max_rounds + 1,
+floor_held = combine([logs[held_drift_paths[0]], logs[held_free_paths[0]]])
+floor_history = greedy(nominal, [logs[p] for p in floor_paths], floor_held, candidates,
+                       fit_params=floor_rank_params, horizon=horizon, max_rounds=max_rounds + 1,
                        n_boot=n_boot,
                        fit_options={"stride": stride, "n_starts": n_starts, "max_nfev": max_nfev})
 for r in floor_history.rankings:

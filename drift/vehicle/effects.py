@@ -380,11 +380,73 @@ class RearDrive(Effect):
         return 0.0 * q.kappa_f, q.alpha_f, q.kappa_r, q.alpha_r
 
 
+class KineticFriction(Effect):
+    """Friction that falls past the peak: a sliding contact patch grips less (kinetic friction).
+
+    With the sliding speed of each contact patch ``v_s = vref sqrt(kappa^2 + tan(alpha)^2)``
+    (m/s: the speed of the patch over the ground, from the slips of the ``slips`` stage), both
+    force coefficients of that axle are scaled by::
+
+        f = k + (1 - k) / (1 + (v_s / v_slide)^2)
+
+    so the force keeps its direction (along the patch's slip velocity with ``combined_slip``)
+    and falls from the curves' value at small sliding speed (``f = 1`` to second order) to the
+    fraction ``k`` (kinetic over peak friction) when the patch slides much faster than
+    ``v_slide``. The magic-formula curves at C < 1 never fall past their peak; rubber on a smooth
+    floor does (the Stribeck-like fall of kinetic friction): a wheel spinning at 3 m/s under a
+    car moving at 1 m/s drives it less than the peak. Plausible ``k`` 0.3-1, ``v_slide``
+    0.2-3 m/s. Off in every built-in world.
+    """
+
+    name = "kinetic_friction"
+    params = (Param("kinetic_ratio", "-", 0.6, 0.05, 1.0,
+                    "friction of a fast-sliding patch relative to the curves (kinetic / peak)"),
+              Param("v_slide", "m/s", 1.0, 0.02, 20.0,
+                    "sliding speed of the contact patch at which the friction is half-way down"))
+
+    def tire_coefficients(self, v, q, B):
+        def scaled(mu, kappa, alpha, vref):
+            sigma = B.tan(alpha)
+            slide = vref * B.sqrt(kappa * kappa + sigma * sigma + 1e-12) / v.v_slide
+            f = v.kinetic_ratio + (1.0 - v.kinetic_ratio) / (1.0 + slide * slide)
+            return mu[0] * f, mu[1] * f
+
+        return (scaled(q.mu_f, q.kappa_f, q.alpha_f, q.vref_f),
+                scaled(q.mu_r, q.kappa_r, q.alpha_r, q.vref_r))
+
+
+class MotorLag(Effect):
+    """Drivetrain/motor time constant: the effective throttle follows the command with a lag.
+
+    ``throttle_lag_dot = (throttle_in - throttle_lag) / tau`` (1/s), where ``throttle_in`` is
+    the effective throttle of the effects before this one (the command if none), and
+    ``throttle_lag`` (dimensionless) is then the effective throttle: the motor current and the
+    speed controller's ramp do not follow a throttle step at once. The DART authors' own model
+    filters the throttle with a time constant of about 0.084 s (the default). Plausible
+    0.01-0.5 s. Adds the state ``throttle_lag``, 0 at the start unless the caller gives it (the
+    first command in :meth:`initial_state`). Off in every built-in world.
+    """
+
+    name = "motor_lag"
+    params = (Param("tau", "s", 0.084, 0.005, 2.0, "time constant of the motor's response to throttle"),)
+    states = ("throttle_lag",)
+
+    def throttle(self, v, q, B):
+        q.motor_lag_input = q.throttle
+        return q.x.throttle_lag
+
+    def derivatives(self, v, q, B):
+        return {"throttle_lag": (q.motor_lag_input - q.x.throttle_lag) / v.tau}
+
+    def initial_state(self, v, x, u):
+        return {"throttle_lag": u.throttle}
+
+
 #: Built-in effects by name (read-only). User effects need not be registered:
 #: pass the object to :meth:`Model.with_effect`.
 EFFECTS: Mapping[str, Effect] = MappingProxyType({e.name: e for e in (
     ServoLag(), Latency(), CombinedSlip(), LoadTransfer(), MotorCurve(), MotorDeadband(),
-    RollingResistance(), FrictionChange(), RearDrive())})
+    RollingResistance(), FrictionChange(), RearDrive(), KineticFriction(), MotorLag())})
 
 
 def get_effect(name_or_effect) -> Effect:
