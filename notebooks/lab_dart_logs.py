@@ -37,7 +37,9 @@
 # calibrated to these logs, not the car) beats both persistence and the nominal model at 10
 # steps in every state on the held-out drift run.
 #
-# **Figures and tables written** (`figures/`): Fig `fig_lab_dart_drift_horizon` (error against
+# **Figures and tables written** (`figures/`): Fig `fig_lab_dart_heldout_horizon` (the held-out
+# drift run: the lab's final model and Σrw's calibration against nominal and persistence, error
+# against horizon), Fig `fig_lab_dart_drift_horizon` (error against
 # horizon on the drift runs), Fig `fig_lab_dart_worst_segments`, Fig `fig_lab_dart_error_by_effect`
 # and Table `table_lab_dart_error_by_effect` (the held-out drift error stage by stage), Table `table_lab_dart_drift_rmse`,
 # Table `table_lab_dart_ranking`, Table `table_lab_dart_heldout_drift`.
@@ -138,6 +140,7 @@ pd.concat([measured_baseline, ours]).round(3)
 # %%
 fig = horizon_figure(cmp_drift)
 fig.suptitle("real DART drift runs (held-out): nominal model vs persistence", fontsize=9)
+fig.subplots_adjust(top=0.78)
 save_figure(fig, figures_dir, "fig_lab_dart_drift_horizon")
 
 # %% [markdown]
@@ -213,6 +216,14 @@ preds_test["Σrw calibration"] = predict(rw, test, H)
 cmp_test = compare(test, preds_test)
 wide_test = wide_table(cmp_test)
 save_table(wide_test, figures_dir, "table_lab_dart_heldout_drift")
+fig = horizon_figure(cmp_test)
+fig.suptitle("held-out real DART drift run: the lab's final model and Σrw's calibration against "
+             "the nominal model and persistence", fontsize=9)
+handles, labels = fig.axes[0].get_legend_handles_labels()
+fig.axes[0].get_legend().remove()
+fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
+fig.subplots_adjust(top=0.78, bottom=0.3)
+save_figure(fig, figures_dir, "fig_lab_dart_heldout_horizon")
 wide_test[wide_test.horizon == horizon].round(3)
 
 # %% [markdown]
