@@ -127,25 +127,6 @@ save_table(ablation.reset_index(), figures_dir, "table_learning_ablation", float
 ablation
 
 # %% [markdown]
-# ## What the perturbation does, recorded
-# Not a claim of the paper: the record of how the verdicts depend on our choice of Σc. The ledger
-# keeps the Fig 6 margin and the Fig 7 counts at the largest perturbation, so that a change of Σc
-# that moves them is seen.
-
-# %%
-big = sensitivity.iloc[-1]
-print(ledger.claim("sigma_c.fig06_with_perturbation", "§V-B (Σc)", "a more realistic simulator with "
-                   "stochastic dynamics: Fig 6's improvement under the per-episode perturbation",
-                   float(big["Fig 6: margin (SE)"]), ">", 2.0,
-                   what=f"Fig 6 margin at perturbation scale {big['perturbation scale']:g}", unit="SE",
-                   figure="table_sigma_c_sensitivity.md"))
-print(ledger.claim("sigma_c.fig07_with_perturbation", "§V-B (Σc)", "a more realistic simulator with "
-                   "stochastic dynamics: Fig 7's prior under the per-episode perturbation",
-                   int(big["Fig 7: prior solved"]), ">=", prior_share * n_turn_runs,
-                   what=f"prior runs of {n_turn_runs} solved at perturbation scale "
-                        f"{big['perturbation scale']:g}", figure="table_sigma_c_sensitivity.md"))
-
-# %% [markdown]
 # ## Compute: what the car figures' results cost
 # The compute time each stored car result recorded when it was made (`created.seconds` in the
 # store), summed per study; the wall time of a recomputation two at a time on this 2-core machine
@@ -172,3 +153,22 @@ if len(compute):
     compute["two at a time (h)"] = compute["compute (min)"] / 60 / 2
 save_table(compute, figures_dir, "table_car_compute", floatfmt=".3g")
 compute
+
+# %% [markdown]
+# ## What the perturbation does, recorded
+# Not a claim of the paper: the record of how the verdicts depend on our choice of Σc. The ledger
+# keeps the Fig 6 margin and the Fig 7 counts at the largest perturbation, so that a change of Σc
+# that moves them is seen.
+
+# %%
+big = sensitivity.iloc[-1]
+print(ledger.claim("sigma_c.fig06_with_perturbation", "§V-B (Σc)", "a more realistic simulator with "
+                   "stochastic dynamics: Fig 6's improvement under the per-episode perturbation",
+                   float(big["Fig 6: margin (SE)"]), ">", 2.0,
+                   what=f"Fig 6 margin at perturbation scale {big['perturbation scale']:g}", unit="SE",
+                   figure="table_sigma_c_sensitivity.md"))
+print(ledger.claim("sigma_c.fig07_with_perturbation", "§V-B (Σc)", "a more realistic simulator with "
+                   "stochastic dynamics: Fig 7's prior under the per-episode perturbation",
+                   int(big["Fig 7: prior solved"]), ">=", prior_share * n_turn_runs,
+                   what=f"prior runs of {n_turn_runs} solved at perturbation scale "
+                        f"{big['perturbation scale']:g}", figure="table_sigma_c_sensitivity.md"))
