@@ -33,11 +33,13 @@ MODELS = {
 
 def sample_points(model: Model, rng: np.random.Generator, count: int = 6):
     """States across the operating range (drift-like ones included) and commands."""
-    points = [(State(vx=0.68, vy=0.78, r=-3.7, omega=3.18 / R_W, delta=-0.3), (-1.0, 1.0))]
+    points = [(State(vx=0.68, vy=0.78, r=-3.7, omega=3.18 / R_W, delta=-0.3, throttle_lag=0.9),
+               (-1.0, 1.0))]
     for _ in range(count - 1):
         vx = rng.uniform(0.1, 3.5)
         values = dict(vx=vx, vy=rng.uniform(-1.0, 1.0), r=rng.uniform(-4.0, 4.0),
-                      omega=vx * rng.uniform(0.5, 4.0) / R_W, delta=rng.uniform(-0.3, 0.3))
+                      omega=vx * rng.uniform(0.5, 4.0) / R_W, delta=rng.uniform(-0.3, 0.3),
+                      throttle_lag=rng.uniform(-1.0, 1.0))
         points.append((State(**values), tuple(rng.uniform(-1.0, 1.0, 2))))
     names = model.state_names
     return [(State(**{n: getattr(x, n) for n in names}), u) for x, u in points]
