@@ -42,7 +42,12 @@ def main(argv: list[str] | None = None) -> int:
                                          description=COMMANDS[name][1])
     module.add_arguments(cmd_parser)
     args = cmd_parser.parse_args(argv[1:])
-    return int(module.main(args) or 0)
+    try:
+        return int(module.main(args) or 0)
+    except KeyboardInterrupt:
+        # one line, not the traceback: outputs are written whole (atomically) or not at all
+        print(f"interrupted: python -m drift {name} stopped before it finished", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -84,6 +84,12 @@ STUDIES = {
     "car_scratch": "drift.studies.car_rw:SCRATCH_RUN",
     "lab_confusion_case": "drift.lab.confusion:CASE",
 }
+#: studies whose results are stored but not recomputed from their parameters alone (their
+#: inputs are logs, known by hash): :func:`scan` decodes them too.
+STORED_ONLY = {
+    "lab_greedy": "drift.lab.store:GREEDY",
+    "lab_fit": "drift.lab.store:FIT",
+}
 
 
 class ResultStoreWarning(UserWarning):
@@ -360,6 +366,8 @@ def read_file(json_path: Path) -> dict:
     try:
         meta = json.loads(json_path.read_bytes().decode("utf-8"),
                           parse_constant=lambda c: (_ for _ in ()).throw(ValueError(c)))
+    except RecursionError:
+        raise BadResultFile("not a readable JSON file (nested too deeply)") from None
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise BadResultFile(f"not a readable JSON file ({exc.__class__.__name__}: {exc})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
@@ -373,9 +381,12 @@ def read_file(json_path: Path) -> dict:
         raise BadResultFile(f"holds {meta['name']}-{meta['key']}, not what its name says")
     arrays: dict[str, np.ndarray] = {}
     if meta["arrays"] is not None:
-        npz = json_path.with_name(str(meta["arrays"].get("file", "")))
-        if npz.parent != json_path.parent or npz.suffix != ".npz":
-            raise BadResultFile(f"names the array file {meta['arrays'].get('file')!r}")
+        file = meta["arrays"].get("file") if isinstance(meta["arrays"], dict) else None
+        if not isinstance(file, str) or Path(file).name != file or not file.endswith(".npz"):
+            raise BadResultFile(f"names the array file {meta['arrays']!r} (a file name beside it "
+                                f"is expected)" if not isinstance(meta["arrays"], dict)
+                                else f"names the array file {file!r}")
+        npz = json_path.with_name(file)
         try:
             blob = npz.read_bytes()
         except OSError as exc:
@@ -389,6 +400,8 @@ def read_file(json_path: Path) -> dict:
             raise BadResultFile(f"{npz.name} is not a NumPy archive of plain arrays ({exc})") from None
     try:
         meta["data"] = decode_tree(meta["data"], arrays)
+    except RecursionError:
+        raise BadResultFile("its data is nested too deeply") from None
     except (KeyError, TypeError, ValueError) as exc:
         raise BadResultFile(f"its data refers to a missing array ({exc})") from None
     return meta
@@ -482,6 +495,14 @@ class Study:
         return value
 
 
+def _decoder(name: str) -> Study:
+    """The study of ``name`` among :data:`STUDIES` and :data:`STORED_ONLY`."""
+    import importlib
+
+    module, attr = {**STUDIES, **STORED_ONLY}[name].split(":")
+    return getattr(importlib.import_module(module), attr)
+
+
 def study(name: str) -> Study:
     """The declared :class:`Study` called ``name`` (:data:`STUDIES`)."""
     import importlib
@@ -522,8 +543,15 @@ def scan(directory: Path) -> list[Entry]:
         if name in STUDIES and study(name).numerics != meta["numerics"]:
             out.append(Entry(p, "stale", name, f"numerics {meta['numerics']!r}, the study "
                                                f"declares {study(name).numerics!r}"))
-        else:
-            out.append(Entry(p, "ok", name))
+            continue
+        if name in STUDIES or name in STORED_ONLY:  # reads but does not decode: damaged too
+            try:
+                _decoder(name).decode(meta["data"])
+            except Exception as exc:    # noqa: BLE001 - any failure to decode is damage
+                out.append(Entry(p, "bad", name, f"its data does not decode "
+                                                 f"({exc.__class__.__name__}: {exc})"))
+                continue
+        out.append(Entry(p, "ok", name))
     for p in sorted(directory.iterdir()):
         if not p.is_file() or p.suffix == ".json" or p.name.startswith("."):
             continue

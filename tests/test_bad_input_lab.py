@@ -340,9 +340,11 @@ def test_calibrate_notices_a_stale_log(sim, tmp_path, capsys, how):
     run = tmp_path / "run"
     shutil.copytree(sim, run)
     logs = _logs(run)
-    if how == "unlisted":                   # another file (not a copy: that is refused as such)
+    if how == "unlisted":       # another run's log (not a re-saved copy: that is refused as such)
+        assert main(["simulate", "--seed", "2", "--duration", "5", "--out", str(tmp_path / "o")]) == 0
         logs.append(run / "log_009.csv")
-        logs[-1].write_text(logs[0].read_text().replace("\n", "\r\n"))
+        shutil.copyfile(tmp_path / "o" / "log_000.csv", logs[-1])
+        capsys.readouterr()
     else:
         logs[1].write_text(logs[1].read_text().replace("\n", "\r\n"))
     assert _diagnose(*logs, *QUICK, "--calibrate", "3", "--out", tmp_path / "d") == 2

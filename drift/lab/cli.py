@@ -205,9 +205,17 @@ _PIECE = re.compile(r"(.+)@(\d+(?:\.\d*)?)?:(\d+(?:\.\d*)?)?")
 def split_piece(text: str) -> tuple[Path, tuple[float, float] | None]:
     """``LOG@START:STOP`` -> ``(Path(LOG), (start, stop))`` in seconds (an end left out: 0 or
     infinity); anything else (a file whose name holds no such suffix) -> ``(Path(text), None)``.
-    A piece that is empty or backwards is refused with ``ValueError``."""
+    A piece that is empty or backwards is refused with ``ValueError``, and so is a suffix
+    ``@...`` after an existing log that is not ``START:STOP`` in plain non-negative seconds."""
     m = _PIECE.fullmatch(text)
-    if m is None or Path(text).is_file():
+    if Path(text).is_file():
+        return Path(text), None
+    if m is None:
+        head, at, spec = text.rpartition("@")
+        if at and Path(head).is_file():
+            raise ValueError(f"{text}: the piece @{spec} is not START:STOP in seconds from the "
+                             f"log's first row (plain non-negative numbers, either end may be "
+                             f"left out: {head}@0:10, {head}@10:)")
         return Path(text), None
     lo = float(m.group(2)) if m.group(2) else 0.0
     hi = float(m.group(3)) if m.group(3) else math.inf
@@ -260,30 +268,92 @@ def load_datasets(paths, fmt=None, wheel_radius: float | None = None) -> list[tu
             table = cut_piece(table, piece, name)
         out.append((name, table))
 
-    for p in paths:
+    names = dataset_names(paths)
+    samples = []
+    for p, label in zip(paths, names):
         path, piece = split_piece(str(p))
         spec = "" if piece is None else "@" + str(p).rsplit("@", 1)[1]
         if not path.is_file():
             raise FileNotFoundError(f"dataset {path} does not exist")
         if path.suffix == ".csv" and path.with_suffix(".json").is_file():
             table, meta = read_tidy(path)
-            raw_hash = {int(e["episode"]): e.get("sha256") for e in meta.get("episodes", [])}
-            for e in meta.get("episodes", []):
-                check_wheel_radius(f"{path.name}#{e.get('episode')}",
-                                   (e.get("format") or {}).get("wheel_radius_m"), wheel_radius)
+            episodes = {int(e["episode"]): e for e in meta.get("episodes", [])
+                        if isinstance(e, dict) and "episode" in e}
+            for ep, e in episodes.items():
+                check_wheel_radius(f"{label}#{ep}", (e.get("format") or {}).get("wheel_radius_m"),
+                                   wheel_radius)
             for ep, part in table.groupby("episode", sort=True):
-                key = raw_hash.get(int(ep)) or f"{sha256_file(path)}#{ep}"
-                add(f"{path.name}#{ep}{spec}", part.reset_index(drop=True), key, piece)
+                e = episodes.get(int(ep), {})
+                key = e.get("sha256") or f"{sha256_file(path)}#{ep}"
+                add(f"{label}#{ep}{spec}", part.reset_index(drop=True), key, piece)
+                samples.append((out[-1][0], out[-1][1], e.get("t0_pose_clock_s")))
         else:
-            check_wheel_radius(path.name, fmt.wheel_radius_m, wheel_radius)
+            check_wheel_radius(label, fmt.wheel_radius_m, wheel_radius)
             tidy = convert_file(path, fmt)
-            add(path.name + spec, tidy.data, tidy.provenance["sha256"] or sha256_file(path), piece)
+            add(label + spec, tidy.data, tidy.provenance["sha256"] or sha256_file(path), piece)
+            samples.append((out[-1][0], out[-1][1], tidy.provenance.get("t0_pose_clock_s")))
+    check_same_samples(samples)
     renumbered = []
     for i, (name, df) in enumerate(out):
         df = df.copy()
         df["episode"] = i
         renumbered.append((name, df))
     return renumbered
+
+
+def dataset_names(paths) -> list[str]:
+    """The name each dataset argument goes by in messages, ``--heldout`` and the report: its
+    file name, or the path as given when another argument names another file of that name."""
+    files = [split_piece(str(p))[0] for p in paths]
+    where: dict[str, set] = {}
+    for f in files:
+        where.setdefault(f.name, set()).add(f.resolve())
+    return [f.name if len(where[f.name]) == 1 else str(f) for f in files]
+
+
+#: two logs whose pose agrees within these (m, rad) at this many moving control steps (1 s) at
+#: the same pose-clock times hold the same samples: one recording, whatever its bytes.
+SAME_POSITION_M, SAME_YAW_RAD, SAME_ROWS = 0.005, 0.02, 20
+
+
+def _moving_pose(table, t0):
+    """``(clock, x, y, psi)`` of the rows where the car moves (``STILL``): the samples that
+    identify a recording (a car standing still looks alike in any log)."""
+    import numpy as np
+
+    t = table["t"].to_numpy(dtype=float) + (float(t0) if t0 is not None else 0.0)
+    moving = np.zeros(len(table), dtype=bool)
+    for s, still in STILL.items():
+        if s in table.columns:
+            moving |= np.abs(table[s].to_numpy(dtype=float)) >= still
+    return (t, *(table[c].to_numpy(dtype=float) for c in ("x", "y", "psi")), moving)
+
+
+def check_same_samples(samples) -> None:
+    """``ValueError`` when two logs (``[(name, tidy table, pose-clock time of its t = 0 or
+    None)]``) hold the same samples: at :data:`SAME_ROWS` or more moving rows of one, the
+    other's pose (interpolated at the same pose-clock time) is within :data:`SAME_POSITION_M`
+    and :data:`SAME_YAW_RAD`. So a log re-saved with other bytes (line endings, a cut, a tidy
+    dataset of it) is found as well as a byte-identical copy."""
+    import numpy as np
+
+    poses = [(name, _moving_pose(table, t0)) for name, table, t0 in samples]
+    for i, (name, (t, x, y, psi, moving)) in enumerate(poses):
+        for other, (u, xo, yo, po, _) in poses[:i]:
+            inside = moving & (t >= u[0]) & (t <= u[-1])
+            if inside.sum() < SAME_ROWS:
+                continue
+            ti = t[inside]
+            turn = np.angle(np.exp(1j * (psi[inside] - np.interp(ti, u, po))))   # modulo 2 pi
+            near = ((np.hypot(x[inside] - np.interp(ti, u, xo), y[inside] - np.interp(ti, u, yo))
+                     <= SAME_POSITION_M) & (np.abs(turn) <= SAME_YAW_RAD))
+            if near.sum() >= SAME_ROWS:
+                raise ValueError(
+                    f"{other} and {name} are the same log: the pose agrees at {int(near.sum())} "
+                    f"moving control steps at the same times, "
+                    f"though the files differ (another copy, cut or re-saved): a log given twice "
+                    f"would be both fitted and held out; give it once (or pieces that do not "
+                    f"overlap, LOG@START:STOP)")
 
 
 def leave_out_flagged(logs, include=("deadman", "yaw_rate_wrap")):
@@ -358,18 +428,72 @@ def check_moving(logs, which: str) -> None:
                          f"rad/s): nothing to fit or score there")
 
 
-def split(logs, heldout):
-    """Training and held-out lists of ``(name, table)`` by whole log."""
+_HELD = re.compile(r"(.+?)(#\d+)?(@[^@/]*)?")
+
+
+def _held_keys(h: str, labels, files) -> list[str]:
+    """The log names (label, ``#episode``, ``@piece`` as :func:`load_datasets` gives them) that
+    one ``--heldout`` value means. Its file part is matched by path to the dataset argument
+    naming the same file; a bare file name that is no such path matches by name, and is refused
+    (``ValueError``) when arguments of that name are different files."""
+    m = _HELD.fullmatch(h)
+    part, rest = (h, "") if Path(h).is_file() or m is None else (m.group(1), h[len(m.group(1)):])
+    by_path = [lab for lab, f in zip(labels, files) if Path(part).is_file()
+               and f.is_file() and f.resolve() == Path(part).resolve()]
+    if by_path:
+        return [by_path[0] + rest]
+    if Path(part).name != part:                  # a path that names no dataset given
+        return []
+    named = {f.resolve(): lab for lab, f in zip(labels, files) if f.name == part}
+    if len(named) > 1:
+        raise ValueError(f"--heldout {h}: the datasets given hold {len(named)} different files "
+                         f"named {part} ({', '.join(sorted(named.values()))}); give the path")
+    return [lab + rest for lab in named.values()]
+
+
+def _name_forms(name: str, labels) -> set[str]:
+    """What a log's ``name`` answers to in ``--heldout``: itself, its dataset, its episode and
+    its piece as spelled on the command line (``dataset.csv@10:`` for ``dataset.csv#0@10:``)."""
+    label = max((lab for lab in labels if name.startswith(lab)), key=len, default=name)
+    rest = name[len(label):]
+    episode, _, piece = rest.partition("@")
+    forms = {name, label, label + episode}
+    if piece:
+        forms.add(f"{label}@{piece}")
+    return forms
+
+
+def split(logs, heldout, given=None, dropped=()):
+    """Training and held-out lists of ``(name, table)`` by whole log.
+
+    ``given``: the dataset arguments, to match a held-out path to the argument naming the same
+    file (default: the logs' names); ``dropped``: names of logs given whose rows were all left
+    out (flagged), for the message when one is held out."""
     if heldout:
-        keys = {Path(h).name for h in heldout}
-        base = lambda n: n.split("@")[0].split("#")[0]
-        is_held = lambda n: n in keys or n.split("@")[0] in keys or base(n) in keys
-        unknown = (keys - {n for n, _ in logs} - {n.split("@")[0] for n, _ in logs}
-                   - {base(n) for n, _ in logs})
+        if given is None:                   # the logs' datasets, from their names
+            given = list(dict.fromkeys(_HELD.fullmatch(n).group(1) for n, _ in logs))
+        given = [str(g) for g in given]
+        labels = dataset_names(given)
+        files = [split_piece(g)[0] for g in given]
+        wanted, unknown, gone = set(), [], []
+        every = [n for n, _ in logs] + list(dropped)
+        for h in heldout:
+            keys = _held_keys(str(h), labels, files)
+            hits = {n for n in every if _name_forms(n, labels) & set(keys)}
+            if not hits:
+                unknown.append(str(h))
+            elif not hits - set(dropped):
+                gone.append(str(h))
+            wanted |= hits
         if unknown:
-            raise ValueError(f"--heldout names logs that were not given: {sorted(unknown)}")
-        held = [(n, d) for n, d in logs if is_held(n)]
-        train = [(n, d) for n, d in logs if not is_held(n)]
+            raise ValueError(f"--heldout names logs that were not given: {sorted(unknown)} (the "
+                             f"logs given: {', '.join(labels)})")
+        if gone:
+            raise ValueError(f"--heldout {', '.join(gone)}: every row of it was left out as "
+                             f"flagged (the kinds --include-flagged does not name), so nothing "
+                             f"of it is left to hold out")
+        held = [(n, d) for n, d in logs if n in wanted]
+        train = [(n, d) for n, d in logs if n not in wanted]
     else:
         k = max(1, len(logs) // 3)
         train, held = logs[:-k], logs[-k:]
@@ -431,6 +555,8 @@ def main(args) -> int:
         return _main(args)
     except OSError as exc:
         message = describe_os_error(exc) if exc.errno is not None else exc.args[0]
+        if exc.errno is not None and exc.filename is None:     # name where it was writing
+            message = f"{args.out}: {message}"
         print(f"error: {message}", file=sys.stderr)
         return 2
     except (KeyError, ValueError) as exc:
@@ -439,37 +565,107 @@ def main(args) -> int:
         return 2
 
 
+def check_arguments(args) -> None:
+    """``ValueError`` for an argument out of its range or a file name that cannot be printed,
+    before anything is read or computed."""
+    for name in ("starts", "max_nfev", "stride", "boot", "horizon", "max_rounds"):
+        value = getattr(args, name, None)
+        if value is not None and value < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    if getattr(args, "calibrate", None) is not None and args.calibrate < 3:
+        raise ValueError(f"--calibrate needs at least 3 replicates, got {args.calibrate}")
+    texts = [*map(str, args.datasets), *map(str, args.heldout or ()), str(args.model),
+             str(args.format), str(args.out)]
+    for text in texts:
+        try:
+            text.encode("utf-8")
+        except UnicodeEncodeError:
+            raise ValueError(f"the file name {ascii(text)} is not valid UTF-8: rename the file "
+                             f"(it is printed in the report and the messages)") from None
+    if args.fit is not None and not [n for n in args.fit.split(",") if n.strip()]:
+        raise ValueError(f"--fit {args.fit!r} names no parameter")
+    if args.effects is not None and not [n for n in args.effects.split(",") if n.strip()]:
+        raise ValueError(f"--effects {args.effects!r} names no effect")
+
+
+def candidate_effects(args, model) -> list | None:
+    """``--effects`` as candidates (None: the default), each checked against the model; and
+    ``ValueError`` when nothing would be ranked."""
+    from drift.lab.rank import MISSET, misset_candidates
+    from drift.vehicle import EFFECTS, get_effect
+
+    have = list(model.effect_names)
+    candidates, seen = None, set()
+    if args.effects is not None:
+        candidates = []
+        for n in (n.strip() for n in args.effects.split(",") if n.strip()):
+            if n in seen:
+                raise ValueError(f"--effects names {n!r} twice")
+            seen.add(n)
+            if n.startswith(MISSET):
+                own = n[len(MISSET):]
+                if own not in have:
+                    raise ValueError(f"--effects {n}: {own!r} is not an effect of the model "
+                                     f"(its effects: {', '.join(have) or 'none'}); refit: "
+                                     f"re-fits one of them")
+                if not model.effect(own).effect.params:
+                    raise ValueError(f"--effects {n}: the effect {own!r} has no parameters to "
+                                     f"re-fit")
+                candidates.append(n)
+                continue
+            e = get_effect(n)
+            if e.name in have:
+                raise ValueError(f"--effects {n}: the model has this effect already (its "
+                                 f"effects: {', '.join(have)}); {MISSET}{n} re-fits it")
+            candidates.append(e)
+    pool = ([e for name, e in EFFECTS.items() if name not in have] if candidates is None
+            else candidates)
+    if not pool and (getattr(args, "no_misset", False) or not misset_candidates(model)):
+        raise ValueError(f"no candidate effect to rank: the model has every effect given "
+                         f"(its effects: {', '.join(have) or 'none'})"
+                         + ("" if getattr(args, "no_misset", False) else
+                            "; none of them has parameters to re-fit"))
+    return candidates
+
+
+def run_inputs(args) -> list[str]:
+    """Every file the run reads: the datasets (and a tidy one's sidecar), the model file, the
+    format file, the held-out paths; none may be inside what the run replaces."""
+    files = []
+    for text in (*map(str, args.datasets), *map(str, args.heldout or ())):
+        path = split_piece(text)[0]
+        files += [path, path.with_suffix(".json")]
+    for text in (str(args.model), str(args.format)):
+        if Path(text).exists():
+            files.append(Path(text))
+    return [str(f) for f in files if f.exists()]
+
+
 def _main(args) -> int:
     import functools
 
     from drift.logs import get_format
     from drift.paths import fresh_output_directory, manifest_lists, write_manifest
 
+    check_arguments(args)
     model = make_model(args.model)
     fit_params = fit_parameters(args, model)
     fmt = get_format(args.format)
-    candidates = None
-    if args.effects:
-        from drift.lab.rank import MISSET
-        from drift.vehicle import get_effect
-
-        candidates = [n.strip() if n.strip().startswith(MISSET) else get_effect(n.strip())
-                      for n in args.effects.split(",") if n.strip()]
+    candidates = candidate_effects(args, model)
     include = tuple(k.strip() for k in (args.include_flagged or "").split(",") if k.strip())
+    out = Path(args.out)
+    previous = functools.partial(manifest_lists, command=COMMAND)
+    inputs = run_inputs(args)
     logs, left_out = leave_out_flagged(load_datasets(args.datasets, fmt, model.params.wheel_radius),
                                        include)
-    train, held = split(logs, args.heldout)
+    train, held = split(logs, args.heldout, args.datasets, left_out["logs_dropped"])
     check_moving(train, "training")
     check_moving(held, "held-out")
     chain = None
     if args.calibrate is not None:
-        if args.calibrate < 3:
-            raise ValueError(f"--calibrate needs at least 3 replicates, got {args.calibrate}")
         chain = simulated_chain(args.datasets, [n for n, _ in train])
-    out = Path(args.out)
-    previous = functools.partial(manifest_lists, command=COMMAND)
     with fresh_output_directory(out, previous, COMMAND, force=args.force,
-                                inputs=args.datasets) as work:
+                                inputs=inputs) as work:
         _run(args, model, candidates, train, held, chain, left_out, work, fit_params)
         write_manifest(work, COMMAND)
     print(f"wrote {out / 'report.md'}, {out / 'ranking.csv'}, {out / 'final_model.json'}")
@@ -561,6 +757,8 @@ def _run(args, model, candidates, train, held, chain, left_out, out, fit_params=
     history = stored_greedy(model, train_df, [d for _, d in held], candidates, misset=misset,
                             max_rounds=rounds, store=store, **options)
     rankings = list(history.rankings)
+    if not rankings:
+        raise ValueError("no candidate effect left to rank (every one given is in the model)")
     final = history.model if history.adopted else None
     adopted = list(history.adopted)
     adopting = ([r for r in rankings if r.adopted] or [rankings[0]])[-1]

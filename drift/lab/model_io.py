@@ -57,7 +57,8 @@ def save_model(path: str | os.PathLike[str], model: Model | NoisyModel, *, descr
 
 def _numbers(where: str, name: str, values) -> dict[str, float]:
     if not isinstance(values, Mapping):
-        raise TypeError(f"{where}: {name!r} must be an object of name -> number")
+        raise ValueError(f"{where}: {name!r} must be an object of name -> number, got "
+                         f"{type(values).__name__}")
     out = {}
     for k, v in values.items():
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -111,7 +112,8 @@ def model_from_dict(data: Mapping, where: str = "model mapping") -> Model | Nois
     perturbation entries that are unknown or not finite non-negative numbers.
     """
     if not isinstance(data, Mapping):
-        raise TypeError(f"{where} must hold a JSON object")
+        raise ValueError(f"{where} must hold a JSON object (a model file's mapping), got "
+                         f"{type(data).__name__}")
     unknown = sorted(set(data) - _KEYS)
     if unknown:
         raise ValueError(f"{where} has unknown key(s) {unknown}; expected {sorted(_KEYS)}")
@@ -151,7 +153,7 @@ def model_from_dict(data: Mapping, where: str = "model mapping") -> Model | Nois
         return NoisyModel(model, _numbers(where, "process_noise", data.get("process_noise", {})),
                           _numbers(where, "perturbation", data.get("perturbation", {})))
     except (KeyError, ValueError, TypeError) as exc:
-        raise type(exc)(_plain(where, exc)) from None
+        raise (KeyError if isinstance(exc, KeyError) else ValueError)(_plain(where, exc)) from None
 
 
 def load_model(path: str | os.PathLike[str]) -> Model | NoisyModel:

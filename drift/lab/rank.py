@@ -623,6 +623,7 @@ def greedy(model: Model, train, heldout, candidates: Iterable | None = None, *,
 
         cands = None if pool is None else [c for c in pool if open_(c)]
         own = misset_candidates(current, exclude=done) if misset else []
+        own = [c for c in own if c not in (cands or ())]        # named in candidates: once
         if cands is not None and not cands and not own:
             break
         r = rank_effects(current, train, heldout, cands, misset=own, **options)

@@ -168,8 +168,21 @@ class _Tree:
 
 
 def _check_tree(tree) -> _Tree:
+    """The tree, decoded whole as a check (a tree that reads but does not decode is damage:
+    ``ValueError``); a loop whose models name a user's effect is decoded by
+    :func:`stored_greedy`, which knows the effect."""
     if not isinstance(tree, dict) or not {"rankings", "adopted", "model"} <= set(tree):
         raise ValueError("not a stored greedy loop")
+    try:
+        history = history_from_data(tree)
+    except KeyError as exc:
+        if not str(exc.args[0] if exc.args else "").startswith("unknown effect"):
+            raise ValueError(f"not a stored greedy loop ({exc.__class__.__name__}: {exc})") from None
+    except Exception as exc:        # noqa: BLE001 - any failure to decode is damage
+        raise ValueError(f"not a stored greedy loop ({exc.__class__.__name__}: {exc})") from None
+    else:
+        if not history.rankings:
+            raise ValueError("not a stored greedy loop (no round)")
     return _Tree(tree)
 
 
@@ -290,7 +303,15 @@ def stored_greedy(model, train, heldout, candidates: Iterable | None = None, *,
     if not isinstance(got, _Tree):
         return got
     user = [c for c in (cands or ()) if isinstance(c, Effect) and EFFECTS.get(c.name) is not c]
-    return history_from_data(got.tree, user)
+    try:
+        return history_from_data(got.tree, user)
+    except Exception as exc:        # noqa: BLE001 - a stored loop that does not decode: damage
+        from drift.cache import cache_dir, quarantine
+
+        path = cache_dir(store) / f"{GREEDY.name}-{GREEDY.key(params)}.json"
+        quarantine([path, path.with_suffix(".npz")],
+                   f"its data does not decode ({exc.__class__.__name__}: {exc})")
+    return through_store(GREEDY, params, compute, store)       # recomputed and stored again
 
 
 #: the stored fits of a model's base parameters (the notebooks' nominal models).

@@ -259,6 +259,12 @@ def _pose_clock(raw: RawLog, t: np.ndarray, options: ConvertOptions) -> tuple[np
         raise raw.error(f"pose gap of {dt[row - 1]:.4f} s before this row exceeds max_pose_gap_s = "
                         f"{options.max_pose_gap_s} s", row=row, role="pose_time")
     stamps = {"stamp_dt_median_s": float(np.median(dt)), "stamp_dt_max_s": float(dt.max())}
+    stamped_hz = 1.0 / float(np.median(dt))
+    if not 1 / MAX_RATE_RATIO <= stamped_hz / fmt.pose_rate_hz <= MAX_RATE_RATIO:
+        raise raw.error(f"the format declares pose_rate_hz = {fmt.pose_rate_hz:g} Hz, but the "
+                        f"time stamps give {stamped_hz:.4g} Hz (median interval "
+                        f"{np.median(dt):.4g} s): the declared rate is wrong; give the "
+                        f"recorder's rate in the format", role="pose_time")
     if not fmt.pose_frames_uniform:
         return t, {"method": "raw time stamps", **stamps}
     frame = np.r_[0, np.cumsum(np.maximum(np.round(dt * fmt.pose_rate_hz), 1))]
@@ -733,6 +739,7 @@ def _recorded_motion(raw: RawLog, chk: _Checked, psi: np.ndarray, tau: np.ndarra
         else:                             # motion-capture body frame -> lab frame
             vxw = np.cos(psi_m) * sig["vx_body"] - np.sin(psi_m) * sig["vy_body"]
             vyw = np.sin(psi_m) * sig["vx_body"] + np.cos(psi_m) * sig["vy_body"]
+        _check_velocity_frame(raw, chk, vxw, vyw, half, order)
         f, l = fmt.pose_point_forward_m, fmt.pose_point_left_m
         dx, dy = f * np.cos(psi_m) - l * np.sin(psi_m), f * np.sin(psi_m) + l * np.cos(psi_m)
         vxw, vyw = vxw + r_frames * dy, vyw - r_frames * dx     # v_com = v_point - r x d
@@ -741,6 +748,45 @@ def _recorded_motion(raw: RawLog, chk: _Checked, psi: np.ndarray, tau: np.ndarra
         vx, vy = local_polynomial(t, body, tau, half, order)[0].T
     return vx, vy, r_k, record, segments
 
+
+#: a pose rate the stamps give that is further than this factor from the declared one is a
+#: wrong declaration (not jitter, which the frame grid absorbs).
+MAX_RATE_RATIO = 1.25
+
+#: recorded velocities further than this from the pose's (RMS over the frames, as a fraction of
+#: the pose speed's RMS) are in another frame than the format declares, or wrong.
+MAX_VELOCITY_MISMATCH = 0.3
+
+
+def _check_velocity_frame(raw: RawLog, chk: _Checked, vxw: np.ndarray, vyw: np.ndarray,
+                          half: float, order: int) -> None:
+    """``LogFormatError`` when the recorded velocities of the motion-capture point, read in the
+    declared frame and turned into the lab frame (``vxw, vyw``, m/s per frame), disagree with
+    the pose's differences (the point's filtered derivative) by more than
+    :data:`MAX_VELOCITY_MISMATCH` of the speed; the message says how well the other frame would
+    fit. A car that hardly moves (pose speed RMS below 0.1 m/s) is not judged."""
+    fmt, t = raw.fmt, chk.t
+    _, v_pose = local_polynomial(t, np.column_stack([chk.x, chk.y]), t, half, order)
+    speed = float(np.sqrt(np.mean(np.sum(v_pose ** 2, axis=1))))
+    if not speed > 0.1:
+        return
+    off = float(np.sqrt(np.mean((vxw - v_pose[:, 0]) ** 2 + (vyw - v_pose[:, 1]) ** 2))) / speed
+    if off <= MAX_VELOCITY_MISMATCH:
+        return
+    declared = fmt.velocity_frame
+    c, s_ = np.cos(chk.yaw), np.sin(chk.yaw)
+    if declared == "world":        # the same numbers read as body-frame velocities
+        a, b = c * vxw - s_ * vyw, s_ * vxw + c * vyw
+    else:                          # undo the rotation: the recorded numbers as world-frame
+        a, b = c * vxw + s_ * vyw, -s_ * vxw + c * vyw
+    other = float(np.sqrt(np.mean((a - v_pose[:, 0]) ** 2 + (b - v_pose[:, 1]) ** 2))) / speed
+    pair = [fmt.column(r) for r in ("vx_" + declared, "vy_" + declared)]
+    other_frame = "body" if declared == "world" else "world"
+    raise raw.error(f"the recorded velocities {pair}, declared {declared}-frame, disagree with "
+                    f"the pose's: RMS difference {off:.0%} of the pose speed (RMS {speed:.3g} "
+                    f"m/s; at most {MAX_VELOCITY_MISMATCH:.0%} is accepted); read as "
+                    f"{other_frame}-frame they would differ by {other:.0%}: check the format's "
+                    f"roles (vx_{declared}, vy_{declared} or vx_{other_frame}, vy_{other_frame})")
 
 #: the sidecar's schema; version 2 records the CSV's SHA-256 (``csv_sha256``).
 SCHEMA = "drift.logs tidy dataset, version 2"
@@ -802,6 +848,12 @@ def write_tidy(logs: Sequence[TidyLog], out_dir: str | os.PathLike[str],
                 if target.exists() and os.path.samefile(source, target):
                     raise ValueError(f"{target}: the output would overwrite the raw input "
                                      f"{log.provenance['source']}; choose another --out or --name")
+    foreign = _not_a_previous_pair(csv_path, json_path)
+    if foreign is not None:
+        raise ValueError(f"{foreign}: exists and is not part of a dataset written by drift logs "
+                         f"convert ({csv_path.name} with its sidecar {json_path.name}, which "
+                         f"records the CSV's hash), so it is left as it is; choose another --out "
+                         f"or --name")
     table = pd.concat([log.data for log in logs], ignore_index=True)
     csv_bytes = table.to_csv(index=False).encode("utf-8")
     meta = {"csv_sha256": hashlib.sha256(csv_bytes).hexdigest(), **meta}
@@ -809,6 +861,29 @@ def write_tidy(logs: Sequence[TidyLog], out_dir: str | os.PathLike[str],
                         json_path: (json.dumps(meta, indent=2) + "\n").encode("utf-8")})
     return csv_path, json_path
 
+
+def _not_a_previous_pair(csv_path: Path, json_path: Path) -> Path | None:
+    """The file among ``csv_path``, ``json_path`` that a new dataset would replace although no
+    earlier :func:`write_tidy` wrote it (None when both are absent or are such a pair). A pair
+    is recognised by its sidecar: a JSON object of this schema whose ``csv_sha256`` is the
+    CSV's hash (a version-1 sidecar, which records none, with any CSV beside it)."""
+    import hashlib
+
+    if not csv_path.exists() and not json_path.exists():
+        return None
+    try:
+        meta = json.loads(json_path.read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return json_path if json_path.exists() else csv_path
+    if not isinstance(meta, dict) or meta.get("schema") not in (SCHEMA, SCHEMA_UNCHECKED):
+        return json_path
+    if not csv_path.exists() or meta.get("schema") == SCHEMA_UNCHECKED:
+        return None
+    try:
+        same = hashlib.sha256(csv_path.read_bytes()).hexdigest() == meta.get("csv_sha256")
+    except OSError:
+        return csv_path
+    return None if same else csv_path
 
 def read_tidy(csv_path: str | os.PathLike[str]) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Read a dataset written by :func:`write_tidy`: (table, sidecar). The sidecar sits beside the CSV.

@@ -64,9 +64,27 @@ def summary(logs: list[TidyLog]) -> str:
     return "\n".join(lines)
 
 
+def check_arguments(args: argparse.Namespace) -> None:
+    """``ValueError`` for a ``--name`` that is not a plain visible file name (``''``, ``../..``,
+    ``.hidden``: it would write outside ``--out`` or a hidden file) or a raw file given twice
+    (two episodes of one recording)."""
+    name = args.name
+    if not name or name != Path(name).name or name.startswith(".") or name in ("..", "."):
+        raise ValueError(f"--name {name!r}: give a plain file name stem (no directory, not "
+                         f"hidden), e.g. dataset")
+    seen: dict = {}
+    for path in args.raw:
+        key = Path(path).resolve() if Path(path).exists() else Path(path)
+        if key in seen:
+            raise ValueError(f"{path}: given twice (as {seen[key]} too): one raw file is one "
+                             f"episode")
+        seen[key] = path
+
+
 def main(args: argparse.Namespace) -> int:
     """Convert, write, print the summary; returns the exit status (2 for a bad log)."""
     try:
+        check_arguments(args)
         fmt = get_format(args.format)
         options = ConvertOptions(rate_hz=args.rate)
     except ValueError as exc:
@@ -80,6 +98,14 @@ def main(args: argparse.Namespace) -> int:
         except (LogFormatError, FileNotFoundError, IsADirectoryError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
+    first = {}
+    for log in logs:                    # the same bytes under two names
+        sha = log.provenance.get("sha256")
+        if sha is not None and sha in first:
+            print(f"error: {log.provenance['source']}: the same file as {first[sha]} (sha256 "
+                  f"{sha[:12]}...): one recording is one episode", file=sys.stderr)
+            return 2
+        first[sha] = log.provenance["source"]
     try:
         csv_path, json_path = write_tidy(logs, args.out, args.name)
     except OSError as exc:

@@ -92,6 +92,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import numbers
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -109,6 +110,8 @@ ROLES: tuple[str, ...] = POSE_ROLES + POSE_OPTIONAL + ONBOARD_REQUIRED + ONBOARD
 #: recorded velocity pairs (frame -> (x role, y role)).
 VELOCITY_PAIRS: dict[str, tuple[str, str]] = {"world": ("vx_world", "vy_world"),
                                               "body": ("vx_body", "vy_body")}
+#: m: the motion-capture point lies at most this far from the centre of mass (a car-sized bound).
+MAX_POSE_POINT_M = 10.0
 
 
 class LogFormatError(ValueError):
@@ -171,6 +174,7 @@ class LogFormat:
     description: str = ""
 
     def __post_init__(self) -> None:
+        self._check_types()
         columns = dict(self.columns)
         scale = {k: float(v) for k, v in dict(self.scale).items()}
         unknown = sorted(set(columns) - set(ROLES))
@@ -229,6 +233,47 @@ class LogFormat:
         object.__setattr__(self, "columns", MappingProxyType(columns))
         object.__setattr__(self, "scale", MappingProxyType(scale))
 
+    def _check_types(self) -> None:
+        """``ValueError`` naming the field whose value is not of its type (a format file by hand:
+        ``"pose_rate_hz": true``, ``"columns": {"x": 5}``) or, for an angle or an offset, far
+        outside what a car can have."""
+        def real(value) -> bool:
+            return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+        where = f"LogFormat {self.name!r}" if isinstance(self.name, str) else "LogFormat"
+        for name in ("name", "car", "description"):
+            if not isinstance(getattr(self, name), str):
+                raise ValueError(f"{where}: {name} must be a string, got {getattr(self, name)!r}")
+        for name in ("columns", "scale"):
+            if not isinstance(getattr(self, name), Mapping):
+                raise ValueError(f"{where}: {name} must be an object (role -> "
+                                 f"{'column name' if name == 'columns' else 'factor'}), got "
+                                 f"{getattr(self, name)!r}")
+        for role, column in self.columns.items():
+            if not isinstance(column, str) or not column:
+                raise ValueError(f"{where}: columns[{role!r}] must be a column name (a "
+                                 f"non-empty string), got {column!r}")
+        for role, factor in self.scale.items():
+            if not real(factor):
+                raise ValueError(f"{where}: scale[{role!r}] must be a number, got {factor!r}")
+        optional = ("wheel_radius_m", "wheel_speed_step", "packet_time_missing")
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.type in ("float", "float | None") or f.name in optional:
+                if not (real(value) or (value is None and f.name in optional)):
+                    raise ValueError(f"{where}: {f.name} must be a number"
+                                     + (" or null" if f.name in optional else "")
+                                     + f", got {value!r}")
+            elif f.type == "bool" and not isinstance(value, bool):
+                raise ValueError(f"{where}: {f.name} must be true or false, got {value!r}")
+        if real(self.yaw_offset_rad) and not abs(self.yaw_offset_rad) <= math.pi:
+            raise ValueError(f"{where}: yaw_offset_rad must be within [-pi, pi], got "
+                             f"{self.yaw_offset_rad!r}")
+        for name in ("pose_point_forward_m", "pose_point_left_m"):
+            if real(getattr(self, name)) and not abs(getattr(self, name)) <= MAX_POSE_POINT_M:
+                raise ValueError(f"{where}: {name} must be within +/-{MAX_POSE_POINT_M:g} m of "
+                                 f"the centre of mass, got {getattr(self, name)!r}")
+
     def column(self, role: str) -> str:
         """Raw column name of ``role``."""
         return self.columns[role]
@@ -267,6 +312,11 @@ class LogFormat:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"LogFormat: unknown field(s) {unknown}; fields are {sorted(known)}")
+        missing = [f.name for f in dataclasses.fields(cls) if f.name not in data
+                   and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+        if missing:
+            raise ValueError(f"LogFormat: missing field(s) {missing} (the fields are documented in "
+                             f"the drift.logs.formats module and docs/datasets.md)")
         return cls(**data)
 
     def __reduce__(self):

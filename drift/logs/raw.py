@@ -83,6 +83,15 @@ def _registry_match(sha256: str):
         return None
 
 
+def _repeated_names(data: bytes) -> list[str]:
+    """The column names the CSV header (its first line) gives more than once, in order (pandas
+    would rename the second ``name.1`` and the first would be read silently)."""
+    import csv
+
+    first = data.split(b"\n", 1)[0].rstrip(b"\r").decode("utf-8", errors="replace")
+    names = next(csv.reader([first]), [])
+    return list(dict.fromkeys(n for n in names if names.count(n) > 1))
+
 def read_raw(path: str | os.PathLike[str], fmt: LogFormat = DART, *,
              surface: str | None = None) -> RawLog:
     """Read a raw CSV log written in format ``fmt``.
@@ -113,6 +122,11 @@ def read_raw(path: str | os.PathLike[str], fmt: LogFormat = DART, *,
         raise LogFormatError(source, "file is empty (no header)") from None
     except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
         raise LogFormatError(source, f"not a valid CSV: {' '.join(str(exc).split())}") from None
+    repeated = _repeated_names(data)
+    if repeated:
+        raise LogFormatError(source, f"the header names the column(s) {repeated} more than once: "
+                                     f"which one holds the data is ambiguous; give each column "
+                                     f"one name")
     sha = hashlib.sha256(data).hexdigest()
     entry = _registry_match(sha)
     header = [str(c) for c in table.columns]

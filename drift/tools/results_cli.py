@@ -40,7 +40,20 @@ def add_arguments(parser) -> None:
 
 
 def _store(path: Path | None) -> Path:
-    return Path(path) if path is not None else cache.DATA_DIR / "results"
+    """The store directory: ``--store`` (which must be a directory) or ``data/results``."""
+    store = Path(path) if path is not None else cache.DATA_DIR / "results"
+    if not store.is_dir():
+        raise ValueError(f"{store}: " + ("is not a directory" if store.exists()
+                                         else "no such directory") + " (--store names a store)")
+    return store
+
+
+def _check_names(names) -> None:
+    """``ValueError`` naming a ``--name`` that is no study."""
+    unknown = [n for n in names or () if n not in cache.STUDIES]
+    if unknown:
+        raise ValueError(f"--name {', '.join(unknown)}: no such study; the studies are "
+                         f"{', '.join(sorted(cache.STUDIES))}")
 
 
 def _check(args) -> int:
@@ -59,6 +72,11 @@ def _modules(name: str) -> str:
 
 
 def _verify(args) -> int:
+    _check_names(args.name)
+    if args.sample is not None and args.sample < 1:
+        raise ValueError(f"--sample must be at least 1, got {args.sample}")
+    if not (args.rtol >= 0 and args.atol >= 0):
+        raise ValueError(f"--rtol and --atol must be at least 0, got {args.rtol} and {args.atol}")
     names = args.name or sorted(cache.STUDIES)
     if args.sample is None:
         paths = [p for n in names for p in cache.canary_files(n)]
@@ -88,10 +106,24 @@ def _verify(args) -> int:
 
 
 def _canaries(args) -> int:
+    _check_names(args.name)
     for p in cache.write_canaries(args.name):
         print(f"wrote {p}")
     return 0
 
 
 def main(args) -> int:
-    return {"check": _check, "verify": _verify, "canaries": _canaries}[args.action](args)
+    """Exit status 0 or 1 (see the module docstring), 2 for bad input (one line ``error: ...``)."""
+    import sys
+
+    from drift.paths import describe_os_error
+
+    try:
+        return {"check": _check, "verify": _verify, "canaries": _canaries}[args.action](args)
+    except OSError as exc:
+        print(f"error: {describe_os_error(exc)}", file=sys.stderr)
+    except cache.BadResultFile as exc:
+        print(f"error: a stored result is damaged: {exc}", file=sys.stderr)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+    return 2
