@@ -36,7 +36,9 @@ class PilcoConfig:
     """Sizes of one PILCO run. ``H`` steps per episode (and prediction horizon), ``n_iter``
     policy updates (each followed by one episode in the world), ``opt_iter`` L-BFGS iterations
     per update, ``gp_restarts`` restarts of the evidence maximization, ``max_points`` the most
-    training points the dynamics GP keeps (:func:`drift.gp.fit_subset`; ``None``: all)."""
+    training points the dynamics GP keeps (:func:`drift.gp.fit_subset`; ``None``: all),
+    ``curb_snr`` and ``curb_ls`` the evidence's hyperparameter curb (:func:`drift.gp.fit`; the
+    defaults are train.m's)."""
 
     H: int = 60
     n_iter: int = 4
@@ -44,6 +46,20 @@ class PilcoConfig:
     gp_restarts: int = 2
     gamma: float = 1.0
     max_points: int | None = None
+    curb_snr: float = 1000.0
+    curb_ls: float = 100.0
+
+
+#: :class:`PilcoConfig` fields added after results were stored, with their defaults: a stored
+#: result's key leaves such a field out at its default (:func:`config_key`), so those results
+#: stay theirs.
+LATER_FIELDS = {"curb_snr": 1000.0, "curb_ls": 100.0}
+
+
+def config_key(d: dict) -> dict:
+    """A :class:`PilcoConfig` as a dict (``dataclasses.asdict``) without the
+    :data:`LATER_FIELDS` at their defaults; :class:`PilcoConfig` ``(**key)`` is the inverse."""
+    return {k: v for k, v in d.items() if not (k in LATER_FIELDS and v == LATER_FIELDS[k])}
 
 
 @dataclass(frozen=True)
@@ -82,14 +98,17 @@ def transitions(episodes: Sequence) -> tuple[np.ndarray, np.ndarray]:
 
 
 def learn_model(episodes, rng, *, prior_mean: GPModel | None = None, restarts: int = 2,
-                max_points: int | None = None) -> GPModel:
+                max_points: int | None = None, curb_snr: float = 1000.0,
+                curb_ls: float = 100.0) -> GPModel:
     """Evidence-maximized GP on the transitions of ``episodes`` (optionally with a prior mean),
-    on at most ``max_points`` of them (:func:`drift.gp.fit_subset`) when that is given."""
+    on at most ``max_points`` of them (:func:`drift.gp.fit_subset`) when that is given, with the
+    hyperparameter curb ``curb_snr``, ``curb_ls`` (:func:`drift.gp.fit`)."""
     X, Y = transitions(episodes)
+    curb = {"curb_snr": curb_snr, "curb_ls": curb_ls}
     if max_points is not None:
         return fit_subset(X, Y, rng=rng, n_max=max_points, prior_mean=prior_mean,
-                          restarts=restarts)
-    return fit(X, Y, rng=rng, prior_mean=prior_mean, restarts=restarts)
+                          restarts=restarts, **curb)
+    return fit(X, Y, rng=rng, prior_mean=prior_mean, restarts=restarts, **curb)
 
 
 def moment_dynamics(model: GPModel, rw_model: GPModel | None = None, **mixing):
@@ -156,7 +175,8 @@ def pilco(world, policy, rng: np.random.Generator, cfg: PilcoConfig, *,
     model = None
     for _ in range(cfg.n_iter):
         model = learn_model(episodes, rng, prior_mean=prior_mean, restarts=cfg.gp_restarts,
-                            max_points=cfg.max_points)
+                            max_points=cfg.max_points, curb_snr=cfg.curb_snr,
+                            curb_ls=cfg.curb_ls)
         dynamics = make_dynamics(model)
         policy, J, status = optimize_policy(policy, dynamics, world, cfg.H,
                                             max_iter=cfg.opt_iter, gamma=cfg.gamma)
@@ -166,6 +186,7 @@ def pilco(world, policy, rng: np.random.Generator, cfg: PilcoConfig, *,
                                     optimizer_status=status))
     if model is None:
         model = learn_model(episodes, rng, prior_mean=prior_mean, restarts=cfg.gp_restarts,
-                            max_points=cfg.max_points)
+                            max_points=cfg.max_points, curb_snr=cfg.curb_snr,
+                            curb_ls=cfg.curb_ls)
     return PilcoRun(episodes=tuple(episodes), iterations=tuple(iterations), policy=policy,
                     model=model)

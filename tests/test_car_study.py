@@ -130,3 +130,57 @@ def test_forward_only_shares_line4_and_the_first_sigma_rw_episode_with_algorithm
     np.testing.assert_array_equal(alg1.sim_policy.params, forward.sim_policy.params)
     np.testing.assert_array_equal(alg1.episodes[0].x, forward.episodes[0].x)   # same first Σrw episode
     assert len(forward.episodes) == 2                                           # + forward_iter updates
+
+
+def test_options_added_later_are_left_out_of_the_key_at_their_defaults():
+    """A stored learning run keeps its key when an option is added: at its default the option is
+    not in the key, away from it it is (so a run with it is another result)."""
+    from drift.studies.car_sim import _LATER_OPTIONS, CarStudyConfig, _cfg_key
+
+    base = _cfg_key(CarStudyConfig())
+    assert not set(_LATER_OPTIONS) & set(base)
+    for name, value in (("propagate_noise", True), ("curb_snr", 100.0), ("curb_ls", 10.0)):
+        key = _cfg_key(CarStudyConfig(**{name: value}))
+        assert key[name] == value and {k: v for k, v in key.items() if k != name} == base
+
+
+def test_the_curb_reaches_the_gp_fit(monkeypatch):
+    """``curb_snr`` and ``curb_ls`` of a car study go from its PILCO configuration to the
+    evidence maximization of every GP fit, the subset's probe fit included."""
+    import drift.gp.subset as subset_mod
+    import drift.pilco as pilco_mod
+    from drift.studies.car_sim import CarStudyConfig
+
+    cfg = CarStudyConfig(curb_snr=50.0, curb_ls=5.0, max_points=8).pilco_config()
+    asked = []
+
+    class Stop(Exception):
+        pass
+
+    def learn_spy(episodes, rng, **kw):
+        asked.append(kw)
+        raise Stop
+
+    monkeypatch.setattr(pilco_mod, "learn_model", learn_spy)
+    with pytest.raises(Stop):
+        pilco_mod.pilco(None, None, np.random.default_rng(0), cfg, episodes=[object()])
+    assert asked[0]["curb_snr"] == 50.0 and asked[0]["curb_ls"] == 5.0
+    monkeypatch.undo()
+
+    fitted = []
+    real_fit = subset_mod.fit
+
+    def fit_spy(*args, **kw):
+        fitted.append((kw["curb_snr"], kw["curb_ls"]))
+        return real_fit(*args, **kw)
+
+    monkeypatch.setattr(subset_mod, "fit", fit_spy)
+    rng = np.random.default_rng(0)
+
+    class Ep:
+        x = rng.standard_normal((21, 3))
+        u = rng.standard_normal((20, 1))
+
+    pilco_mod.learn_model([Ep()], rng, restarts=1, max_points=cfg.max_points,
+                          curb_snr=cfg.curb_snr, curb_ls=cfg.curb_ls)
+    assert fitted == [(50.0, 5.0)]          # 20 points > 8: the probe fit, then the subset

@@ -71,18 +71,20 @@ def greedy_variance_subset(X: np.ndarray, log_hyp: np.ndarray, n_max: int) -> np
 
 
 def fit_subset(X: np.ndarray, Y: np.ndarray, *, rng: np.random.Generator, n_max: int = 300,
-               prior_mean=None, restarts: int = 2, init_log_hyp: np.ndarray | None = None
-               ) -> GPModel:
-    """GP on at most ``n_max`` training points (steps 1-3 above); the dense fit when ``n <= n_max``."""
+               prior_mean=None, restarts: int = 2, init_log_hyp: np.ndarray | None = None,
+               curb_snr: float = 1000.0, curb_ls: float = 100.0) -> GPModel:
+    """GP on at most ``n_max`` training points (steps 1-3 above); the dense fit when ``n <= n_max``.
+    ``curb_snr``, ``curb_ls``: the evidence's hyperparameter curb (:func:`drift.gp.fit`)."""
+    curb = {"curb_snr": curb_snr, "curb_ls": curb_ls}
     X = np.asarray(X, dtype=float)
     Y = np.asarray(Y, dtype=float)
     n = len(X)
     if n <= n_max:
         return fit(X, Y, rng=rng, prior_mean=prior_mean, restarts=restarts,
-                   init_log_hyp=init_log_hyp)
+                   init_log_hyp=init_log_hyp, **curb)
     probe = np.sort(rng.choice(n, size=n_max, replace=False))
     hyp = fit(X[probe], Y[probe], rng=rng, prior_mean=prior_mean, restarts=restarts,
-              init_log_hyp=init_log_hyp).log_hyp
+              init_log_hyp=init_log_hyp, **curb).log_hyp
     idx = greedy_variance_subset(X, hyp, n_max)
     return GPModel(X[idx], Y[idx], np.array(hyp), prior_mean)
 

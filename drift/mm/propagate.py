@@ -23,6 +23,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from drift.mm import fused
 from drift.mm.checks import MomentMatchingError, blocks, check_finite, check_gaussian, sym
 from drift.mm.gpmm import StackedSets, gp_moments_stacked
 from drift.mm.loss import SaturatingCost, loss_sat
@@ -257,15 +258,23 @@ class Rollout:
 
 
 def value_and_grad(policy, m0, S0, plant: Plant, dynamics, cost: SaturatingCost, H: int,
-                   gamma: float = 1.0, *, grad: bool = True):
+                   gamma: float = 1.0, *, grad: bool = True, compiled: bool = True):
     """Expected cumulative cost ``J = sum_{t=1..H} gamma^t E[cost(x_t)]`` and ``dJ/dp`` (value.m).
 
     The cost of the initial state is not counted (as value.m). Returns ``(J, dJdp, rollout)``;
-    ``dJdp`` is None when ``grad=False``.
+    ``dJdp`` is None when ``grad=False``. Where :func:`drift.mm.fused.plan` covers the problem
+    (an RBF policy, a dynamics GP, the saturating cost) the loops run compiled, with the same
+    bits; ``compiled=False`` forces the step-by-step Python path below (for tests).
     """
     if H < 1:
         raise MomentMatchingError(f"horizon H must be >= 1, got {H}")
     m, s = check_gaussian(m0, S0, "initial state")
+    plan = fused.plan(policy, plant, dynamics, cost) if compiled else None
+    if plan is not None:
+        # the same steps in one compiled call (drift.mm.fused: the same bits, no Python per step)
+        Ms, Ss, costs, cvars, raw = fused.value_and_grad(plan, m, s, H, gamma, grad)
+        roll = Rollout(M=Ms, S=Ss, cost=costs, cost_var=cvars)
+        return roll.J, (policy.params_bar(raw) if grad else None), roll
     Ms, Ss, costs, cvars, vjps, dL = [m], [s], [], [], [], []
     # the policy's cotangents are summed over the steps before the map to its parameters
     deferred = hasattr(policy, "moments_deferred")

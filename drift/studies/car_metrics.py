@@ -144,3 +144,23 @@ def drift_phase_table(groups: dict, turn_sign: float, **kw):
                          "counter_steer": p.counter_steer, "constant": p.constant, "all": p.all,
                          "final_std": p.final_std})
     return pd.DataFrame(rows)
+
+
+def steering_sides(steering, yaw_rate, *, r_min: float = 1.5, threshold: float = 0.05) -> dict:
+    """Which way a car steers while it turns fast: of the samples with ``|yaw_rate| > r_min``
+    (rad/s), the share steering *into* the turn (``steering`` of the yaw rate's sign, beyond
+    ``threshold`` of full lock), the share *counter-steering* (the other sign, beyond it) and the
+    share near zero, with the number of such samples. The sign convention must be the same for
+    both (a left turn and a left steer positive, as in the tidy logs of :mod:`drift.logs`)."""
+    delta = np.asarray(steering, dtype=float)
+    r = np.asarray(yaw_rate, dtype=float)
+    if delta.shape != r.shape:
+        raise ValueError(f"steering and yaw_rate must have one shape, got {delta.shape} and {r.shape}")
+    fast = np.isfinite(r) & np.isfinite(delta) & (np.abs(r) > r_min)
+    n = int(fast.sum())
+    if n == 0:
+        return {"samples": 0, "into": np.nan, "counter": np.nan, "near zero": np.nan}
+    side = np.sign(r[fast]) * delta[fast]
+    return {"samples": n, "into": float(np.mean(side > threshold)),
+            "counter": float(np.mean(side < -threshold)),
+            "near zero": float(np.mean(np.abs(side) <= threshold))}

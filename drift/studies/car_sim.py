@@ -44,7 +44,8 @@ class CarStudyConfig:
     moves the policy less far from the data than with 30, and the curves are flat by the
     fourth update. ``propagate_noise``: PILCO's predictions also carry the dynamics GP's learned
     noise (:class:`drift.mm.propagate.WithNoise`; the reference does not, and neither do the
-    figures: an option of the learning study)."""
+    figures: an option of the learning study). ``curb_snr`` and ``curb_ls``: the dynamics GP's
+    hyperparameter curb (:func:`drift.gp.fit`; train.m's values by default)."""
 
     task: str = "drift"
     H: int = 60
@@ -59,10 +60,13 @@ class CarStudyConfig:
     sigma: float = 1.0
     perturbation_scale: float = 0.0
     propagate_noise: bool = False
+    curb_snr: float = 1000.0
+    curb_ls: float = 100.0
 
     def pilco_config(self) -> PilcoConfig:
         return PilcoConfig(H=self.H, n_iter=self.n_iter, opt_iter=self.opt_iter,
-                           gp_restarts=self.gp_restarts, max_points=self.max_points)
+                           gp_restarts=self.gp_restarts, max_points=self.max_points,
+                           curb_snr=self.curb_snr, curb_ls=self.curb_ls)
 
 
 def drift_target(cfg: CarStudyConfig) -> DriftTarget:
@@ -382,12 +386,17 @@ def _learning_run_from_params(p: dict) -> LearningRun:
     return _learning_run(int(p["seed"]), CarStudyConfig(**p["cfg"]), p["init"])
 
 
+#: options added after results were stored, with their defaults: at its default such an option is
+#: left out of the store's key, so those results stay theirs.
+_LATER_OPTIONS = {"propagate_noise": False, "curb_snr": 1000.0, "curb_ls": 100.0}
+
+
 def _cfg_key(cfg: CarStudyConfig) -> dict:
-    """The configuration as the store's key: an option at its default that was added after
-    results were stored (``propagate_noise=False``) is left out, so those results stay theirs."""
+    """The configuration as the store's key (:data:`_LATER_OPTIONS` at their defaults left out)."""
     d = asdict(cfg)
-    if not d["propagate_noise"]:
-        del d["propagate_noise"]
+    for name, default in _LATER_OPTIONS.items():
+        if d[name] == default:
+            del d[name]
     return d
 
 
@@ -467,3 +476,20 @@ def learning_runs(seeds, cfg: CarStudyConfig, init: str = "ocp", *, jobs: int | 
     ``progress`` labels a progress bar."""
     return map_runs(_job, [(int(s), cfg, init) for s in seeds], jobs=jobs, executor=executor,
                     progress=progress)
+
+
+#: the learner configurations compared on the Fig 6 drift (``docs/sigma-c.md``, the ablation
+#: notebook ``car_learning_ablation``): the reference PILCO as the figures ran it, then the
+#: learned noise propagated, alone and with a tighter hyperparameter curb or fewer policy
+#: centres. Every arm has ``ABLATION_UPDATES`` updates and ``ABLATION_EVAL`` executions of each
+#: policy (common random numbers), so that a curve is judged at convergence on enough executions.
+ABLATION_UPDATES = 12
+ABLATION_EVAL = 20
+_ABLATION_BASE = CarStudyConfig(n_iter=ABLATION_UPDATES, n_eval=ABLATION_EVAL)
+ABLATION_ARMS = {
+    "reference": _ABLATION_BASE,
+    "noise": replace(_ABLATION_BASE, propagate_noise=True),
+    "noise, tight curb": replace(_ABLATION_BASE, propagate_noise=True, curb_snr=100.0,
+                                 curb_ls=10.0),
+    "noise, 10 centres": replace(_ABLATION_BASE, propagate_noise=True, n_basis=10),
+}

@@ -17,7 +17,7 @@ from drift.cache import Study
 from drift.domains import oned
 from drift.mm.propagate import value_and_grad
 from drift.parallel import map_runs
-from drift.pilco import PilcoConfig, moment_dynamics, optimize_policy
+from drift.pilco import PilcoConfig, config_key, moment_dynamics, optimize_policy
 
 X_START = np.array([oned.X0])
 
@@ -38,6 +38,8 @@ def make_config(*, H=60, sim_iter=2, real_iter=3, replan_iter=1, opt_iter=20, gp
 
 def _config_key(cfg: Alg1Config) -> dict:
     d = asdict(cfg)
+    for k in ("sim", "real", "replan"):
+        d[k] = config_key(d[k])
     return d
 
 
