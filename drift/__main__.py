@@ -42,12 +42,35 @@ def main(argv: list[str] | None = None) -> int:
                                          description=COMMANDS[name][1])
     module.add_arguments(cmd_parser)
     args = cmd_parser.parse_args(argv[1:])
+    previous = _on_sigterm(_terminate)
     try:
         return int(module.main(args) or 0)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         # one line, not the traceback: outputs are written whole (atomically) or not at all
-        print(f"interrupted: python -m drift {name} stopped before it finished", file=sys.stderr)
-        return 130
+        how = "terminated" if isinstance(exc, Terminated) else "interrupted"
+        print(f"{how}: python -m drift {name} stopped before it finished", file=sys.stderr)
+        return 143 if isinstance(exc, Terminated) else 130
+    finally:
+        _on_sigterm(previous)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is, so that its clean-up runs as for Ctrl-C (a run's
+    unfinished output directory is removed)."""
+
+
+def _terminate(signum, frame):
+    raise Terminated
+
+
+def _on_sigterm(handler):
+    """Set the SIGTERM handler (from the main thread only; None: leave it); the previous one."""
+    import signal
+    import threading
+
+    if handler is None or threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, handler)
 
 
 if __name__ == "__main__":

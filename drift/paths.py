@@ -233,12 +233,13 @@ def fresh_output_directory(target: str | os.PathLike[str], previous: Callable[[P
     says so; ``what`` names the command in messages); any other directory raises
     ``FileExistsError`` naming it, unless ``force`` (then it is replaced: its old contents are
     removed). Whatever ``force`` says, a directory that holds one of ``inputs`` is refused
-    (``ValueError``), and so is a ``target`` that is a file (``NotADirectoryError``). These
-    errors, and one creating the directory, are raised before the block runs.
+    (``ValueError``), and so is a ``target`` that is a file (``NotADirectoryError``) or one
+    that another run is writing now (``FileExistsError``: the run's work directory is locked).
+    These errors, and one creating the directory, are raised before the block runs. The work
+    directories that killed runs into ``target`` left (SIGKILL: no cleanup ran) are removed.
     """
     import errno
     import shutil
-    import tempfile
 
     target = Path(target)
     if target.exists() and not target.is_dir():
@@ -255,14 +256,15 @@ def fresh_output_directory(target: str | os.PathLike[str], previous: Callable[[P
                                                 f"--force to replace it", str(target))
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
-        fresh = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".new", dir=target.parent))
+        fresh, lock = _locked_work_directory(target)
     except OSError as exc:              # name the directory asked for, not the temporary one
         raise type(exc)(exc.errno, f"cannot create the output directory ({exc.strerror})",
                         str(target)) from None
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(fresh, 0o777 & ~umask)                 # as a plain mkdir would make it
     try:
+        _remove_leftovers(target, fresh)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(fresh, 0o777 & ~umask)             # as a plain mkdir would make it
         yield fresh
         old = None
         if target.is_dir():
@@ -272,8 +274,63 @@ def fresh_output_directory(target: str | os.PathLike[str], previous: Callable[[P
     except BaseException:
         shutil.rmtree(fresh, ignore_errors=True)
         raise
+    finally:
+        os.close(lock)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+
+
+def _locked_work_directory(target: Path) -> tuple[Path, int]:
+    """A new hidden directory ``.NAME.*.new`` beside ``target`` and an open descriptor of it that
+    holds an exclusive ``flock``: while the run lives, the lock says the directory is in use
+    (the kernel drops it when the process ends, however it ends)."""
+    import fcntl
+    import tempfile
+
+    while True:
+        fresh = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".new", dir=target.parent))
+        try:
+            fd = os.open(fresh, os.O_RDONLY)
+        except FileNotFoundError:       # taken for a leftover by another run before it was ours
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            if os.stat(fresh).st_ino == os.fstat(fd).st_ino:
+                return fresh, fd
+        except OSError:
+            pass
+        os.close(fd)
+
+
+def _remove_leftovers(target: Path, fresh: Path) -> None:
+    """Remove the work directories of runs into ``target`` that were killed (SIGKILL, a power
+    cut: no cleanup ran), known by their unheld lock, and the previous outputs a finished run
+    had still to remove; ``FileExistsError`` when another run is writing ``target`` now."""
+    import errno
+    import fcntl
+    import glob
+    import shutil
+
+    for p in target.parent.glob(f".{glob.escape(target.name)}.*.new"):
+        if p == fresh or not p.is_dir():
+            continue
+        try:
+            fd = os.open(p, os.O_RDONLY)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise FileExistsError(errno.EBUSY, "another run is writing this output directory now "
+                                               "(wait for it, or choose another directory)",
+                                  str(target)) from None
+        else:
+            shutil.rmtree(p, ignore_errors=True)
+        finally:
+            os.close(fd)
+    if target.is_dir():                 # a finished run's replaced output, not yet removed
+        for p in target.parent.glob(f".{glob.escape(target.name)}.*.old"):
+            shutil.rmtree(p, ignore_errors=True)
 
 
 def describe_os_error(exc: OSError) -> str:

@@ -5,7 +5,8 @@ What holds: a log is the same log by its samples, not its bytes (a re-saved, cut
 copy is refused as held out); no file of the user's and no input of a run is overwritten; a
 column named twice, velocities in another frame than declared and stored results that read but
 do not decode are refused or quarantined; every bad argument ends with exit status 2 and one
-line naming the problem before any computation, Ctrl-C with one line and status 130; a result's
+line naming the problem before any computation, Ctrl-C with one line and status 130 (SIGTERM
+143); a killed run leaves nothing behind and one ``--out`` takes one run at a time; a result's
 bits do not depend on how the command was started.
 """
 
@@ -259,6 +260,60 @@ def test_heldout_spells_a_tidy_datasets_piece_as_on_the_command_line():
     assert [n for n, _ in held] == ["dataset.csv#1@10:"]
 
 
+def _held_out_by_diagnose(monkeypatch, *argv) -> tuple[int, list, list]:
+    """``drift diagnose argv`` up to its work (stubbed): (status, training names, held-out
+    names)."""
+    seen = []
+    monkeypatch.setattr("drift.lab.cli._run", lambda args, model, candidates, train, held, *rest,
+                        **kw: seen.append(([n for n, _ in train], [n for n, _ in held])))
+    code = _diagnose(*argv, *QUICK)
+    train, held = seen[0] if seen else ([], [])
+    return code, train, held
+
+
+def test_diagnose_holds_out_the_file_given_not_every_file_of_its_name(sim, tmp_path, capsys,
+                                                                      monkeypatch):
+    for d, log in (("L", sim[1]), ("other", sim[2])):
+        (tmp_path / d).mkdir()
+        shutil.copyfile(log, tmp_path / d / "b.csv")
+    monkeypatch.chdir(tmp_path)
+    logs = [sim[0], "L/b.csv", "other/b.csv"]
+    code, train, held = _held_out_by_diagnose(monkeypatch, *logs, "--heldout", "other/b.csv",
+                                              "--out", "d")
+    assert code == 0 and len(held) == 1 and held[0].startswith("other/b.csv"), (train, held)
+    assert _diagnose(*logs, "--heldout", "b.csv", *QUICK, "--out", "d") == 2
+    _one_error_line(capsys, "2 different files named b.csv", "give the path")
+
+
+def test_diagnose_says_a_held_out_log_was_left_out_as_flagged(sim, tmp_path, capsys, monkeypatch):
+    from drift.lab import cli
+    from drift.logs import FLAGS
+
+    load = cli.load_datasets
+
+    def flagged(*args, **kwargs):           # every row of the third log: the dead-man switch
+        logs = load(*args, **kwargs)
+        name, table = logs[2]
+        logs[2] = (name, table.assign(flag_mask=FLAGS["deadman"]))
+        return logs
+
+    monkeypatch.setattr(cli, "load_datasets", flagged)
+    assert _diagnose(*sim, "--heldout", sim[2].name, "--include-flagged", "", *QUICK,
+                     "--out", tmp_path / "d") == 2
+    line = _one_error_line(capsys, f"--heldout {sim[2].name}", "left out as flagged")
+    assert "not given" not in line
+
+
+def test_diagnose_holds_out_a_tidy_datasets_piece_as_spelled_on_the_command_line(
+        sim, tmp_path, monkeypatch):
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main(["logs", "convert", str(sim[0]), str(sim[1]), "--out", str(tmp_path / "t")]) == 0
+    tidy = f"{tmp_path / 't' / 'dataset.csv'}@1:"
+    code, train, held = _held_out_by_diagnose(monkeypatch, sim[2], tidy, "--heldout",
+                                              "dataset.csv@1:", "--out", tmp_path / "d")
+    assert code == 0 and held == ["dataset.csv#0@1:", "dataset.csv#1@1:"], (train, held)
+
+
 # -- 7. stored lab results that read but do not decode -------------------------------------------
 
 def _stored_greedy(tmp_path, monkeypatch, rankings):
@@ -393,15 +448,28 @@ def test_a_damaged_result_file_is_classified_not_a_traceback(tmp_path, damage):
 
 # -- 12. Ctrl-C ---------------------------------------------------------------------------------
 
-def test_ctrl_c_is_one_line_and_status_130(sim, tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize("command", ["logs", "diagnose"])
+def test_ctrl_c_is_one_line_and_status_130(sim, tmp_path, capsys, monkeypatch, command):
+    """Interrupted in the middle of the work: one line, status 130, ``--out`` as it was."""
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("drift.logs.adapter.convert", interrupted)
-    assert main(["logs", "convert", str(sim[0]), "--out", str(tmp_path / "d")]) == 130
+    out = tmp_path / "d"
+    if command == "logs":
+        monkeypatch.setattr("drift.logs.adapter.convert", interrupted)
+        argv = ["logs", "convert", str(sim[0])]
+    else:
+        monkeypatch.setattr("drift.lab.cli._run", interrupted)
+        argv = ["diagnose", *map(str, sim[:2]), *QUICK]
+    try:
+        code = main([*argv, "--out", str(out)])
+    except KeyboardInterrupt:           # not raised on: it would stop the whole test session
+        pytest.fail("Ctrl-C came out of main() as a KeyboardInterrupt (a traceback)")
+    assert code == 130
     err = capsys.readouterr().err
-    assert err.strip().splitlines() == ["interrupted: python -m drift logs stopped before it finished"]
-    assert not (tmp_path / "d").exists()
+    assert err.strip().splitlines() == [f"interrupted: python -m drift {command} stopped before "
+                                        f"it finished"]
+    assert not out.exists() and not list(tmp_path.glob(".d.*"))
 
 
 # -- 13 and 15. messages that say what is wrong, before any computation ---------------------------
@@ -420,7 +488,8 @@ def test_a_bad_piece_says_what_is_wrong_with_it(sim, tmp_path, capsys, piece):
     (["--starts", "0"], "--starts must be at least 1"),
     (["--max-rounds", "0"], "--max-rounds must be at least 1"),
     (["--calibrate", "2"], "--calibrate needs at least 3"),
-    (["--fit", ","], "--fit ',' names no parameter")])
+    (["--fit", ","], "--fit ',' names no parameter"),
+    (["--fit", "mass,wheel_radius"], "--fit wheel_radius: the wheel radius is the logs'")])
 def test_arguments_are_checked_before_any_computation(sim, tmp_path, capsys, monkeypatch, argv,
                                                       problem):
     def no_loading(*args, **kwargs):
@@ -429,6 +498,15 @@ def test_arguments_are_checked_before_any_computation(sim, tmp_path, capsys, mon
     monkeypatch.setattr("drift.lab.cli.load_datasets", no_loading)
     assert _diagnose(*sim[:2], *QUICK, *argv, "--out", tmp_path / "d") == 2
     _one_error_line(capsys, problem)
+
+
+def test_a_piece_of_one_row_is_refused(sim, tmp_path, capsys, monkeypatch):
+    """A piece that holds one row has no step to fit or score; beside other training logs it
+    was taken as one without a note."""
+    monkeypatch.setattr("drift.lab.cli._run", lambda *a, **k: None)
+    assert _diagnose(f"{sim[0]}@0:0.01", *sim[1:], "--heldout", sim[2].name, *QUICK,
+                     "--out", tmp_path / "d") == 2
+    _one_error_line(capsys, "@0:0.01", "holds one row")
 
 
 def test_a_file_name_that_is_not_utf8_is_named_before_the_work(sim, tmp_path, capsys):
@@ -450,6 +528,63 @@ def test_a_full_disk_names_the_output(sim, tmp_path, capsys, monkeypatch):
     _one_error_line(capsys, out, "No space left on device")
 
 
+# -- runs killed, and two runs into one --out at once --------------------------------------------
+
+def test_a_killed_runs_work_directory_is_removed_by_the_next_run(sim, tmp_path, capsys, monkeypatch):
+    """SIGKILL leaves ``.OUT.*.new`` (no clean-up runs); no later run removed it."""
+    monkeypatch.setattr("drift.lab.cli._run", lambda *a, **k: None)
+    left = tmp_path / ".d.killed.new"
+    left.mkdir()
+    (left / "report.md").write_text("half\n")
+    assert _diagnose(*sim[:2], *QUICK, "--out", tmp_path / "d") == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]
+
+
+def test_a_second_run_into_the_same_out_is_refused_while_the_first_writes(sim, tmp_path, capsys):
+    """Two runs into one ``--out`` both printed "wrote" and the later silently won."""
+    import fcntl
+
+    busy = tmp_path / ".d.first.new"        # the first run's work directory, locked by it
+    busy.mkdir()
+    fd = os.open(busy, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        assert _diagnose(*sim[:2], *QUICK, "--out", tmp_path / "d") == 2
+        _one_error_line(capsys, tmp_path / "d", "another run is writing this output directory")
+    finally:
+        os.close(fd)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [busy.name]
+
+
+def test_sigterm_is_one_line_status_143_and_leaves_no_work_directory(sim, tmp_path):
+    """SIGTERM left a hidden ``.OUT.*.new`` directory that no later run removed."""
+    import signal
+    import time
+
+    out = tmp_path / "d"
+    out.mkdir()
+    (out / "manifest.json").write_text(json.dumps({"command": "drift diagnose", "files": {}}))
+    code = ("import sys, time, drift.lab.cli as c; c._run = lambda *a, **k: time.sleep(120); "
+            "from drift.__main__ import main; sys.exit(main(sys.argv[1:]))")
+    run = subprocess.Popen([sys.executable, "-c", code, "diagnose", *map(str, sim[:2]), *QUICK,
+                            "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob(".d.*.new")) and time.monotonic() < deadline:
+            assert run.poll() is None, run.stderr.read()
+            time.sleep(0.05)
+        assert list(tmp_path.glob(".d.*.new")), "the run did not reach its work in 60 s"
+        run.send_signal(signal.SIGTERM)
+        _, err = run.communicate(timeout=60)
+    finally:
+        run.kill()
+    assert run.returncode == 143, err
+    assert err.strip().splitlines() == ["terminated: python -m drift diagnose stopped before it "
+                                        "finished"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.json"]
+
+
 # -- fuzz: diagnose's arguments, the store's files ------------------------------------------------
 
 TOKENS = st.sampled_from([
@@ -457,19 +592,42 @@ TOKENS = st.sampled_from([
     ["--starts", "0"], ["--max-nfev", "1"], ["--stride", "-2"], ["--greedy"], ["--max-rounds", "0"],
     ["--effects", "latency"], ["--effects", "bogus"], ["--effects", ","], ["--effects", "motor_curve"],
     ["--effects", "refit:latency"], ["--effects", "refit:motor_curve"], ["--no-misset"],
-    ["--fit", "mass"], ["--fit", "bogus"], ["--fit", ","], ["--include-flagged", ""],
+    ["--fit", "mass"], ["--fit", "bogus"], ["--fit", ","], ["--fit", "wheel_radius"],
+    ["--include-flagged", ""],
     ["--include-flagged", "bogus"], ["--model", "bare"], ["--model", "bogus"],
     ["--model", "MODEL"], ["--format", "bogus"], ["--format", "FORMAT"], ["--heldout", "LOG1"],
     ["--heldout", "nothing.csv"], ["--heldout", "LOG0@0:2"], ["LOG0@0:2"], ["LOG0@2:"],
     ["LOG0@2:1"], ["LOG0@x:"], ["LOG0"], ["--calibrate", "1"], ["--force"], ["--out", "OUT/in"]])
+#: values that are wrong whatever else is given: the option's last one (argparse keeps it) ...
+BAD_LAST = {"--boot": {"0", "-1"}, "--horizon": {"0"}, "--starts": {"0"}, "--stride": {"-2"},
+            "--max-rounds": {"0"}, "--effects": {"bogus", ","},
+            "--fit": {"bogus", ",", "wheel_radius"},
+            "--include-flagged": {"bogus"}, "--model": {"bogus"}, "--format": {"bogus"},
+            "--calibrate": {"1"}}
+#: ... any ``--heldout`` of these, and any dataset after the first two (each is the first again)
+BAD_HELDOUT = {"nothing.csv", "LOG0@0:2"}
+#: values whose verdict depends on the model (an effect it has or not): not judged
+MODEL_BOUND = {("--effects", "motor_curve"), ("--effects", "refit:latency"),
+               ("--effects", "refit:motor_curve"), ("--model", "bare"), ("--model", "MODEL")}
+
+
+def _verdict(tokens) -> str | None:
+    """'bad' when the tokens hold an argument that is wrong whatever else is given, 'good' when
+    every one is right in any combination, None when it depends (the model's effects)."""
+    last = {t[0]: t[1] for t in tokens if len(t) == 2}
+    if (any(last.get(k) in v for k, v in BAD_LAST.items())
+            or any(t[0] == "--heldout" and t[1] in BAD_HELDOUT for t in tokens)
+            or any(not t[0].startswith("--") for t in tokens)):
+        return "bad"
+    return None if any(tuple(t) in MODEL_BOUND for t in tokens) else "good"
 
 
 @FAST
 @given(tokens=st.lists(TOKENS, max_size=5))
 def test_fuzz_diagnose_arguments_exit_2_in_one_line_or_reach_the_work(sim, tokens, monkeypatch):
-    """Any combination of good and bad arguments: exit 2 with one line naming the problem, or
-    the run reaches its work (stubbed here: the fits are another test's) with nothing of the
-    user's touched."""
+    """Any combination of good and bad arguments: exit 2 with one line naming the problem
+    before the work when one is wrong, else the run reaches its work (stubbed here: the fits
+    are another test's); nothing of the user's touched either way."""
     reached = []
     monkeypatch.setattr("drift.lab.cli._run", lambda *a, **k: reached.append(a))
     with tempfile.TemporaryDirectory() as tmp:
@@ -494,7 +652,9 @@ def test_fuzz_diagnose_arguments_exit_2_in_one_line_or_reach_the_work(sim, token
                 code = exc.code
         assert (tmp / "OUT" / "mine.txt").read_text() == "mine\n"
         assert [_sha(p) for p in (model, fmt, *sim)] == before
-        if code == 2 and not reached:
+        verdict = _verdict(tokens)
+        if verdict == "bad" or (code == 2 and not reached and verdict is None):
+            assert code == 2 and not reached, (code, err.getvalue())
             lines = err.getvalue().strip().splitlines()
             assert lines and lines[-1].startswith(("error: ", "python -m drift diagnose: error:")), \
                 err.getvalue()
@@ -543,27 +703,26 @@ def test_fuzz_result_store_files_are_classified_never_a_traceback(tmp_path, path
 
 # -- the bits do not depend on how the command was started ---------------------------------------
 
+#: the thread counts of OpenMP and the BLAS libraries numpy may load
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
 @pytest.mark.slow
 def test_the_canary_check_without_the_makefiles_environment():
     """``drift results verify`` run as a user runs it (no OMP_NUM_THREADS=1 from the Makefile)
     gives the committed bits: drift sets its BLAS threads itself (about 30 s)."""
-    from drift import BLAS_THREAD_VARS
-
-    env = {k: v for k, v in os.environ.items() if k not in BLAS_THREAD_VARS + ("DRIFT_THREADS",)}
+    env = {k: v for k, v in os.environ.items() if k not in THREAD_VARS + ("DRIFT_THREADS",)}
     done = subprocess.run([sys.executable, "-m", "drift", "results", "verify", "--name", "oned_alg1"],
                           env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0 and "1 of 1 the same" in done.stdout, done.stdout + done.stderr
 
 
 def test_drift_computes_with_one_blas_thread_however_it_was_started():
-    from drift import BLAS_THREAD_VARS
-
-    env = {**os.environ, **{k: "4" for k in BLAS_THREAD_VARS}}
-    code = "import os, drift, numpy; print([os.environ[k] for k in drift.BLAS_THREAD_VARS])"
+    env = {**os.environ, **{k: "4" for k in THREAD_VARS}}
+    code = f"import os, drift, numpy; print([os.environ[k] for k in {THREAD_VARS!r}])"
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                           timeout=120)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.strip() == str(["1"] * len(BLAS_THREAD_VARS))
+    assert done.stdout.strip() == str(["1"] * len(THREAD_VARS))
 
 
 @pytest.mark.parametrize("rate", [50.0, 200.0])

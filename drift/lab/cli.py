@@ -183,6 +183,10 @@ def fit_parameters(args, model) -> tuple[str, ...]:
         if unknown:
             raise ValueError(f"--fit names unknown parameter(s) {unknown}; the model's are "
                              f"{sorted(specs)} (python -m drift effects lists the effects')")
+        if "wheel_radius" in names:     # the next run would refuse the model it wrote
+            raise ValueError("--fit wheel_radius: the wheel radius is the logs' (their format's "
+                             "wheel_radius_m turns wheel speed into omega), not fitted: a fitted "
+                             "one would disagree with every log the next run reads")
         return names
     return DEFAULT_BASE + (NEW_MODEL_FIT if is_new_model_file(args.model) else ())
 
@@ -234,6 +238,9 @@ def cut_piece(table, piece: tuple[float, float], name: str):
     if not keep.any():
         raise ValueError(f"{name}: no row in the piece {piece[0]:g}:{piece[1]:g} s (the log "
                          f"lasts {rel[-1]:.2f} s)")
+    if keep.sum() < 2:
+        raise ValueError(f"{name}: the piece {piece[0]:g}:{piece[1]:g} s holds one row: no step "
+                         f"to fit or score (a piece needs at least two rows)")
     return table[np.asarray(keep)].reset_index(drop=True)
 
 
