@@ -350,6 +350,26 @@ def test_results_check_decodes_what_it_checks(tmp_path, monkeypatch, capsys):
     assert f"bad      {path.name}: its data does not decode" in out and "1 bad" in out
 
 
+@pytest.mark.slow
+def test_diagnose_recomputes_a_stored_loop_that_does_not_decode(sim, tmp_path, monkeypatch):
+    """The case as a user met it: ``data.rankings`` of the stored loop edited to ``[{"foo": 1}]``;
+    every later run with those inputs failed ("error: table") or ended in a traceback (10 s)."""
+    monkeypatch.setenv("DRIFT_CACHE", str(tmp_path / "cache"))
+    argv = [*sim[:2], "--effects", "latency", "--no-misset", "--starts", "1", "--max-nfev", "2",
+            "--stride", "40", "--boot", "20", "--no-figures", "--result-store", "cache"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert _diagnose(*argv, "--out", tmp_path / "first") == 0
+        (stored,) = (tmp_path / "cache").glob("lab_greedy-*.json")
+        meta = json.loads(stored.read_text())
+        meta["data"]["rankings"] = [{"foo": 1}]
+        stored.write_text(json.dumps(meta))
+        with pytest.warns(cache.ResultStoreWarning, match="does not decode"):
+            assert _diagnose(*argv, "--out", tmp_path / "again") == 0
+    assert ((tmp_path / "again" / "ranking.csv").read_text()
+            == (tmp_path / "first" / "ranking.csv").read_text())
+    assert list((tmp_path / "cache" / "quarantine").glob(stored.name + ".*"))
+
+
 # -- 8 to 11. tracebacks that are one line now ----------------------------------------------------
 
 @pytest.mark.parametrize("effects, problem", [
@@ -399,7 +419,9 @@ def test_a_model_file_of_the_wrong_type_is_one_line(sim, tmp_path, capsys, data,
     ({"pose_rate_hz": True}, "pose_rate_hz must be a number, got True"),
     ({"yaw_offset_rad": 1e300}, "yaw_offset_rad must be within [-pi, pi]"),
     ({"yaw_wrapped": "yes"}, "yaw_wrapped must be true or false"),
-    ({"car": None, "pose_rate_hz": None}, "missing field(s) ['car', 'pose_rate_hz']")])
+    ({"car": None, "pose_rate_hz": None}, "missing field(s) ['car', 'pose_rate_hz'] (the fields "
+                                          "are documented in the drift.logs.formats module and "
+                                          "docs/datasets.md)")])
 @pytest.mark.parametrize("command", ["diagnose", "convert"])
 def test_a_format_file_names_the_field_that_is_wrong(sim, tmp_path, capsys, change, problem, command):
     data = DART.to_dict()
