@@ -287,17 +287,23 @@ def _locked_work_directory(target: Path) -> tuple[Path, int]:
     import fcntl
     import tempfile
 
-    while True:
+    while True:                         # again when another run took it for a leftover first
         fresh = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".new", dir=target.parent))
         try:
             fd = os.open(fresh, os.O_RDONLY)
-        except FileNotFoundError:       # taken for a leftover by another run before it was ours
+        except FileNotFoundError:
             continue
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            continue
+        except OSError:                 # a file system without locks: the run goes on unlocked
+            return fresh, fd
+        try:
             if os.stat(fresh).st_ino == os.fstat(fd).st_ino:
                 return fresh, fd
-        except OSError:
+        except FileNotFoundError:
             pass
         os.close(fd)
 
@@ -324,6 +330,8 @@ def _remove_leftovers(target: Path, fresh: Path) -> None:
             raise FileExistsError(errno.EBUSY, "another run is writing this output directory now "
                                                "(wait for it, or choose another directory)",
                                   str(target)) from None
+        except OSError:                 # no locks here: whose it is cannot be told, so it stays
+            pass
         else:
             shutil.rmtree(p, ignore_errors=True)
         finally:
