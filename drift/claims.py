@@ -9,7 +9,7 @@ measured value, the comparison and the threshold — never passed in::
     ledger = Ledger("fig04_oned", figures_dir, full=check_claims)
     ledger.claim("fig04.u0_sim_negative", "Fig 4 b",
                  "converges to the optimal policy ... the new data all in the negative u range",
-                 summary["u0_sim"], "<", 0.0,
+                 summary["u0_sim"], "<", 0.0, kind="paper",
                  what="first action u0 of the Σc policy", figure="fig04_oned.png")
 
 Arguments of :meth:`Ledger.claim`, in order:
@@ -17,14 +17,23 @@ Arguments of :meth:`Ledger.claim`, in order:
 - ``claim_id``: ``<item>.<name>``, lower case, digits and ``_`` (``fig07.prior_solves``,
   ``lab_confusion.ranks_first``); unique over all notebooks (the merge checks it) and stable,
   because ``notebooks/known_differences.csv`` lists claims by it;
-- ``item``: the paper item (``"Fig 4 b"``, ``"Table I"``, ``"§V-C"``; for this project's own
+- ``item``: the paper item (``"Fig 4 b"``, ``"Table I"``, ``"§V-B"``; for this project's own
   claims, e.g. the lab's, the issue that states them: ``"lab: hidden effect"``);
-- ``paper``: the paper's words, a short quote (or the issue's, for the project's own claims);
+- ``paper``: the paper's words, verbatim (fragments joined by ``...``, each verbatim and in the
+  paper's order; no gloss added: context goes in ``what`` or ``note``); a test checks every
+  quote of kind ``paper`` or ``model`` against the paper's text (:func:`unquoted`); a ``lab``
+  claim gives the words of the issue that made the promise;
 - ``measured``, ``op``, ``threshold``: the verdict is ``measured <op> threshold``. ``op`` is one of
   :data:`OPS`: ``"<" "<=" ">" ">="`` (numbers), ``"==" "!="`` (numbers, booleans or strings),
   ``"between"`` (``threshold = (lo, hi)``, both ends included), ``"in"`` (``threshold`` a
   sequence of allowed values). A measured value that is not finite (NaN, inf, None) never
   reproduces a claim;
+- ``kind`` (keyword, required): :data:`PAPER` (a statement of the paper), :data:`MODEL` (a
+  check of this project's own model or formula: a closed-form value, a property of Σs or Σc)
+  or :data:`LAB` (a promise of the lab); the report counts them apart, the paper's first. A
+  claim that one policy or model beats another states the paired difference and its standard
+  error (:func:`paired_difference`) and passes only beyond noise; its threshold comes from the
+  paper's words, written beside the call, never set after seeing the number;
 - keywords: ``what`` (what ``measured`` is, in a few words: "median total cost of the prior's
   runs"), ``unit`` (of ``measured`` and ``threshold``), ``figure`` (the figure or table it
   is seen in, a file name in ``figures_dir``: ``"fig07_turning.png"``), ``note`` (one line of
@@ -82,8 +91,12 @@ from drift.paths import atomic_write_text
 
 #: the comparisons a claim may use
 OPS = ("<", "<=", ">", ">=", "==", "!=", "between", "in")
+#: what a claim is a test of (:meth:`Ledger.claim`'s ``kind``): a statement of the paper, a check
+#: of this project's own model or formula, a promise of the lab (its issues' words)
+PAPER, MODEL, LAB = "paper", "model", "lab"
+KINDS = (PAPER, MODEL, LAB)
 #: the columns of a ledger file and of ``figures/claims.csv``, in order
-COLUMNS = ("claim", "item", "paper", "what", "measured", "op", "threshold", "unit", "verdict",
+COLUMNS = ("claim", "item", "kind", "paper", "what", "measured", "op", "threshold", "unit", "verdict",
            "notebook", "figure", "note", "scale")
 REPRODUCED, NOT_REPRODUCED = "reproduced", "not reproduced"
 FULL, SMOKE = "full", "smoke"
@@ -91,6 +104,59 @@ CLAIMS_DIRNAME = "claims"
 KNOWN_COLUMNS = ("claim", "reason")
 _ID = re.compile(r"^[a-z0-9_]+(\.[a-z0-9_]+)+$")
 _NOTEBOOK = re.compile(r"^[A-Za-z0-9_]+$")
+
+
+#: LaTeX macros of the paper's text and the characters the quotes write for them
+_MACROS = {"Sigma": "Σ", "sigma": "σ", "pi": "π", "delta": "δ", "beta": "β", "psi": "ψ",
+           "omega": "ω", "epsilon": "ε", "alpha": "α", "Lambda": "Λ", "mu": "μ", "dot": "",
+           "mathbf": "", "mathcal": "", "text": "", "left": "", "right": ""}
+_DASHES = str.maketrans({"–": "-", "—": "-", "−": "-", "’": "'", "‘": "'", "“": '"', "”": '"'})
+#: what separates verbatim fragments in a quote
+ELLIPSIS = re.compile(r"\s*(?:\.\.\.|…)\s*")
+
+
+def normalize_text(text: str) -> str:
+    """``text`` for comparing a quote with the paper: LaTeX macros as the characters above
+    (``$\\Sigma_{rw}$`` -> ``Σrw``), markup (``$ { } _ ^ * \\``, Markdown emphasis) and all
+    whitespace removed, dashes and quotation marks made plain, case folded. So ``Σc``,
+    ``Σ_c`` and ``$\\Sigma_c$`` compare equal, and so do a quote and the paper across a line
+    break; a word changed, added or left out does not."""
+    text = re.sub(r"\\([A-Za-z]+)", lambda m: _MACROS.get(m.group(1), ""), str(text))
+    text = text.translate(_DASHES)
+    return re.sub(r"[\s$\\{}_^*]", "", text).casefold()
+
+
+def quote_fragments(quote: str) -> list[str]:
+    """The verbatim fragments of a quote: its text split at each ellipsis (``...`` or ``…``),
+    empty pieces dropped."""
+    return [f for f in ELLIPSIS.split(str(quote)) if f.strip()]
+
+
+def unquoted(quote: str, source: str) -> list[str]:
+    """The fragments of ``quote`` (:func:`quote_fragments`) that are not the words of
+    ``source``: each fragment must occur in ``source`` (:func:`normalize_text` on both) after
+    the end of the previous one, so an ellipsis only leaves words out, in the paper's order.
+    Empty when the quote is verbatim."""
+    body, start, missing = normalize_text(source), 0, []
+    for fragment in quote_fragments(quote):
+        at = body.find(normalize_text(fragment), start)
+        if at < 0:
+            missing.append(fragment)
+        else:
+            start = at + len(normalize_text(fragment))
+    return missing
+
+
+def paired_difference(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
+    """Mean and standard error of the paired differences ``a[i] - b[i]`` (``n >= 2`` pairs):
+    ``(mean(d), std(d, ddof=1) / sqrt(n))``. A claim that one policy or model beats another
+    states both and passes only beyond noise (e.g. ``mean - 2 SE > 0``)."""
+    d = [float(x) - float(y) for x, y in zip(a, b, strict=True)]
+    if len(d) < 2:
+        raise ValueError(f"paired_difference needs at least 2 pairs, got {len(d)}")
+    mean = sum(d) / len(d)
+    var = sum((x - mean) ** 2 for x in d) / (len(d) - 1)
+    return mean, math.sqrt(var / len(d))
 
 
 def _plain(value):
@@ -201,6 +267,7 @@ class Claim:
 
     claim: str
     item: str
+    kind: str
     paper: str
     what: str
     measured: str
@@ -247,18 +314,20 @@ class Ledger:
         return tuple(self._rows.values())
 
     def claim(self, claim_id: str, item: str, paper: str, measured, op: str, threshold, *,
-              what: str = "", unit: str = "", figure: str = "", note: str = "",
+              kind: str, what: str = "", unit: str = "", figure: str = "", note: str = "",
               fmt: str = ".4g") -> Claim:
         """Record one claim, its verdict computed by :func:`verdict`; rewrite the ledger file.
         Returns the :class:`Claim`."""
         if not _ID.match(str(claim_id)):
             raise ValueError(f"claim id {claim_id!r}: expected '<item>.<name>' in lower case, "
                              f"digits and '_' (e.g. 'fig04.u0_sim_negative')")
+        if kind not in KINDS:
+            raise ValueError(f"claim {claim_id}: kind {kind!r}; use one of {KINDS}")
         for name, value in (("item", item), ("paper", paper)):
             if not str(value).strip():
                 raise ValueError(f"claim {claim_id}: {name} is empty")
         holds = verdict(measured, op, threshold)
-        c = Claim(claim=str(claim_id), item=_one_line("item", item), paper=_one_line("paper", paper),
+        c = Claim(claim=str(claim_id), item=_one_line("item", item), kind=kind, paper=_one_line("paper", paper),
                   what=_one_line("what", what), measured=_text(measured, fmt), op=op,
                   threshold=_threshold_text(op, threshold, fmt), unit=_one_line("unit", unit),
                   verdict=REPRODUCED if holds else NOT_REPRODUCED, notebook=self.notebook,
@@ -291,6 +360,9 @@ def read_claims(path: str | os.PathLike[str]) -> pd.DataFrame:
     bad = sorted(set(df["verdict"]) - {REPRODUCED, NOT_REPRODUCED})
     if bad:
         raise ValueError(f"{path}: unknown verdict(s) {bad}")
+    bad = sorted(set(df["kind"]) - set(KINDS))
+    if bad:
+        raise ValueError(f"{path}: unknown kind(s) {bad}; use one of {KINDS}")
     return df
 
 
@@ -340,7 +412,8 @@ def read_known_differences(path: str | os.PathLike[str]) -> dict[str, str]:
 @dataclass(frozen=True)
 class Assessment:
     """The ledger against the known differences (:func:`assess`); every field a tuple of claim
-    ids in ledger order (``unrecorded``: in the list's order)."""
+    ids in ledger order (``unrecorded``: in the list's order); ``kinds`` pairs each full-size
+    claim with its kind (:data:`KINDS`)."""
 
     reproduced: tuple[str, ...]
     known: tuple[str, ...]         # not reproduced, listed: expected
@@ -348,6 +421,7 @@ class Assessment:
     holding: tuple[str, ...]       # listed, but reproduced: the list must be updated
     unrecorded: tuple[str, ...]    # listed, but no notebook records the claim
     smoke: tuple[str, ...]         # rows at smoke size: not results, not counted
+    kinds: tuple[tuple[str, str], ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -357,10 +431,30 @@ class Assessment:
     def n(self) -> int:
         return len(self.reproduced) + len(self.known) + len(self.unexpected) + len(self.holding)
 
-    def summary(self) -> str:
-        """``N claims: X reproduced, Y known differences (ids…)``, then what fails the build."""
-        line = (f"{self.n} claims: {len(self.reproduced)} reproduced, {len(self.known)} known "
+    def of_kind(self, kind: str) -> "Assessment":
+        """The same assessment restricted to the claims of ``kind`` (``unrecorded`` and
+        ``smoke`` are kept whole: they have no kind in the ledger)."""
+        ids = {c for c, k in self.kinds if k == kind}
+        return Assessment(*(tuple(c for c in getattr(self, f) if c in ids)
+                            for f in ("reproduced", "known", "unexpected", "holding")),
+                          unrecorded=(), smoke=(),
+                          kinds=tuple((c, k) for c, k in self.kinds if k == kind))
+
+    def count(self) -> str:
+        """``N claims: X reproduced, Y known differences (ids…)`` (no failure clauses)."""
+        return (f"{self.n} claims: {len(self.reproduced)} reproduced, {len(self.known)} known "
                 f"differences ({', '.join(self.known) or 'none'})")
+
+    def summary(self) -> str:
+        """The paper's claims first, then the model's checks and the lab's promises:
+        ``paper: N claims: X reproduced, Y known differences (ids…); model: …; lab: …`` (a kind
+        without claims left out, but for the paper's); then what fails the build."""
+        parts = []
+        for kind in KINDS:
+            sub = self.of_kind(kind)
+            if sub.n or kind == PAPER:
+                parts.append(f"{kind}: {sub.count()}")
+        line = "; ".join(parts)
         if self.unexpected:
             line += (f"; {len(self.unexpected)} NOT REPRODUCED and not in known_differences.csv "
                      f"({', '.join(self.unexpected)})")
@@ -387,4 +481,4 @@ def assess(claims: pd.DataFrame, known: Mapping[str, str]) -> Assessment:
         unexpected=tuple(c for c, h in holds.items() if not h and c not in known),
         holding=tuple(c for c, h in holds.items() if h and c in known),
         unrecorded=tuple(c for c in known if c not in holds and c not in smoke),
-        smoke=smoke)
+        smoke=smoke, kinds=tuple(zip(full["claim"], full["kind"])))

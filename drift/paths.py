@@ -114,7 +114,21 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, *, tmp: Path |
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+    record_written(path)
     return path
+
+
+#: when set, the file to which :func:`record_written` appends every path written (the notebook
+#: runner sets it for each notebook, so it knows what each one wrote: ``figures/outputs.csv``)
+WRITTEN_ENV = "DRIFT_WRITTEN"
+
+
+def record_written(path: str | os.PathLike[str]) -> None:
+    """Append ``path`` (absolute) to the file ``$DRIFT_WRITTEN`` names, when it is set."""
+    log = os.environ.get(WRITTEN_ENV)
+    if log:
+        with open(log, "a", encoding="utf-8") as handle:
+            handle.write(f"{Path(path).resolve()}\n")
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str, encoding: str = "utf-8") -> Path:

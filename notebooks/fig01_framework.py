@@ -24,7 +24,7 @@
 # the policy (Algorithm 1). Here each box names the modules that implement it; $\Sigma_{rw}$ is
 # a simulator calibrated to real logs (no car is attached).
 #
-# **The numbers on the figure come from a table**: run `run` of Algorithm 1 on the car, the row
+# **The numbers on the figure come from a table**: every run of Algorithm 1 on the car, the rows
 # of `figures/table_fig08_costs` that `fig08_alg1_car.py` writes (this notebook's header names
 # that notebook under `drift: after:`, so the runner runs it first when both run). A drawing, no
 # claim: checked at the end, every box's text fits inside its box.
@@ -32,7 +32,6 @@
 # %% tags=["parameters"]
 figures_dir = "../figures"
 table_dir = ""                # where table_fig08_costs.csv is; "": figures_dir
-run = 0
 
 # %%
 from pathlib import Path
@@ -47,11 +46,10 @@ use_style()
 calibration, described = resolve_calibration("default")
 print(described)
 costs = pd.read_csv(Path(table_dir or figures_dir) / "table_fig08_costs.csv")
-row = costs[costs["run"] == run].iloc[0]
-fig, boxes = draw_framework(row, rw_world="simulator calibrated to real logs" if calibration
+fig, boxes = draw_framework(costs, rw_world="simulator calibrated to real logs" if calibration
                             else "uncalibrated simulator")
 save_figure(fig, figures_dir, "fig01_framework")
-row
+costs
 
 # %% [markdown]
 # ## Checked: the text of every box fits inside it

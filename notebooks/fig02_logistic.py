@@ -73,15 +73,15 @@ ledger = Ledger("fig02_logistic", figures_dir, full=check_claims and (Q, B, x0) 
 words = "the real-world data are only used if there is very little uncertainty about the true function"
 item, fig = "Fig 2, Table I", "fig02_logistic.png"
 ledger.claim("fig02.monotone", item, words, float(np.max(np.diff(p))), "<=", 0.0,
-             what="largest increase of f between neighbouring grid points", figure=fig)
+             kind="model", what="largest increase of f between neighbouring grid points", figure=fig)
 ledger.claim("fig02.slope_nonpositive", item, words, float(np.max(dp)), "<=", 0.0,
-             what="largest derivative f'(x) on the grid", figure=fig)
-ledger.claim("fig02.p_at_0", item, words, float(p_at[0.0]), ">", 0.99, what="f(0)", figure=fig)
-ledger.claim("fig02.p_at_0_01", item, words, float(p_at[0.01]), ">", 0.9, what="f(0.01)", figure=fig)
+             kind="model", what="largest derivative f'(x) on the grid", figure=fig)
+ledger.claim("fig02.p_at_0", item, words, float(p_at[0.0]), ">", 0.99, kind="model", what="f(0)", figure=fig)
+ledger.claim("fig02.p_at_0_01", item, words, float(p_at[0.01]), ">", 0.9, kind="model", what="f(0.01)", figure=fig)
 ledger.claim("fig02.p_at_x0", item, words, float(p_at[0.02]), "between", (0.4, 0.7),
-             what="f(x0 = 0.02)", figure=fig)
-ledger.claim("fig02.p_at_0_03", item, words, float(p_at[0.03]), "<", 0.1, what="f(0.03)", figure=fig)
-ledger.claim("fig02.p_at_0_05", item, words, float(p_at[0.05]), "<", 1e-3, what="f(0.05)", figure=fig)
+             kind="model", what="f(x0 = 0.02)", figure=fig)
+ledger.claim("fig02.p_at_0_03", item, words, float(p_at[0.03]), "<", 0.1, kind="model", what="f(0.03)", figure=fig)
+ledger.claim("fig02.p_at_0_05", item, words, float(p_at[0.05]), "<", 1e-3, kind="model", what="f(0.05)", figure=fig)
 ledger.claim("fig02.trusted_ratio", item, words, float(ratio[p > 0.9].max()), "<", 0.016,
-             what="largest covariance ratio with f > 0.9", figure=fig)
+             kind="model", what="largest covariance ratio with f > 0.9", figure=fig)
 ledger.table()

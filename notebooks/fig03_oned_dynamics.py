@@ -38,11 +38,14 @@ use_style()
 sim, real = oned.sim_world(), oned.real_world()
 u = np.linspace(-1, 1, 401)
 fig, ax = plt.subplots(figsize=(4.2, 2.8))
-ax.plot(u, oned.velocity(u, sim.a, sim.b), color=SIM_COLOR, label=r"$\Sigma_c$ (b = 5)")
-ax.plot(u, oned.velocity(u, real.a, real.b), color=REAL_COLOR, label=r"$\Sigma_{rw}$ (b = 1.25)")
-ax.set_xlabel("action u")
-ax.set_ylabel(r"$\dot x$ (m/s)")
-ax.legend()
+ax.plot(u, oned.velocity(u, sim.a, sim.b), color=SIM_COLOR, lw=2.6, label=r"$\Sigma_c$ (b = 5)")
+ax.plot(u, oned.velocity(u, real.a, real.b), color=REAL_COLOR, ls="--",
+        label=r"$\Sigma_{rw}$ (b = 1.25)")
+ax.set_xlabel("action u (dimensionless)")
+ax.set_ylabel(r"$\dot x$ (state units / s)")
+ax.legend(loc="lower left")
+ax.text(0.5, -1.6, "u ≥ 0: both $-3u^2$ (a = 3),\nthe curves coincide", ha="center", va="center",
+        fontsize=7)
 ax.set_title("1-D domain dynamics (eq 6)")
 save_figure(fig, figures_dir, "fig03_oned_dynamics")
 
@@ -67,14 +70,14 @@ words = ("In the simulator, the optimal solution involves negative u while in th
 fig = "fig03_oned_dynamics.png"
 ledger.claim("fig03.sim_fastest_negative", "Fig 3", words,
              float(u[np.argmin(oned.velocity(u, sim.a, sim.b))]), "==", -1.0,
-             what="action of the fastest descent in Σc", figure=fig)
+             kind="model", what="action of the fastest descent in Σc", figure=fig)
 ledger.claim("fig03.real_fastest_positive", "Fig 3", words,
              float(u[np.argmin(oned.velocity(u, real.a, real.b))]), "==", 1.0,
-             what="action of the fastest descent in Σrw", figure=fig)
+             kind="model", what="action of the fastest descent in Σrw", figure=fig)
 ledger.claim("fig03.sim_bang_bang_negative", "Fig 3", words, costs[("sim", -1.0)], "<",
-             costs[("sim", 1.0)], what="Σc cost of full action u = −1 (against u = +1)",
+             costs[("sim", 1.0)], kind="model", what="Σc cost of full action u = −1 (against u = +1)",
              note=f"bang-bang until x ≤ 0 over {horizon_s:g} s", figure=fig)
 ledger.claim("fig03.real_bang_bang_positive", "Fig 3", words, costs[("real", 1.0)], "<",
-             costs[("real", -1.0)], what="Σrw cost of full action u = +1 (against u = −1)",
+             costs[("real", -1.0)], kind="model", what="Σrw cost of full action u = +1 (against u = −1)",
              note=f"bang-bang until x ≤ 0 over {horizon_s:g} s", figure=fig)
 ledger.table()

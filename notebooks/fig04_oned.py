@@ -129,21 +129,21 @@ ledger = Ledger("fig04_oned", figures_dir, full=check_claims)
 fig, item = "fig04_oned.png", "Fig 4"
 ledger.claim("fig04.u0_sim_negative", item,
              "quickly converges to the optimal policy ... the new data all in the negative u range",
-             summary["u0_sim"], "<", 0.0, what="(b) first action u0 of the Σc policy", figure=fig)
+             summary["u0_sim"], "<", 0.0, kind="paper", what="(b) first action u0 of the Σc policy", figure=fig)
 ledger.claim("fig04.u0_forward_negative", item,
              "The real-world policy is improved, but is stuck in a local minimum based on the "
              "initialization", summary["u0_forward"], "<", 0.0,
-             what="(d) u0 after forward transfer and PILCO in Σrw", figure=fig)
+             kind="paper", what="(d) u0 after forward transfer and PILCO in Σrw", figure=fig)
 ledger.claim("fig04.u0_replanned_positive", item,
              "uses data from Σrw where possible to find a policy involving positive u",
-             summary["u0_replanned"], ">", 0.0, what="u0 of the last re-planned policy", figure=fig)
+             summary["u0_replanned"], ">", 0.0, kind="paper", what="u0 of the last re-planned policy", figure=fig)
 ledger.claim("fig04.final_cheaper", item,
              "This optimal policy (with respect to Σrw) is passed to Σrw", summary["cost_final"],
              "<", summary["cost_forward"],
-             what="(h) Σrw cost of the final policy (against the forward-only policy's, d)",
+             kind="paper", what="(h) Σrw cost of the final policy (against the forward-only policy's, d)",
              note=f"evaluated means over {n_eval} Σrw episodes each", figure=fig)
 ledger.claim("fig04.stops_by_eps", item, "and the algorithm terminates", summary["converged"],
-             "==", True, what="stopped by ‖π_new − π‖ < ε (line 8)",
+             "==", True, kind="paper", what="stopped by ‖π_new − π‖ < ε (line 8)",
              note=f"after {summary['outer_iterations']} re-plannings, {summary['rw_episodes']} Σrw episodes",
              figure=fig)
 ledger.table()

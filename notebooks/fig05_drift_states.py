@@ -135,8 +135,9 @@ tip = com + 0.31 * np.array([np.cos(np.radians(200.0)), np.sin(np.radians(200.0)
 ax.add_patch(FancyArrowPatch(tip + [0.0, -0.001], tip + [0.01, 0.03], arrowstyle="-|>",
                              mutation_scale=12, color="tab:orange"))
 ax.annotate(r"$\dot\psi$", tip + [-0.12, 0.0], color="tab:orange", fontsize=11)
-ax.annotate(r"$\omega$: wheel speed", rotate([[-length / 2 + 0.05, -width / 2 - 0.06]],
-                                               heading)[0] + com + [-0.05, -0.08], fontsize=8)
+rear_wheel = rotate([[-length / 2 + 0.05, -(width / 2 - 0.015)]], heading)[0] + com
+ax.annotate(r"$\omega$: wheel speed", rear_wheel, xytext=com + [0.2, -0.4], fontsize=8,
+            arrowprops=dict(arrowstyle="-", color="0.4", lw=0.7))      # clear of the ψ̇ arc
 ax.set_aspect("equal")
 ax.set_xlim(-radius - 0.45, 0.25)
 ax.set_ylim(-0.5, 0.55)
@@ -264,31 +265,34 @@ ledger = Ledger("fig05_drift_states", figures_dir, full=check_claims)
 task = "control the car in a steady-state drift, where the car maintains a constant sideways velocity"
 states, eqs, ocp = "fig05_state_variables.png", "fig05_equilibria.png", "fig05_drift_ocp.png"
 ledger.claim("fig05.drift_sideslip", "Fig 5", task, float(np.degrees(eq.sideslip)), ">", 20.0,
-             what=f"sideslip β of Σs's steady drift at R = {radius:g} m", unit="deg", figure=states)
+             kind="model", what=f"sideslip β of Σs's steady drift at R = {radius:g} m", unit="deg", figure=states)
 ledger.claim("fig05.rear_axle_saturated", "Fig 5", task, float(abs(q.alpha_r)), ">",
              float(saturation_slip_angle(q.tire_r)),
-             what="|rear slip angle| (against the tire's saturation slip angle)", unit="rad",
+             kind="model", what="|rear slip angle| (against the tire's saturation slip angle)", unit="rad",
              figure=states)
 ledger.claim("fig05.wheels_spin", "Fig 5", task, float(eq.wheel_surface_speed / eq.state.vx), ">", 1.3,
-             what="wheel surface speed ωR over vx (power-on drift)", figure=eqs)
+             kind="model", what="wheel surface speed ωR over vx (power-on drift)", figure=eqs)
 ledger.claim("fig05.normal_cornering_small_slip", "Fig 5", task, float(abs(normal_row.sideslip_deg)),
-             "<", 5.0, what=f"|sideslip| of normal cornering at R = {radius:g} m", unit="deg",
+             "<", 5.0, kind="model", what=f"|sideslip| of normal cornering at R = {radius:g} m", unit="deg",
              figure=eqs)
-ledger.claim("fig05.drift_stable_4wd", "Fig 5 (stability)",
+# [18] stabilizes the drift by feedback: its premise is that the open-loop drift equilibrium is
+# unstable (max Re λ > 0). Σs's 4WD drift is stable here (docs/sigma-c.md), against that premise:
+# recorded as what it is, a known difference of our model; the rear-drive variant is unstable.
+ledger.claim("fig05.drift_unstable_4wd", "Fig 5 (stability)",
              "Recent work demonstrated an LQR and backstepping control approach to stabilizing a "
-             "car under steady-state drift conditions [18]", float(eq.eigenvalues.real.max()), "<",
-             0.0, what=f"max Re λ of the 4WD drift at R = {radius:g} m (stable: < 0)", unit="1/s",
-             figure=eqs)
+             "car under steady-state drift conditions [18]", float(eq.eigenvalues.real.max()), ">",
+             0.0, kind="model", what=f"max Re λ of Σs's 4WD drift at R = {radius:g} m (unstable, as [18]'s premise: > 0)",
+             unit="1/s", figure=eqs)
 ledger.claim("fig05.rear_drive_unstable", "Fig 5 (stability)",
              "Recent work demonstrated an LQR and backstepping control approach to stabilizing a "
              "car under steady-state drift conditions [18]", float(rear.max_re_eig.min()), ">", 0.0,
-             what="smallest max Re λ of the rear-drive drifts over R (unstable: > 0)", unit="1/s",
+             kind="model", what="smallest max Re λ of the rear-drive drifts over R (unstable: > 0)", unit="1/s",
              figure=eqs)
 ledger.claim("fig05.ocp_solved", "Fig 5 (optimal-control prior)",
              "GPOPS is used to solve for π_s*, the optimal policy in the deterministic simulation",
-             solution.status, "==", "Solve_Succeeded", what="IPOPT status", figure=ocp)
+             solution.status, "==", "Solve_Succeeded", kind="model", what="IPOPT status", figure=ocp)
 ledger.claim("fig05.ocp_ends_on_target", "Fig 5 (optimal-control prior)",
              "GPOPS is used to solve for π_s*, the optimal policy in the deterministic simulation",
              float(np.max(np.abs(end[:3] - eq.state.to_array(names)[:3]))), "<=", 0.01,
-             what="largest |vx, vy, r at the end − target drift|", unit="m/s or rad/s", figure=ocp)
+             kind="model", what="largest |vx, vy, r at the end − target drift|", unit="m/s or rad/s", figure=ocp)
 ledger.table()

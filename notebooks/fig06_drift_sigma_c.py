@@ -61,10 +61,10 @@ import numpy as np
 import pandas as pd
 
 from drift.claims import Ledger
-from drift.plotting import save_figure, save_table, use_style
+from drift.plotting import save_figure, save_snippet, save_table, use_style
 from drift.studies import car_sim
 from drift.studies.car_figures import DARK, draw_learning_curves, draw_mean_std, draw_rollout_pair
-from drift.studies.car_metrics import counter_steer_summary, drift_phase_table
+from drift.studies.car_metrics import counter_steer_summary, counter_steer_table, drift_phase_table
 
 use_style()
 ledger = Ledger("fig06_drift_sigma_c", figures_dir, full=check_claims)
@@ -127,7 +127,10 @@ for run, full in zip(runs, computed):
                  f"after {full.n_updates} updates": full.learned_costs.mean(),
                  "best update (diagnostic)": full.best_update,
                  "best update's mean": full.curve[full.best_update].mean(),
-                 "episode cost after each update": " ".join(f"{c:.1f}" for c in full.costs)})
+                 # the training episodes: the random/prior episode before any update, then one per
+                 # update, so one more value than updates
+                 "training episode costs (the first before any update, then one per update)":
+                     " ".join(f"{c:.1f}" for c in full.costs)})
 costs = pd.DataFrame(rows)
 save_table(costs, figures_dir, "table_fig06_costs")
 costs
@@ -141,7 +144,7 @@ order = np.argsort([r.learned_costs.mean() for r in runs])
 rep = runs[int(order[len(order) // 2])]
 fig = draw_rollout_pair(rep.initial[0], rep.learned[0], target,
                         labels=("optimal-control policy (Σs) in Σc", "learned policy in Σc"),
-                        title=f"(a) run {rep.seed} (median learned cost)")
+                        title=f"(a) Σc, run {rep.seed} (median learned cost)")
 save_figure(fig, figures_dir, "fig06a_drift_sigma_c")
 
 # %% [markdown]
@@ -215,16 +218,19 @@ print(f"mean cost in Σc: optimal-control policy {oc_means.mean():.2f}, learned 
       f"difference {diff.mean():.2f} ± {se:.2f} (standard error over {len(runs)} runs)")
 print(ledger.claim("fig06.learned_below_prior", "Fig 6", "the improvement the policy search algorithm "
                    "is able to make over the initial policy", margin, ">", 2.0,
-                   what="(OC mean − learned mean) / standard error of the paired differences",
+                   kind="paper", what="(OC mean − learned mean) / standard error of the paired differences",
                    unit="SE", figure="fig06b_drift_sigma_c.png",
                    note=f"{len(runs)} runs × {n_eval} executions, policy after {kept} updates, Σc"))
 k_last = int(round(1.0 / 0.05))
 last = np.array([e.x[-k_last:, :3].mean(axis=0) for e in learned_eps]).mean(axis=0)
 for name, i, ref in (("vy", 1, target.vy), ("r", 2, target.r)):
     rel = abs(last[i] - ref) / abs(ref)
-    print(ledger.claim(f"fig06.steady_{name}", "Fig 6", "settling on ... a steady-state drift "
-                       "(the drift equilibrium of Σs at R = 0.8 m)", rel, "<=", 0.15,
-                       what=f"|mean {name} over the last second − target| / |target|",
+    # "constant forward, side, and turn rate velocities": the paper states no tolerance; 15 % of
+    # the target (the drift equilibrium of Σs at R = 0.8 m), fixed when the claim was written
+    print(ledger.claim(f"fig06.steady_{name}", "Fig 6", "control the vehicle to constant forward, "
+                       "side, and turn rate velocities, resulting in a steady-state drifting motion",
+                       rel, "<=", 0.15,
+                       kind="paper", what=f"|mean {name} over the last second − target| / |target|",
                        figure="fig06b_drift_sigma_c.png",
                        note=f"mean {last[i]:.3f} against {ref:.3f}"))
 phase_all = float(phases[phases.group == "learned policy"]["all"].mean())
@@ -232,8 +238,28 @@ for phase in ("turn_in", "counter_steer", "constant"):
     print(f"  {phase}: {phases[phases.group == 'learned policy'][phase].mean():.0%} of the learned executions")
 print(ledger.claim("fig06.three_phases", "Fig 6", "turning into the drift, briefly counter steering, "
                    "and then settling on a near constant steering angle", phase_all, ">=", 0.8,
-                   what="share of learned executions showing the three phases",
+                   kind="paper", what="share of learned executions showing the three phases",
                    figure="table_fig06_phases.md",
                    note="per phase: " + ", ".join(
                        f"{p} {phases[phases.group == 'learned policy'][p].mean():.0%}"
                        for p in ("turn_in", "counter_steer", "constant"))))
+
+# %% [markdown]
+# ## The numbers docs/sigma-c.md quotes (a generated snippet)
+
+# %%
+cs = counter_steer_table(groups, turn_sign)
+lp, oc = cs[cs.group == "learned policy"], cs[cs.group == "optimal-control policy"]
+ph = phases[phases.group == "learned policy"]
+text = (f"The paper's three phases do not all appear (`table_fig06_phases.md`): every learned "
+        f"execution turns into the drift ({ph.turn_in.mean():.0%}), none shows the brief "
+        f"counter-steer between the turn-in and the constant steering "
+        f"({ph.counter_steer.mean():.0%}), and {int(ph.constant.sum())} of {len(ph)} settle on a "
+        f"near-constant steering angle. {int((lp.seconds > 0).sum())} of {len(lp)} learned "
+        f"executions do counter-steer (`table_fig06_counter_steer.md`), but late (first at "
+        f"{lp.first.median():.2f} s, median) and as chatter ({lp.intervals.mean():.1f} intervals "
+        f"of {lp.longest.mean():.2f} s at most, on average); the optimal-control policy "
+        f"counter-steers in {int((oc.seconds > 0).sum())} of {len(oc)}: Σs's own optimal solution "
+        f"enters the drift by steering into the turn alone.")
+save_snippet(text, figures_dir, "sigma_c_fig06")
+print(text)

@@ -59,7 +59,7 @@ import numpy as np
 import pandas as pd
 
 from drift.claims import Ledger
-from drift.plotting import save_figure, save_table, use_style
+from drift.plotting import save_figure, save_snippet, save_table, use_style
 from drift.studies import car_sim
 from drift.studies.car_figures import PRIOR, RANDOM, draw_learning_curves, draw_turning
 
@@ -143,12 +143,33 @@ n_prior = int(table[table.init == "ocp"].solved.sum())
 n_random = int(table[table.init == "random"].solved.sum())
 print(f"solved after {n_iter} updates: with the optimal-control prior {n_prior}/{n_runs}, "
       f"from random initialization {n_random}/{n_runs}")
-print(ledger.claim("fig07.prior_solves", "Fig 7", "with the optimal control prior ... solves",
-                   n_prior, ">=", min_prior_solved, what=f"runs of {n_runs} solved with the prior",
+print(ledger.claim("fig07.prior_solves", "Fig 7", "This figure highlights the need for the optimal control prior for complicated domains",
+                   n_prior, ">=", min_prior_solved, kind="paper", what=f"runs of {n_runs} solved with the prior",
                    figure="fig07_turning.png",
                    note=f"{n_eval} executions per policy, {n_iter} updates, Σc process noise"))
 print(ledger.claim("fig07.random_fails", "Fig 7", "without prior information, PILCO was rarely able "
                    "to solve the problem", n_random, "<=", max_random_solved,
-                   what=f"runs of {n_runs} solved from random initialization",
+                   kind="paper", what=f"runs of {n_runs} solved from random initialization",
                    figure="fig07_turning.png",
                    note=f"{n_eval} executions per policy, {n_iter} updates, Σc process noise"))
+
+# %% [markdown]
+# ## The numbers docs/sigma-c.md quotes (a generated snippet)
+
+# %%
+solved_random = set(table[(table.init == "random") & table.solved].run)
+first_solved = (curve[(curve.init == "random") & (curve["final-window cost"] < solved_cost)
+                      & curve.run.isin(solved_random)].groupby("run")["update"].min())
+median_prior = float(table[table.init == "ocp"]["total cost (learned)"].median())
+median_random = float(table[table.init == "random"]["total cost (learned)"].median())
+noisy = prior_before[prior_before.world.str.startswith("Σc (process noise")].iloc[0]
+text = (f"The prior solves the turn in {n_prior} of {n_runs} runs. Random initializations solve it "
+        f"in {n_random} of {n_runs}, more often than \"almost every case\" allows"
+        + (f", first at update {int(first_solved.min())}–{int(first_solved.max())} (of {n_iter})"
+           if len(first_solved) else "")
+        + f", at a median total cost of {median_random:.1f} against the prior's {median_prior:.1f} "
+        f"(`table_fig07_turning.md`, `table_fig07_learning_curve.md`). Before learning, the process "
+        f"noise alone makes the turn prior fail in {int(noisy.episodes - noisy.solved)} of "
+        f"{int(noisy.episodes)} episodes (`table_fig07_prior.md`).")
+save_snippet(text, figures_dir, "sigma_c_fig07")
+print(text)

@@ -20,7 +20,7 @@
 # which). It is driven through the live-car protocol and its raw logs go through the lab's adapter,
 # exactly as the real car's would. **No number here is a real-car result.**
 #
-# **Paper claims (§V-C).** Fig 8: the $\Sigma_c$ policy first applied to the real car is improved by
+# **Paper claims (§V-B).** Fig 8: the $\Sigma_c$ policy first applied to the real car is improved by
 # Algorithm 1 (mean ± std of 3 learning runs, 5 executions each); "the real car requires more counter
 # steering than the simulated car". Fig 9: from rest the car "quickly enters a controlled drifting
 # motion with a 0.8 m radius". The paper's point is sample efficiency. (Fig 1, annotated with the
@@ -55,8 +55,7 @@ max_outer = 2
 forward_iter = 4
 scratch_iter = 5
 n_eval = 5
-threshold_cost = 35.0
-radius_tolerance = 0.2
+radius_tolerance = 0.2   # Fig 9's "a 0.8 m radius" and §V-B's "approximately 0.8 m": within 20 %
 calibration = "default"
 write_dataset = True
 jobs = 2
@@ -69,7 +68,7 @@ import numpy as np
 import pandas as pd
 
 from drift.paths import DATA_DIR
-from drift.plotting import save_figure, save_table, use_style
+from drift.plotting import save_snippet, save_figure, save_table, use_style
 from drift.realworld import resolve_calibration
 from drift.studies import car_rw
 from drift.claims import Ledger
@@ -138,7 +137,8 @@ def as_episode(ep):
 
 rep = alg1[int(np.argsort([np.mean([e.total_cost for e in r.final_eval]) for r in alg1])[len(alg1) // 2])]
 fig = draw_rollout_pair(as_episode(rep.sim_eval[0]), as_episode(rep.final_eval[0]), target,
-                        labels=(f"Σc policy on {rw_label}", f"after Algorithm 1, on {rw_label}"))
+                        labels=(f"Σc policy on {rw_label}", f"after Algorithm 1, on {rw_label}"),
+                        title=f"(a) {rw_label.split(' (')[0]}, run {rep.seed} (median final cost)")
 save_figure(fig, figures_dir, "fig08a_alg1_sigma_rw")
 from drift.studies.car_figures import draw_episodes
 
@@ -179,7 +179,8 @@ order = np.argsort([np.mean([e.total_cost for e in r.final_eval]) for r in alg1]
 best = alg1[int(order[len(order) // 2])]         # the run of median final cost (not the best)
 ep9 = best.final_eval[0]
 radius, center = car_rw.fit_circle(ep9.traj, last_s=1.0)
-fig = draw_snapshots(ep9.traj, 0.25, radius, center, target.radius,
+ended = (len(ep9.x) - 1) * 0.05 if len(ep9.x) - 1 < H else None     # left the arena early
+fig = draw_snapshots(ep9.traj, 0.25, radius, center, target.radius, ended_s=ended,
                      title=f"{rw_label}: final policy of run {best.seed}\n(the run of median final "
                            f"cost of {len(alg1)}), first evaluation episode, from rest")
 save_figure(fig, figures_dir, "fig09_snapshots")
@@ -196,18 +197,21 @@ if write_dataset:
     print("wrote", out)
 
 # %% [markdown]
-# ## Sample efficiency: Σrw seconds to reach the stated drift cost
+# ## Sample efficiency: Σrw seconds to reach the cost the simulated data give
 # Seconds of Σrw driving (episodes in the order collected, short ones counted as driven) until an
-# episode's total cost is at most `threshold_cost`, per method and seed (∞: never within the run).
+# episode's total cost is at most the Σc policy's mean cost on Σrw (the same seed's, before any Σrw
+# learning), per method and seed (∞: never within the run).
 # Arena: the car must stay inside the rectangle `cfg.arena` (half-sizes, m) around its start;
 # leaving it ends the episode, which is then charged the maximum cost for the rest.
 
 # %%
+prior_cost = {r.seed: float(np.mean([e.total_cost for e in r.sim_eval])) for r in alg1}
 rows = []
 for method, rs in (("Algorithm 1", alg1), ("forward transfer only", forward), ("PILCO from scratch", scratch)):
     for r in rs:
         rows.append({"method": method, "seed": r.seed,
-                     "seconds to reach": car_rw.seconds_to_reach(r, threshold_cost),
+                     "Σc policy's Σrw cost": prior_cost[r.seed],
+                     "seconds to reach": car_rw.seconds_to_reach(r, prior_cost[r.seed]),
                      "Σrw seconds used": float(r.seconds.sum()), "best episode cost": float(r.costs.min()),
                      "final policy cost": float(np.mean([e.total_cost for e in r.final_eval])),
                      "episodes that left the arena": int(sum(len(e.x) - 1 < H for e in r.episodes))})
@@ -228,24 +232,80 @@ n_better = int((costs["final policy on Σrw"] < costs["Σc policy on Σrw"]).sum
 med = summary["median_s"]
 print(f"Fig 8: mean cost on {rw_label}: Σc policy {sim_cost:.2f}, after Algorithm 1 {final_cost:.2f}; "
       f"better on {n_better} of {len(costs)} runs")
-print(ledger.claim("fig08.beats_sim_policy", "Fig 8", "Algorithm 1 improves the Σc policy on the car "
-                   "(mean ± std of the learning runs)", n_better, ">=", len(costs),
-                   what="runs whose final policy beats the Σc policy on Σrw",
-                   figure="fig08b_alg1_sigma_rw.png",
-                   note=f"mean {sim_cost:.2f} -> {final_cost:.2f}, {n_eval} executions each; Σrw is a simulator"))
-cs_sim, cs_final = (float(v) for v in cs_summary["counter_steer_s_mean"].iloc[:2])
-print(ledger.claim("fig08.longer_counter_steer", "Fig 8", "the real car requires more counter steering "
-                   "than the simulated car (δ from 0.7 to 1.5 s)", cs_final - cs_sim, ">", 0.0,
-                   what="counter-steering seconds per episode: final policy − Σc policy", unit="s",
+# Fig 8's caption: "The dark lines show the improvement the policy search algorithm is able to
+# make over the initial policy". An improvement is a paired one: each execution of the final
+# policy against the same execution (the same draws) of the Σc policy, over every run; it holds
+# when the mean paired cost difference is more than 2 standard errors above zero.
+from drift.claims import paired_difference
+
+sim_costs = [e.total_cost for r in alg1 for e in r.sim_eval]
+final_costs = [e.total_cost for r in alg1 for e in r.final_eval]
+gain, gain_se = paired_difference(sim_costs, final_costs)
+print(ledger.claim("fig08.beats_sim_policy", "Fig 8", "The light colored lines show the performance "
+                   "of the optimal policy from Σc when first applied to Σrw. The dark lines show the "
+                   "improvement the policy search algorithm is able to make over the initial policy",
+                   gain / gain_se if gain_se > 0 else float("nan"), ">", 2.0, kind="paper",
+                   what="(Σc policy − final policy) cost on Σrw / SE of the paired differences",
+                   unit="SE", figure="fig08b_alg1_sigma_rw.png",
+                   note=f"paired difference {gain:.2f} ± {gain_se:.2f} (SE) over {len(sim_costs)} "
+                        f"executions of {len(alg1)} runs; better in {n_better} runs; Σrw is a simulator"))
+# "a longer period of counter-steering (see δ in Figure 8 from 0.7-1.5 seconds)": counter-steering
+# seconds inside that window, per execution, final policy against the Σc policy (paired as above).
+# Longer means longer by more than noise and by at least one control step (0.05 s; a shorter
+# difference is not a longer period): the lower end mean - 2 SE must exceed 0.05 s.
+from drift.studies.car_metrics import counter_steer
+
+window = (0.7, 1.5)
+cs_in = {name: [counter_steer(np.asarray(e.u)[:, 0], np.sign(target.r), window=window).seconds
+                for r in alg1 for e in getattr(r, name)] for name in ("sim_eval", "final_eval")}
+cs_gain, cs_se = paired_difference(cs_in["final_eval"], cs_in["sim_eval"])
+print(ledger.claim("fig08.longer_counter_steer", "Fig 8", "The learned real-world policy looks very "
+                   "similar to the optimal policy from Σc, but with a longer period of counter-steering "
+                   "(see δ in Figure 8 from 0.7–1.5 seconds)", cs_gain - 2 * cs_se, ">", 0.05,
+                   kind="paper", what="counter-steering seconds in 0.7–1.5 s, final − Σc policy, "
+                                      "mean − 2 SE of the paired differences", unit="s",
                    figure="table_fig08_counter_steer.md",
-                   note=f"Σc policy {cs_sim:.2f} s, final {cs_final:.2f} s, on Σrw (a simulator)"))
+                   note=f"paired difference {cs_gain:.3f} ± {cs_se:.3f} s (SE), {len(cs_in['sim_eval'])} "
+                        f"executions; Σc policy {np.mean(cs_in['sim_eval']):.2f} s, final "
+                        f"{np.mean(cs_in['final_eval']):.2f} s; the paper's ≈ 0.8 s; Σrw is a simulator"))
 print(ledger.claim("fig09.radius", "Fig 9", "a controlled drifting motion with a 0.8 m radius",
                    abs(radius / target.radius - 1), "<=", radius_tolerance,
-                   what="|achieved radius / 0.8 m − 1| of the median run", figure="fig09_snapshots.png",
+                   kind="paper", what="|radius of the circle fitted to the last 1 s / 0.8 m − 1| of the median run",
+                   figure="fig09_snapshots.png",
                    note=f"radius {radius:.3f} m, run {best.seed} (median final cost)"))
-print(f"Σrw seconds to cost <= {threshold_cost}: " + ", ".join(f"{k} {v:.1f}" for k, v in med.items()))
-print(ledger.claim("sample_efficiency.alg1_vs_scratch", "§V-C", "the simulated data are necessary to "
-                   "solve the problem (sample efficiency)", float(med["PILCO from scratch"] - med["Algorithm 1"]),
-                   ">", 0.0, what="median Σrw seconds to reach the cost: scratch − Algorithm 1", unit="s",
+# §V-B: "Executing random actions (the typical initialization for PILCO) always resulted in the car
+# quickly running into a wall": every random-action episode (PILCO from scratch's first) leaves the
+# arena. "the simulated data are necessary to solve the problem": no run of PILCO from scratch
+# reaches, within its Σrw budget, the cost the simulated data give before any Σrw learning (the
+# Σc policy's mean cost on Σrw, same seed); a threshold above that cost (as the old 35) would be
+# met by Algorithm 1's first episode, before any Σrw learning, and test nothing.
+n_wall = sum(len(r.episodes[0].x) - 1 < H for r in scratch)
+print(ledger.claim("sample_efficiency.random_hits_wall", "§V-B", "Executing random actions (the "
+                   "typical initialization for PILCO) always resulted in the car quickly running "
+                   "into a wall", n_wall / len(scratch), ">=", 1.0, kind="paper",
+                   what="share of the random-action episodes (PILCO from scratch's first) that leave the arena",
+                   figure="table_sample_efficiency.md", note=f"{n_wall} of {len(scratch)} runs"))
+reach = {r.seed: car_rw.seconds_to_reach(r, prior_cost[r.seed]) for r in scratch}
+n_reach = sum(np.isfinite(v) for v in reach.values())
+print(ledger.claim("sample_efficiency.scratch_unsolved", "§V-B", "For this problem, the simulated "
+                   "data are necessary to solve the problem", n_reach, "==", 0, kind="paper",
+                   what="PILCO-from-scratch runs that reach the Σc policy's Σrw cost (same seed) within their budget",
                    figure="table_sample_efficiency.md",
-                   note=f"threshold cost {threshold_cost}; ∞ when a method never reaches it"))
+                   note="Σrw seconds to reach it: " + ", ".join(f"seed {k} {v:.2f}" for k, v in reach.items())))
+
+# %% [markdown]
+# ## The numbers docs/sigma-c.md quotes (a generated snippet)
+
+# %%
+final_of = lambda rs: {r.seed: float(np.mean([e.total_cost for e in r.final_eval])) for r in rs}
+alg1_final, scratch_final = final_of(alg1), final_of(scratch)
+n_scratch_better = sum(scratch_final[k] < alg1_final[k] for k in alg1_final)
+text = (f"Algorithm 1's final policy costs less than the Σc policy on Σrw in {n_better} of "
+        f"{len(alg1)} runs (paired difference Σc − final {gain:.2f} ± {gain_se:.2f} SE over "
+        f"{len(sim_costs)} executions; `table_fig08_costs.md`). PILCO from scratch's final policy "
+        f"costs less than Algorithm 1's in {n_scratch_better} of {len(alg1)} seeds "
+        f"(`table_sample_efficiency.md`). Counter-steering in the paper's 0.7–1.5 s window: "
+        f"{np.mean(cs_in['sim_eval']):.2f} s with the Σc policy, {np.mean(cs_in['final_eval']):.2f} s "
+        f"after Algorithm 1, against about 0.8 s on the paper's car.")
+save_snippet(text, figures_dir, "sigma_c_fig08")
+print(text)

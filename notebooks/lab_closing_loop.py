@@ -27,10 +27,10 @@
 # drift cost of the sample-efficiency table, before and after — and the identification session's
 # own seconds, which are Σrw data too.
 #
-# **Recorded at the end** (the claims ledger, `drift.claims`): the lab adopts at least one
-# effect and the adopted model predicts the
+# **Recorded at the end** (the claims ledger, `drift.claims`): the lab adopts each of the four
+# effects Σrw adds to Σc, and none other; the adopted model predicts the
 # held-out Σrw logs better than Σc's nominal model (k-step error), and the Σc⁺ policy's cost on Σrw
-# — before any Σrw learning — is below the Σc policy's (mean over seeds). The remaining numbers
+# — before any Σrw learning — is below the Σc policy's (paired by execution, beyond 2 SE). The remaining numbers
 # (seconds to reach the cost, with and without the identification session) are reported as
 # measured.
 
@@ -199,8 +199,9 @@ fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
 colors = {"Σc (nominal)": "C0", "Σc⁺ (lab model)": "C3"}
 # the Σc⁺ runs start after the identification session: it is Σrw driving too, counted on the axis
 offsets = {"Σc (nominal)": 0.0, "Σc⁺ (lab model)": logs.seconds}
-axes[0].axvspan(0.0, logs.seconds, color="C3", alpha=0.08, lw=0,
-                label=f"identification session for Σc⁺ ({logs.seconds:.0f} s of Σrw logs)")
+# the session is a strip along the top (Σc⁺'s runs only), not a band behind Σc's runs
+axes[0].axvspan(0.0, logs.seconds, ymin=0.94, ymax=1.0, color="C3", alpha=0.35, lw=0,
+                label=f"identification session for Σc⁺ only ({logs.seconds:.0f} s of Σrw logs)")
 for label, runs_ in (("Σc (nominal)", before), ("Σc⁺ (lab model)", after)):
     for i, r in enumerate(runs_):
         axes[0].plot(offsets[label] + np.cumsum(r.seconds), r.costs, "o-", color=colors[label],
@@ -263,20 +264,43 @@ sim_means = table.groupby("Σc", sort=False)["Σc policy on Σrw"].mean()
 print(f"simulator policy on Σrw, mean over seeds: {sim_means.round(2).to_dict()}")
 ledger = Ledger("lab_closing_loop", figures_dir, full=check_claims)
 item = "lab: closing the loop"
-ledger.claim("lab_loop.adopts_an_effect", item,
+# Σrw is Σc plus four effects (drift.simcar.SIGMA_RW_EFFECTS less Σc's): the model lacks all four,
+# so "finds which physical effect the model lacks" is tested on each of them (finding one of four
+# is not finding what the model lacks), and "adds it" on the adopted ones: none may be an effect
+# Σrw does not have.
+from drift.simcar import SIGMA_RW_EFFECTS
+from drift.vehicle.worlds import SIGMA_C_EFFECTS
+
+missing = [e for e in SIGMA_RW_EFFECTS if e not in SIGMA_C_EFFECTS]
+found = [e for e in history.adopted if e in missing]
+ledger.claim("lab_loop.finds_the_missing_effects", item,
              "the lab finds which physical effect the model lacks and adds it",
-             len(history.adopted), ">=", 1, what="effects the lab adopts from the identification session",
+             len(found), "==", len(missing), kind="lab",
+             what=f"of the {len(missing)} effects Σrw adds to Σc ({', '.join(missing)}), those the lab adopts",
              note=f"adopted: {', '.join(history.adopted) or 'nothing'}",
              figure="table_lab_closing_loop_rounds.md")
+ledger.claim("lab_loop.adopts_only_missing", item,
+             "the lab finds which physical effect the model lacks and adds it",
+             len([e for e in history.adopted if e not in missing]), "==", 0, kind="lab",
+             what="adopted effects that Σrw does not have", figure="table_lab_closing_loop_rounds.md")
 ledger.claim("lab_loop.heldout_better", item,
              "the adopted model predicts the held-out Σrw logs better than Σc's nominal model",
              normalized["Σc⁺ (lab)"], "<", normalized["Σc nominal"],
-             what=f"held-out {horizon}-step RMSE of Σc⁺, normalized per state (against Σc nominal)",
+             kind="lab", what=f"held-out {horizon}-step RMSE of Σc⁺, normalized per state (against Σc nominal)",
              figure="table_lab_closing_loop_heldout_rmse.md")
+# "below the Σc policy's": paired, execution by execution (same seed, same evaluation draws), and
+# beyond noise (two evaluations of one policy differ by a few cost units): the mean paired
+# difference must exceed 2 standard errors.
+from drift.claims import paired_difference
+
+cost_c = [e.total_cost for r in before for e in r.sim_eval]
+cost_plus = [e.total_cost for r in after for e in r.sim_eval]
+gain, gain_se = paired_difference(cost_c, cost_plus)
 ledger.claim("lab_loop.first_transfer_cheaper", item,
              "the Σc⁺ policy's cost on Σrw, before any Σrw learning, is below the Σc policy's",
-             float(sim_means["Σc⁺ (lab model)"]), "<", float(sim_means["Σc (nominal)"]),
-             what="mean Σrw cost of the simulator policy with Σc⁺ (against Σc)",
-             note=f"mean over {len(seeds)} seeds of {n_eval} evaluated executions each",
+             gain / gain_se if gain_se > 0 else float("nan"), ">", 2.0, unit="SE",
+             kind="lab", what="(Σc − Σc⁺) policy's cost on Σrw / SE of the paired differences",
+             note=f"paired difference {gain:.2f} ± {gain_se:.2f} (SE) over {len(cost_c)} executions "
+                  f"of {len(seeds)} seeds; means {np.mean(cost_c):.2f} (Σc), {np.mean(cost_plus):.2f} (Σc⁺)",
              figure="fig_lab_closing_loop.png")
 ledger.table()

@@ -304,35 +304,35 @@ if "low" in noises:
     item, fig, cases_table_file = "lab: confusion", "fig_lab_confusion.png", "table_lab_cases.md"
     words = "the hidden effect ranks first among all library candidates, or a partner flagged inseparable"
     ledger.claim("lab_confusion.ranks_first", item, words, int(eff["ranks_first"].astype(bool).sum()),
-                 "==", len(eff), what="cases (low noise) whose hidden effect (or a flagged partner) "
+                 "==", len(eff), kind="lab", what="cases (low noise) whose hidden effect (or a flagged partner) "
                  "tops the ranking and is adopted", note=f"{len(seeds)} seeds", figure=fig)
     words = "its main parameter is recovered within 15 %, with an interval containing the truth"
     ledger.claim("lab_confusion.parameter_within_15pct", item, words,
                  float(par["rel_error"].abs().max()), "<=", 0.15,
-                 what="largest |relative error| of the main parameter (low noise)",
+                 kind="lab", what="largest |relative error| of the main parameter (low noise)",
                  figure=cases_table_file)
     ledger.claim("lab_confusion.interval_covers", item, words,
                  int(par["covers_family"].astype(bool).sum()), "==", len(par),
-                 what=f"simultaneous intervals (level 1 − 0.05/24) containing the truth (low noise)",
+                 kind="lab", what=f"simultaneous intervals (level 1 − 0.05/24) containing the truth (low noise)",
                  figure=cases_table_file)
     problem = coverage_problem(par.to_dict("records"))
     ledger.claim("lab_confusion.coverage_95", item, words, problem is None, "==", True,
-                 what="the 95 % intervals miss no more often than their level allows "
+                 kind="lab", what="the 95 % intervals miss no more often than their level allows "
                       "(binomial test, α = 0.05)",
                  note=f"{int(par['covers'].astype(bool).sum())} of {len(par)} contain the truth"
                       + (f"; {problem}" if problem else ""), figure=cases_table_file)
     words = ("the adopted model's held-out k-step error is within 10 % of the oracle's and at least "
              "3× below the nominal model's")
     ledger.claim("lab_confusion.error_vs_oracle", item, words, float(eff["ratio_to_oracle"].max()),
-                 "<=", 1.10, what="largest held-out error of the adopted model / the oracle's (low noise)",
+                 "<=", 1.10, kind="lab", what="largest held-out error of the adopted model / the oracle's (low noise)",
                  figure=cases_table_file)
     ledger.claim("lab_confusion.error_vs_nominal", item, words,
                  float(eff["nominal_over_adopted"].min()), ">=", 3.0,
-                 what="smallest held-out error of the nominal model / the adopted model's (low noise)",
+                 kind="lab", what="smallest held-out error of the nominal model / the adopted model's (low noise)",
                  figure=cases_table_file)
     ledger.claim("lab_confusion.null_adopts_nothing", item, "with nothing hidden, nothing is adopted",
                  int(null_low["adopted"].isna().sum()), "==", len(null_low),
-                 what="null cases (low noise) in which nothing is adopted", figure=fig)
+                 kind="lab", what="null cases (low noise) in which nothing is adopted", figure=fig)
     # the misses on the seeds the suite covers, against its documented strict xfails
     run = set(df["hidden"])
     wrong = {check: sorted(set(claims[check]["failed_on_covered_seeds"])
@@ -341,7 +341,7 @@ if "low" in noises:
     ledger.claim("lab_confusion.misses_as_documented", item,
                  "the acceptance suite documents each miss of its cases as a strict xfail",
                  sum(len(v) for v in wrong.values()), "==", 0,
-                 what="misses on the suite's (size, seed) cases that differ from its documented xfails",
+                 kind="lab", what="misses on the suite's (size, seed) cases that differ from its documented xfails",
                  note="; ".join(f"{k}: {v}" for k, v in wrong.items() if v)
                       or (f"seeds covered: {sorted(covered)}" if covered else
                           "this size is not the suite's: nothing to compare"),

@@ -184,7 +184,7 @@ ax.legend(fontsize=7, loc="upper right")
 ep = held["episode"].iloc[0]
 rows = (held["episode"] == ep).to_numpy()
 t = held.loc[rows, "t"].to_numpy()
-for col, s_ in zip((2, 3), ("r", "vy")):
+for col, s_, tag in zip((2, 3), ("r", "vy"), ("2a", "2b")):
     ax = fig.add_subplot(grid[0, col])
     ax.plot(t, held.loc[rows, s_], color="0.6", lw=2.4, label="measured")
     for name in ("nominal", "adopted"):
@@ -192,7 +192,7 @@ for col, s_ in zip((2, 3), ("r", "vy")):
     ax.set_xlim(t[0] + 2.0, t[0] + 8.0)
     ax.set_xlabel("t (s)")
     ax.set_ylabel(f"{s_} ({units[s_]})")
-    ax.set_title(f"2. held-out {s_}", loc="left")
+    ax.set_title(f"{tag}. held-out {s_}", loc="left")
     if s_ == "r":
         ax.legend(fontsize=7)
 # the error falls: k-step RMSE per state
@@ -213,7 +213,7 @@ values = "; ".join(f"{p_} = {first.fits[hidden].values[f'{hidden}.{p_}']:.4g} {u
                    for p_ in hidden_values) if first.adopted == hidden else ""
 truth_text = ", ".join(f"{k} = {v:g} {unit_of[k]}" for k, v in hidden_values.items())
 fig.suptitle(f"Logs with a hidden {hidden} ({truth_text}) "
-             f"in Σs; the lab adopts {adopted_text}" + (f" ({values})" if values else "")
+             f"in the lab's nominal car model (drift.vehicle.sigma_s without {hidden}; not the paper's Σs);\nthe lab adopts {adopted_text}" + (f" ({values})" if values else "")
              + ": the held-out error falls to the truth's", fontsize=10)
 fig.subplots_adjust(top=0.9)
 save_figure(fig, figures_dir, "lab_hidden_effect")
@@ -283,21 +283,21 @@ item, fig = "lab: a hidden effect", "lab_hidden_effect.png"
 words = ("Users compare a model with measurements, see where it fails, learn which physical effect "
          "is missing, add it and watch the error fall")
 ledger.claim("lab_hidden.ranks_first", item, words, str(first.table.iloc[0]["effect"]), "==", hidden,
-             what="the candidate ranked first", figure="lab_hidden_effect_ranking.md")
+             kind="lab", what="the candidate ranked first", figure="lab_hidden_effect_ranking.md")
 ledger.claim("lab_hidden.adopted", item, words, adopted or "nothing", "==", hidden,
-             what="the effect the rule adopts (drop ≥ 10 %, interval > 0, ΔBIC < 0)", figure=fig)
+             kind="lab", what="the effect the rule adopts (drop ≥ 10 %, interval > 0, ΔBIC < 0)", figure=fig)
 for p, true in hidden_values.items():
     value, lo, hi, _ = summary[f"{hidden}.{p}"]
     ledger.claim(f"lab_hidden.{p}_within_15pct", item, words, abs(value - true) / true, "<=", 0.15,
-                 what=f"|fitted {hidden}.{p} − truth| / truth", note=f"fitted {value:.4g}, truth {true:g}",
+                 kind="lab", what=f"|fitted {hidden}.{p} − truth| / truth", note=f"fitted {value:.4g}, truth {true:g}",
                  figure="lab_hidden_effect_ranking.md")
     ledger.claim(f"lab_hidden.{p}_interval_covers", item, words, true, "between", (lo, hi),
-                 what=f"the true {hidden}.{p}, against the 95 % interval calibrated through the data chain",
+                 kind="lab", what=f"the true {hidden}.{p}, against the 95 % interval calibrated through the data chain",
                  figure="lab_hidden_effect_ranking.md")
 ledger.claim("lab_hidden.error_vs_oracle", item, words,
              summary["adopted_error"] / summary["oracle_error"], "<=", 1.10,
-             what=f"held-out {horizon}-step error of the adopted model / the truth's", figure=fig)
+             kind="lab", what=f"held-out {horizon}-step error of the adopted model / the truth's", figure=fig)
 ledger.claim("lab_hidden.error_vs_nominal", item, words,
              summary["nominal_error"] / summary["adopted_error"], ">=", 3.0,
-             what=f"held-out {horizon}-step error of the nominal model / the adopted model's", figure=fig)
+             kind="lab", what=f"held-out {horizon}-step error of the nominal model / the adopted model's", figure=fig)
 ledger.table()

@@ -156,9 +156,11 @@ compute
 
 # %% [markdown]
 # ## What the perturbation does, recorded
-# Not a claim of the paper: the record of how the verdicts depend on our choice of Σc. The ledger
-# keeps the Fig 6 margin and the Fig 7 counts at the largest perturbation, so that a change of Σc
-# that moves them is seen.
+# Both rows are checks of this project's Σc (kind `model`), alike: how the Fig 6 and Fig 7
+# verdicts depend on our choice of Σc's per-episode perturbation (off in the figures). The ledger
+# keeps the Fig 6 margin (paired, in standard errors, > 2 as Fig 6's claim) and the Fig 7 prior's
+# solved runs (the share Fig 7's claim asks of the prior) at the largest perturbation, so that a
+# change of Σc that moves them is seen.
 
 # %%
 big = sensitivity.iloc[-1]
@@ -166,13 +168,14 @@ assert big["perturbation scale"] == sensitivity["perturbation scale"].max(), \
     "the recorded verdicts are those of the largest perturbation scale"
 assert np.isfinite(sensitivity["Fig 6: margin (SE)"]).all() or not check_claims, \
     "a Fig 6 margin that is not a number at full size (a run without finite costs)"
-print(ledger.claim("sigma_c.fig06_with_perturbation", "§V-B (Σc)", "a more realistic simulator with "
-                   "stochastic dynamics: Fig 6's improvement under the per-episode perturbation",
+print(ledger.claim("sigma_c.fig06_with_perturbation", "§V-B (Σc)", "Figure 6 shows the performance of "
+                   "the initial policy from GPOPS in the noisy simulator compared to the policy from Σc "
+                   "after several policy improvement steps are made",
                    float(big["Fig 6: margin (SE)"]), ">", 2.0,
-                   what=f"Fig 6 margin at perturbation scale {big['perturbation scale']:g}", unit="SE",
+                   kind="model", what=f"Fig 6 margin at perturbation scale {big['perturbation scale']:g}", unit="SE",
                    figure="table_sigma_c_sensitivity.md"))
-print(ledger.claim("sigma_c.fig07_with_perturbation", "§V-B (Σc)", "a more realistic simulator with "
-                   "stochastic dynamics: Fig 7's prior under the per-episode perturbation",
+print(ledger.claim("sigma_c.fig07_with_perturbation", "§V-B (Σc)", "This figure highlights the need for "
+                   "the optimal control prior for complicated domains",
                    int(big["Fig 7: prior solved"]), ">=", prior_share * n_turn_runs,
-                   what=f"prior runs of {n_turn_runs} solved at perturbation scale "
+                   kind="model", what=f"prior runs of {n_turn_runs} solved at perturbation scale "
                         f"{big['perturbation scale']:g}", figure="table_sigma_c_sensitivity.md"))

@@ -222,7 +222,9 @@ pd.DataFrame(spread).round(3)
 from drift.claims import Ledger
 from drift.realworld.calibrate import STEADY_CLAIMS
 
-long = val[val.horizon.map(lambda h: h == "free" or h >= 5)]
+# every horizon, one step included: a calibration that stands in for the real car must not lose to
+# persistence at the horizon the learner's model is trained on (one step)
+long = val
 worse = val[(val.ratio >= 1) & (val.horizon != "free")]
 print("held-out (file, horizon, state) where Σrw is not better than persistence:")
 print(worse[["file", "horizon", "state", "rmse", "rmse_persistence"]].round(3).to_string(index=False))
@@ -234,13 +236,13 @@ words = ("(the real-car issue) Σrw, a simulator calibrated to the real DART log
          "real car")
 worst = long.loc[long.ratio.idxmax()]
 ledger.claim("sigma_rw.beats_persistence", item, words, float(long.ratio.max()), "<", 1.0,
-             what="largest held-out RMSE ratio Σrw / persistence, horizons ≥ 5 steps and free run",
+             kind="lab", what="largest held-out RMSE ratio Σrw / persistence, every horizon (1 step to free run)",
              note=f"worst: {worst.file}, {worst.state}, horizon {worst.horizon}",
              figure="fig_sigma_rw_validation.png")
 ratio_c = long.rmse / long.rmse_sigma_c
 worst = long.loc[ratio_c.idxmax()]
 ledger.claim("sigma_rw.beats_sigma_c", item, words, float(ratio_c.max()), "<", 1.0,
-             what="largest held-out RMSE ratio Σrw / Σc nominal, horizons ≥ 5 steps and free run",
+             kind="lab", what="largest held-out RMSE ratio Σrw / Σc nominal, every horizon (1 step to free run)",
              note=f"worst: {worst.file}, {worst.state}, horizon {worst.horizon}",
              figure="fig_sigma_rw_validation.png")
 claimed = steady[steady.quantity.isin(STEADY_CLAIMS)]
@@ -249,6 +251,6 @@ ledger.claim("sigma_rw.steady_drift", item,
              "(the real-car issue) driven by the drift runs' logged commands, Σrw settles into a "
              "steady drift within 15 % of the logged means", float(claimed.rel_error.abs().max()), "<=",
              STEADY_TOLERANCE,
-             what="largest |simulated / logged − 1| of the steady-drift means, both drift runs",
+             kind="lab", what="largest |simulated / logged − 1| of the steady-drift means, both drift runs",
              note=f"worst: {worst.file}, {worst.quantity}", figure="table_sigma_rw_steady_drift.md")
 ledger.table()

@@ -119,18 +119,37 @@ ledger.claim("seeds.all_claims", item,
              "In (e) and (f), model data is passed back to Σc which uses data from Σrw where "
              "possible to find a policy involving positive u", int(table["all_claims"].sum()), ">=",
              min_fraction * len(seeds),
-             what=f"seeds (of {len(seeds)}) on which every Fig 4 claim holds", figure=fig)
+             kind="paper", what=f"seeds (of {len(seeds)}) on which every Fig 4 claim holds", figure=fig)
 ledger.claim("seeds.final_below_forward", item,
              "This optimal policy (with respect to Σrw) is passed to Σrw",
              float(table["cost_final"].median()), "<", float(table["cost_forward"].median()),
-             what="median Σrw cost of Algorithm 1's final policy (against forward transfer alone)",
+             kind="paper", what="median Σrw cost of Algorithm 1's final policy (against forward transfer alone)",
              note=f"evaluated means over {n_eval} Σrw episodes per seed", figure=fig)
 ledger.claim("seeds.final_below_restarts", item,
              "The reverse transfer framework provides a way ... to revisit the simulator and "
              "verify ... whether or not a better policy exists for the real world",
              float(table["cost_final"].median()), "<", float(table["cost_restart_baseline"].median()),
-             what="median Σrw cost of Algorithm 1 (against random restarts on the forward-transfer "
+             kind="paper", what="median Σrw cost of Algorithm 1 (against random restarts on the forward-transfer "
                   "model, no reverse transfer)",
              note=f"the restart baseline finds u0 > 0 on {int((table['u0_restart_baseline'] > 0).sum())} "
                   f"of {len(seeds)} seeds", figure=fig)
 ledger.table()
+
+# %% [markdown]
+# ## The reverse-transfer logistic's B and x0 (the committed `make sweep` result)
+# `make sweep` runs the Fig 4 notebook over B × x0 (one seed) and its table is committed in
+# `data/sweeps/fig04_B_x0.csv`; drawn here from it: the first action u0 of the last re-planned
+# policy (u0 > 0: the reverse transfer flipped the policy, as in Fig 4 e–f).
+
+# %%
+from drift.paths import DATA_DIR
+from drift.tools.sweep import draw_heatmap
+
+sweep = pd.read_csv(DATA_DIR / "sweeps" / "fig04_B_x0.csv")
+save_table(sweep, figures_dir, "sweep_fig04_B_x0")
+sweep_grid = {"B": sorted(sweep.B.unique().tolist()), "x0": sorted(sweep.x0.unique().tolist())}
+draw_heatmap(sweep, sweep_grid, "u0_replanned", figures_dir, name="sweep_fig04_B_x0",
+             label="u0 of the last re-planned policy (> 0: flipped)",
+             title=f"Fig 4 over the logistic's B and x0 (eq 4; Table I: B = 400, x0 = 0.02), "
+                   f"seed {', '.join(str(s) for s in sorted(sweep.seed.unique()))}")
+sweep.pivot_table(index="B", columns="x0", values="u0_replanned")

@@ -61,7 +61,7 @@ def test_malformed_comparisons_raise(measured, op, threshold, error):
 
 def _claim(ledger, cid="fig04.u0_sim_negative", measured=-0.7, op="<", threshold=0.0, **kw):
     return ledger.claim(cid, "Fig 4", "the new data all in the negative u range", measured, op,
-                        threshold, what="u0 of the Σc policy", figure="fig04_oned.png", **kw)
+                        threshold, what="u0 of the Σc policy", figure="fig04_oned.png", **kw, kind="paper")
 
 
 def test_the_ledger_computes_the_verdict_and_writes_the_row(tmp_path):
@@ -81,12 +81,12 @@ def test_the_ledger_computes_the_verdict_and_writes_the_row(tmp_path):
 
 def test_numbers_are_formatted_as_asked(tmp_path):
     ledger = Ledger("nb", tmp_path)
-    assert ledger.claim("x.a", "Fig 2", "p", 0.123456, "<", 1, fmt=".2f").measured == "0.12"
-    assert ledger.claim("x.b", "Fig 2", "p", 27, "==", 27).measured == "27"
-    assert ledger.claim("x.c", "Fig 2", "p", 0.15, "between", (0.14851, 0.1526)).threshold \
+    assert ledger.claim("x.a", "Fig 2", "p", 0.123456, "<", 1, fmt=".2f", kind="paper").measured == "0.12"
+    assert ledger.claim("x.b", "Fig 2", "p", 27, "==", 27, kind="paper").measured == "27"
+    assert ledger.claim("x.c", "Fig 2", "p", 0.15, "between", (0.14851, 0.1526), kind="paper").threshold \
         == "[0.1485, 0.1526]"
-    assert ledger.claim("x.d", "Fig 2", "p", "a", "in", ("a", "b")).threshold == "{a, b}"
-    assert ledger.claim("x.e", "Fig 2", "p", math.nan, "<", 1).measured == "nan"
+    assert ledger.claim("x.d", "Fig 2", "p", "a", "in", ("a", "b"), kind="paper").threshold == "{a, b}"
+    assert ledger.claim("x.e", "Fig 2", "p", math.nan, "<", 1, kind="paper").measured == "nan"
 
 
 def test_a_rerun_replaces_the_notebooks_rows(tmp_path):
@@ -142,9 +142,9 @@ def test_claim_ids_are_checked(tmp_path, cid):
 def test_empty_or_multiline_fields_are_refused(tmp_path):
     ledger = Ledger("nb", tmp_path)
     with pytest.raises(ValueError, match="paper is empty"):
-        ledger.claim("x.a", "Fig 1", " ", 1.0, "<", 2.0)
+        ledger.claim("x.a", "Fig 1", " ", 1.0, "<", 2.0, kind="paper")
     with pytest.raises(ValueError, match="one line"):
-        ledger.claim("x.a", "Fig 1", "two\nlines", 1.0, "<", 2.0)
+        ledger.claim("x.a", "Fig 1", "two\nlines", 1.0, "<", 2.0, kind="paper")
     with pytest.raises(ValueError, match="stem"):
         Ledger("../nb", tmp_path)
     assert not ledger.path.exists()
@@ -194,7 +194,7 @@ def test_read_claims_refuses_other_columns(tmp_path):
 def _ledger(tmp_path, rows):
     ledger = Ledger("nb", tmp_path)
     for cid, holds in rows:
-        ledger.claim(cid, "Fig 7", "the prior solves it", 1.0 if holds else 3.0, "<", 2.0)
+        ledger.claim(cid, "Fig 7", "the prior solves it", 1.0 if holds else 3.0, "<", 2.0, kind="paper")
     return read_claims(ledger.path)
 
 
@@ -221,7 +221,7 @@ def test_a_listed_claim_no_notebook_records_fails(tmp_path):
 
 def test_smoke_rows_are_not_counted(tmp_path):
     ledger = Ledger("nb", tmp_path, full=False)
-    ledger.claim("fig07.a", "Fig 7", "p", 3.0, "<", 2.0)
+    ledger.claim("fig07.a", "Fig 7", "p", 3.0, "<", 2.0, kind="paper")
     a = assess(read_claims(ledger.path), {})
     assert a.ok and a.n == 0 and a.smoke == ("fig07.a",) and a.unexpected == ()
 
@@ -230,12 +230,12 @@ def test_the_summary_line(tmp_path):
     df = _ledger(tmp_path, [("fig04.a", True), ("fig07.a", False), ("fig07.b", False),
                             ("lab.c", True)])
     a = assess(df, {"fig07.a": "r1", "fig07.b": "r2"})
-    assert a.summary() == "4 claims: 2 reproduced, 2 known differences (fig07.a, fig07.b)"
+    assert a.summary() == "paper: 4 claims: 2 reproduced, 2 known differences (fig07.a, fig07.b)"
     a = assess(df, {"fig07.a": "r1", "lab.c": "r3"})
-    assert a.summary() == ("4 claims: 1 reproduced, 1 known differences (fig07.a); 1 NOT "
+    assert a.summary() == ("paper: 4 claims: 1 reproduced, 1 known differences (fig07.a); 1 NOT "
                            "REPRODUCED and not in known_differences.csv (fig07.b); 1 listed in "
                            "known_differences.csv but REPRODUCED (lab.c): remove them from the list")
-    assert assess(df.iloc[:1], {}).summary() == "1 claims: 1 reproduced, 0 known differences (none)"
+    assert assess(df.iloc[:1], {}).summary() == "paper: 1 claims: 1 reproduced, 0 known differences (none)"
 
 
 def test_known_differences_file_is_checked(tmp_path):
@@ -266,3 +266,101 @@ def test_the_module_needs_only_the_standard_library_pandas_and_paths():
                      if isinstance(n, ast.ImportFrom) and n.module.startswith("drift")}
     assert drift_imports == {"drift.paths"}
     assert imported - {"drift", "pandas", "__future__"} <= set(sys.stdlib_module_names)
+
+
+# --- kinds --------------------------------------------------------------------------------------
+
+def test_a_claim_has_one_of_the_kinds(tmp_path):
+    ledger = Ledger("fig07_turning", tmp_path)
+    with pytest.raises(TypeError):
+        ledger.claim("fig07.a", "Fig 7", "p", 1.0, "<", 2.0)              # no kind: no claim
+    with pytest.raises(ValueError, match="kind"):
+        ledger.claim("fig07.a", "Fig 7", "p", 1.0, "<", 2.0, kind="ours")
+    for kind in cl.KINDS:
+        ledger.claim(f"fig07.{kind}", "Fig 7", "p", 1.0, "<", 2.0, kind=kind)
+    assert list(read_claims(ledger.path)["kind"]) == list(cl.KINDS)
+
+
+def test_the_summary_counts_each_kind_apart_the_papers_first(tmp_path):
+    ledger = Ledger("fig07_turning", tmp_path)
+    ledger.claim("fig07.a", "Fig 7", "p", 1.0, "<", 2.0, kind="model")
+    ledger.claim("fig07.b", "Fig 7", "p", 3.0, "<", 2.0, kind="paper")
+    ledger.claim("fig07.c", "Fig 7", "p", 1.0, "<", 2.0, kind="lab")
+    ledger.claim("fig07.d", "Fig 7", "p", 1.0, "<", 2.0, kind="paper")
+    a = assess(read_claims(ledger.path), {"fig07.b": "why"})
+    assert a.summary() == ("paper: 2 claims: 1 reproduced, 1 known differences (fig07.b); "
+                           "model: 1 claims: 1 reproduced, 0 known differences (none); "
+                           "lab: 1 claims: 1 reproduced, 0 known differences (none)")
+    assert a.of_kind("paper").reproduced == ("fig07.d",)
+
+
+def test_a_ledger_file_with_an_unknown_kind_is_refused(tmp_path):
+    ledger = Ledger("fig07_turning", tmp_path)
+    ledger.claim("fig07.a", "Fig 7", "p", 1.0, "<", 2.0, kind="paper")
+    ledger.path.write_text(ledger.path.read_text().replace(",paper,", ",ours,"))
+    with pytest.raises(ValueError, match="kind"):
+        read_claims(ledger.path)
+
+
+# --- quotes: the paper's words ------------------------------------------------------------------
+
+PAPER_TEXT = ("In  $\\Sigma_c$ , the optimal solution is to start with negative  $u$ , while in\n"
+              "$\\Sigma_{rw}$  the optimal policy starts with positive  $u$ . The car’s drift — "
+              "**settling** on a near constant steering angle.")
+
+
+@pytest.mark.parametrize("quote", [
+    "the optimal solution is to start with negative u",
+    "In Σc, the optimal solution is to start with negative u, while in Σrw the optimal policy",
+    "in Σ_rw the optimal policy starts with positive u",           # markup and case
+    "the optimal solution ... starts with positive u",             # an ellipsis leaves words out
+    "The car's drift - settling on a near constant steering angle",
+])
+def test_a_verbatim_quote_is_found(quote):
+    assert cl.unquoted(quote, PAPER_TEXT) == []
+
+
+@pytest.mark.parametrize("quote, missing", [
+    ("settling on ... a steady-state drift", ["a steady-state drift"]),           # not there
+    ("starts with positive u ... the optimal solution", ["the optimal solution"]),  # out of order
+    ("the optimal solution is to start with positive u", ["the optimal solution is to start with positive u"]),
+    ("the optimal policy starts with positive u (Fig 3)", ["the optimal policy starts with positive u (Fig 3)"]),
+])
+def test_a_splice_or_a_paraphrase_is_not(quote, missing):
+    assert cl.unquoted(quote, PAPER_TEXT) == missing
+
+
+def _paper_text():
+    from drift.paths import shared_dir
+    try:
+        papers = sorted((shared_dir() / "paper").glob("*.txt"))
+    except FileNotFoundError:
+        papers = []
+    if not papers:
+        pytest.skip("the paper's text (shared/paper/*.txt) is not beside this checkout")
+    return "\n".join(p.read_text(encoding="utf-8") for p in papers)
+
+
+def test_every_quote_of_the_ledger_is_the_papers_words():
+    """The rule: a claim of kind paper or model quotes the paper verbatim (whitespace, LaTeX
+    and Markdown markup, dashes, quotation marks and case normalized: :func:`normalize_text`);
+    an ellipsis may join verbatim fragments in the paper's order; nothing is added, not even
+    a bracketed gloss (that goes in ``what`` or ``note``). A lab claim gives its issue's
+    words, which the paper does not hold."""
+    from drift.paths import FIGURES_DIR
+    text = _paper_text()
+    claims = read_claims(FIGURES_DIR / "claims.csv")
+    quoted = claims[claims["kind"] != cl.LAB]
+    bad = {row.claim: cl.unquoted(row.paper, text) for row in quoted.itertuples()
+           if cl.unquoted(row.paper, text)}
+    assert not bad, f"quotes that are not the paper's words: {bad}"
+
+
+def test_the_paired_difference_and_its_standard_error():
+    mean, se = cl.paired_difference([3.0, 5.0, 4.0], [1.0, 2.0, 2.0])     # d = 2, 3, 2
+    assert mean == pytest.approx(7 / 3)
+    assert se == pytest.approx(np.std([2, 3, 2], ddof=1) / np.sqrt(3))
+    with pytest.raises(ValueError):
+        cl.paired_difference([1.0], [0.0])
+    with pytest.raises(ValueError):
+        cl.paired_difference([1.0, 2.0], [0.0])

@@ -85,3 +85,44 @@ def test_the_refit_recovers_a_changed_parameter_and_refuses_unknown_names():
     assert fitted["_fit"]["cost"] < fitted["_fit"]["cost_start"]
     with pytest.raises(KeyError, match="unknown parameter"):
         da.fit_dart_authors([d], ("no_such",))
+
+
+# --- on the logs of the floor its values were fitted on ------------------------------------------
+
+def _registered_logs(folder: str):
+    """The registered Vicon + on-board logs of ``folder``, converted (skipped without a mirror;
+    never downloads)."""
+    from drift.data import FetchError
+    from drift.data.registry import load_registry
+    from drift.realworld.calibrate import load_logs
+
+    paths = sorted(p for p, e in load_registry().items()
+                   if e.content == "vicon+onboard" and f"/{folder}/" in p)
+    try:
+        return load_logs(paths)
+    except (FetchError, FileNotFoundError) as exc:
+        pytest.skip(f"dataset mirror not available: {exc}")
+
+
+def _rmse(measured, pred, k):
+    return np.array([float(np.sqrt(np.nanmean((pred[k][s] - measured[s]).to_numpy() ** 2)))
+                     for s in ("vx", "vy", "r")])
+
+
+def test_on_the_rubbery_floor_circles_it_beats_persistence_and_its_tire_sign_is_right():
+    """The authors' published values come from their fits on the rubbery floor (their tire-fit
+    script names the rubbery-floor circles): on the registered rubbery-floor circles their model
+    beats persistence at 10 steps in vx, vy and r (at 5 steps in vy and r, vx a tie), so the port (signs, units, the
+    command conventions of the tidy logs) is right. Their tire peaks ``d_t_f``, ``d_t_r`` are
+    negative because their slip angle is ``atan2(V_y, V_x)``: the force opposes the wheel's
+    lateral velocity; with the signs flipped the model runs away within a second."""
+    from drift.lab.rank import combine
+
+    m = combine(list(_registered_logs("80_circles_rubbery_floor").values()))
+    ours, per = da.predict_dart_authors(m, (5, 10)), persistence(m, (5, 10))
+    e5, p5, e10, p10 = _rmse(m, ours, 5), _rmse(m, per, 5), _rmse(m, ours, 10), _rmse(m, per, 10)
+    assert np.all(e10 < p10), (e10, p10)               # measured: 0.124 0.033 0.288 < 0.145 0.036 0.546
+    assert np.all(e5[1:] < p5[1:]) and e5[0] < 1.02 * p5[0], (e5, p5)     # vx at 5 steps: a tie
+    flipped = {**da.PARAMS, "d_t_f": -da.PARAMS["d_t_f"], "d_t_r": -da.PARAMS["d_t_r"]}
+    bad = da.predict_dart_authors(m, (10,), flipped)
+    assert np.all(_rmse(m, bad, 10) > 3 * _rmse(m, ours, 10))

@@ -55,7 +55,7 @@ def _ledger(tmp_path, rows, full=True):
     ledger = Ledger("fig07_turning", tmp_path, full=full)
     for cid, item, holds in rows:
         ledger.claim(cid, item, "the prior | solves it", 3 if holds else 1, ">=", 2,
-                     what="runs solved", figure="fig07_turning.png", note="of 20")
+                     what="runs solved", figure="fig07_turning.png", note="of 20", kind="paper")
     return read_claims(ledger.path)
 
 
@@ -71,7 +71,7 @@ def test_the_report_has_a_row_per_claim_with_its_verdict(tmp_path):
     assert "runs solved = 1 (claim: >= 2); of 20" in rows[1]
     assert "the prior \\| solves it" in rows[0]                 # a pipe cannot break the table
     assert "[fig07_turning](fig07_turning.png)" in rows[0]
-    assert "**3 claims: 1 reproduced, 1 known differences (fig07.b); 1 NOT REPRODUCED" in text
+    assert "**paper: 3 claims: 1 reproduced, 1 known differences (fig07.b); 1 NOT REPRODUCED" in text
 
 
 def test_the_results_block_has_a_row_per_paper_item(tmp_path):
@@ -81,10 +81,10 @@ def test_the_results_block_has_a_row_per_paper_item(tmp_path):
     assert block.startswith(rep.BEGIN) and block.endswith(rep.END)
     rows = [line for line in block.splitlines() if line.startswith("| Fig 7")]
     assert rows == [
-        "| Fig 7 | `fig07_turning.py` | [fig07_turning](figures/fig07_turning.png) | 1 of 2 "
+        "| Fig 7 | `fig07_turning.py` | [fig07_turning](figures/fig07_turning.png) | paper: 1 of 2 "
         "reproduced; known differences: `fig07.b` |",
-        "| Fig 7 b | `fig07_turning.py` | [fig07_turning](figures/fig07_turning.png) | 1 of 1 reproduced |"]
-    assert "3 claims: 2 reproduced, 1 known differences (fig07.b)." in block
+        "| Fig 7 b | `fig07_turning.py` | [fig07_turning](figures/fig07_turning.png) | paper: 1 of 1 reproduced |"]
+    assert "paper: 3 claims: 2 reproduced, 1 known differences (fig07.b)." in block
 
 
 def test_paper_items_come_in_the_papers_order(tmp_path):
@@ -92,7 +92,7 @@ def test_paper_items_come_in_the_papers_order(tmp_path):
     for cid, item in (("lab.a", "lab: x"), ("fig10.a", "Fig 10"), ("fig7.a", "Fig 7"),
                       ("seeds.a", "Fig 4 over 10 seeds"), ("fig2.a", "Fig 2, Table I"),
                       ("sigma.a", "Σrw calibration")):
-        ledger.claim(cid, item, "words", 1.0, "<", 2.0)
+        ledger.claim(cid, item, "words", 1.0, "<", 2.0, kind="paper")
     block = rep.results_block(read_claims(ledger.path), {})
     items = [line.split(" | ")[0][2:] for line in block.splitlines() if line.startswith("| ")][2:]
     assert items == ["Fig 2, Table I", "Fig 4 over 10 seeds", "Fig 7", "Fig 10", "lab: x",
@@ -148,7 +148,7 @@ def test_finish_passes_with_listed_failures_and_writes_the_documents(tmp_path, c
     figures, known_path, readme = _setup(tmp_path, [("fig07.a", "Fig 7", True),
                                                     ("fig07.b", "Fig 7", False)], {"fig07.b": "why"})
     assert _finish(figures, known_path, readme) == 0
-    assert capsys.readouterr().out.strip() == "2 claims: 1 reproduced, 1 known differences (fig07.b)"
+    assert capsys.readouterr().out.strip() == "paper: 2 claims: 1 reproduced, 1 known differences (fig07.b)"
     claims = read_claims(figures / rep.CLAIMS_FILE)
     assert list(claims["claim"]) == ["fig07.a", "fig07.b"]
     assert (figures / rep.REPORT_FILE).read_text() == rep.report_markdown(claims, {"fig07.b": "why"})
@@ -184,7 +184,7 @@ value = 1.0
 
 # %%
 from drift.claims import Ledger
-Ledger("{name}", figures_dir).claim("tiny.{name}", "Fig 0", "value is small", value, "<", 2.0)
+Ledger("{name}", figures_dir).claim("tiny.{name}", "Fig 0", "value is small", value, "<", 2.0, kind="paper")
 '''
 
 READER = '''\
@@ -245,10 +245,10 @@ def test_make_figures_fails_on_an_unlisted_claim_and_passes_when_it_is_listed(tm
     assert _runner(tmp_path, monkeypatch, notebooks, {}) == 1
     out = capsys.readouterr().out
     assert "2 of 2 notebooks succeeded" in out
-    assert "2 claims: 1 reproduced, 0 known differences (none); 1 NOT REPRODUCED" in out
+    assert "paper: 2 claims: 1 reproduced, 0 known differences (none); 1 NOT REPRODUCED" in out
     assert "wall time:" in out.splitlines()[-1]
     assert _runner(tmp_path, monkeypatch, notebooks, {"tiny.two": "too large on purpose"}) == 0
-    assert "2 claims: 1 reproduced, 1 known differences (tiny.two)" in capsys.readouterr().out
+    assert "paper: 2 claims: 1 reproduced, 1 known differences (tiny.two)" in capsys.readouterr().out
 
 
 def test_a_notebook_that_raises_still_fails_make_figures(tmp_path, monkeypatch, capsys):
@@ -299,3 +299,46 @@ def test_snippet_blocks_are_rewritten_and_a_missing_snippet_is_named(tmp_path):
     doc.write_text("<!-- snippet:y:begin -->\n\n<!-- snippet:y:end -->\n")
     with pytest.raises(ValueError, match="snippet 'y' has no generated file"):
         rep.update_snippets(tmp_path, [doc])
+
+
+# --- no stale output: every file under figures/ is written by a notebook -------------------------
+
+def test_every_file_under_figures_is_written_by_a_notebook():
+    from drift.tools.notebooks import OUTPUTS_FILE, read_outputs
+    outputs = read_outputs(FIGURES_DIR)
+    assert outputs, "figures/outputs.csv is missing: run make figures"
+    written = {f for files in outputs.values() for f in files}
+    runner = {rep.CLAIMS_FILE, rep.REPORT_FILE, OUTPUTS_FILE}     # written by the runner itself
+    present = {p.relative_to(FIGURES_DIR).as_posix() for p in FIGURES_DIR.rglob("*")
+               if p.is_file() and not p.name.startswith(".")}
+    assert not present - written - runner, \
+        f"files under figures/ that no notebook writes (stale: remove them): {sorted(present - written - runner)}"
+    assert not written - present, f"files of figures/outputs.csv that are missing: {sorted(written - present)}"
+
+
+def test_the_runner_lists_what_each_notebook_wrote(tmp_path):
+    from drift.tools.notebooks import NotebookRun, read_outputs, update_outputs
+    (tmp_path / "a.png").write_text("x")
+    (tmp_path / "claims").mkdir()
+    (tmp_path / "claims" / "nb1.csv").write_text("x")
+    runs = [NotebookRun("nb1", tmp_path / "nb1.ipynb", 1.0, None,
+                        (str(tmp_path / "a.png"), str(tmp_path / "claims" / "nb1.csv"),
+                         str(tmp_path.parent / "elsewhere.txt"))),
+            NotebookRun("nb2", tmp_path / "nb2.ipynb", 1.0, "failed", (str(tmp_path / "a.png"),))]
+    update_outputs(tmp_path, runs)
+    assert read_outputs(tmp_path) == {"nb1": ("a.png", "claims/nb1.csv")}
+    update_outputs(tmp_path, [NotebookRun("nb0", tmp_path / "nb0.ipynb", 1.0, None, ())])
+    # a notebook that wrote nothing under figures/ has no row; the others' rows are kept
+    assert read_outputs(tmp_path) == {"nb1": ("a.png", "claims/nb1.csv")}
+    (tmp_path / "b.md").write_text("x")
+    update_outputs(tmp_path, [NotebookRun("nb1", tmp_path / "nb1.ipynb", 1.0, None, (str(tmp_path / "b.md"),))])
+    assert read_outputs(tmp_path) == {"nb1": ("b.md",)}           # a rerun replaces its rows
+
+
+def test_a_write_is_recorded_where_drift_written_says(tmp_path, monkeypatch):
+    from drift.paths import WRITTEN_ENV, atomic_write_text
+    log = tmp_path / "log"
+    monkeypatch.setenv(WRITTEN_ENV, str(log))
+    atomic_write_text(tmp_path / "x.md", "x")
+    atomic_write_text(tmp_path / "y.md", "y")
+    assert log.read_text().split() == [str((tmp_path / "x.md").resolve()), str((tmp_path / "y.md").resolve())]

@@ -23,6 +23,13 @@ speed (the model has none: :func:`predict_dart_authors` leaves ``omega`` NaN, un
 * rigid body with ``J_z = m (l^2 + w^2) / 12``; forward Euler at 0.01 s, as the authors'
   simulator integrates it.
 
+Checked on the data its values were fitted on (the rubbery floor): on the registered
+``80_circles_rubbery_floor`` logs it beats persistence at 10 steps in vx, vy and r, and the
+negative ``d_t_f``, ``d_t_r`` are the authors' convention (slip angle ``atan2(V_y, V_x)``: the
+force opposes the lateral velocity; flipped, the model runs away) —
+``tests/test_lab_dart_authors.py``. On other floors (the lab-floor tire-model runs, tape and
+tiles) it loses to persistence: its tires and motor are the rubbery floor's (``docs/lab.md``).
+
 :func:`predict_dart_authors` gives the ``k``-step predictions: each window starts from the
 measured ``(vx, vy, r)`` at its origin row and the actuator states of the logged commands
 (filtered from the episode's start, which needs no measured state), and runs on the logged

@@ -307,7 +307,8 @@ def worst_segments(measured: pd.DataFrame, predicted: pd.DataFrame, *, window: i
             pct = 50.0 * (np.searchsorted(ranked, med, "left") + np.searchsorted(ranked, med, "right")) \
                 / max(len(ranked), 1)
             if abs(pct - 50.0) > best:
-                best, label = abs(pct - 50.0), f"{v} {med:.3g} {unit} (p{pct:.0f})"
+                shown = f" {unit}" if unit not in ("", "1") else ""      # no unit "1" for a ratio
+                best, label = abs(pct - 50.0), f"{v} {med:.3g}{shown} (p{pct:.0f})"
         row["region"] = label
         rows.append(row)
     return pd.DataFrame(rows)
@@ -351,5 +352,8 @@ def segments_figure(measured: pd.DataFrame, predictions: Mapping[str, pd.DataFra
                              fontsize=7)
         axes[-1, j].set_xlabel("t (s)")
     axes[0, 0].legend(loc="best", fontsize=6)
-    fig.tight_layout()
+    fig.text(0.5, 0.0, "Each title: the episode, the segment's time and its most unusual operating "
+             "variable, with the segment's median and its percentile over all rows (p84: above 84 % "
+             "of them).", ha="center", va="bottom", fontsize=6.5)
+    fig.tight_layout(rect=(0, 0.03, 1, 0.95))         # room for the note and a suptitle
     return fig

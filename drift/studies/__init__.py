@@ -12,8 +12,8 @@ paper                                             module
 §V-A, the 1-D domain (Fig 4, the seed table)      :mod:`drift.studies.oned`; drawing:
                                                   :mod:`drift.studies.oned_figures`
 §V-B, the car in Σs/Σc (Figs 6, 7)                :mod:`drift.studies.car_sim`
-§V-C, Algorithm 1 on the car, Σrw (Figs 1, 8, 9)  :mod:`drift.studies.car_rw`
-counter-steering, as §V-B and §V-C describe it    :mod:`drift.studies.car_metrics`
+§V-B, Algorithm 1 on the car, Σrw (Figs 1, 8, 9)  :mod:`drift.studies.car_rw`
+counter-steering, as §V-B describes it            :mod:`drift.studies.car_metrics`
 the car figures (Figs 6, 7, 8, 9)                 :mod:`drift.studies.car_figures` (drawing only)
 the lab closing the loop: its model of Σrw as Σc  :mod:`drift.studies.lab_loop`
 ================================================  ==================================================

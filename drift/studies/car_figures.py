@@ -45,7 +45,7 @@ def draw_topdown(ax, traj, color, label=None, cars_every: float | None = None, v
 
 
 STATE_PANELS = (("vx", "$V_x$ (m/s)"), ("vy", "$V_y$ (m/s)"), ("r", r"$\dot\psi$ (rad/s)"),
-                ("steering", r"steering command $\delta$"))
+                ("steering", r"steering command $\delta$ (±1: full lock)"))
 
 
 #: the panels of the mean ± std figures: the states of :data:`STATE_PANELS` and the wheel's
@@ -75,7 +75,8 @@ def draw_rollout_pair(initial_ep, learned_ep, target, *, labels=("initial policy
     ax0 = fig.add_subplot(grid[:, 0])
     draw_topdown(ax0, initial_ep.traj, LIGHT, labels[0])
     draw_topdown(ax0, learned_ep.traj, DARK, labels[1])
-    ax0.legend(loc="best", fontsize=8)
+    # below the axes: inside, it covers the y label, the ticks and the paths
+    ax0.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), fontsize=8, frameon=False)
     ax0.set_title(f"{title} top-down path")
     for i, (name, ylabel) in enumerate(STATE_PANELS):
         ax = fig.add_subplot(grid[i // 2, 1 + i % 2])
@@ -103,14 +104,14 @@ def draw_mean_std(initial_eps, learned_eps, target, *, labels=("initial policy",
             t = _series(eps[0], name)[0]
             V = np.array([_series(e, name)[1] for e in eps])
             m, s = V.mean(axis=0), V.std(axis=0)
-            if style == "--":
-                ax.fill_between(t, m - s, m + s, facecolor="none", edgecolor=color, hatch="///",
-                                lw=0.0, alpha=0.9)
+            if style == "--":            # a light hatch: the dashed mean stays visible on it
+                ax.fill_between(t, m - s, m + s, facecolor="none", edgecolor=color, hatch="//",
+                                lw=0.0, alpha=0.35)
             else:
                 ax.fill_between(t, m - s, m + s, color=color, alpha=0.25, lw=0)
             lines.append((t, m, color, style, label))
         for t, m, color, style, label in lines:
-            ax.plot(t, m, color=color, lw=2.0, ls=style, label=label + " (mean ± std)")
+            ax.plot(t, m, color=color, lw=2.2, ls=style, zorder=3, label=label + " (mean ± std)")
         ax.axhline(_target_value(target, name), color="k", ls=":", lw=0.8, label="drift target")
         ax.set_ylabel(ylabel)
         ax.set_xlabel("t (s)")
@@ -121,17 +122,26 @@ def draw_mean_std(initial_eps, learned_eps, target, *, labels=("initial policy",
     return fig
 
 
-def _curve_band(ax, runs, color, label):
+def _curve_band(ax, runs, color, label, dx: float = 0.0):
     """Mean ± 1 std over ``runs`` of each policy's mean executed cost (``run.curve (k, n_eval)``;
-    runs of different lengths are averaged where they have a policy). Returns the x values."""
+    runs of different lengths are averaged where they have a policy), drawn at ``k + dx`` (so
+    that groups side by side do not hide each other); each run's own curve thin; a point that
+    averages fewer runs than the group has is labelled with its count. Returns the x values."""
     n = max(len(r.curve) for r in runs)
     C = np.full((len(runs), n), np.nan)
     for i, r in enumerate(runs):
         C[i, :len(r.curve)] = np.asarray(r.curve).mean(axis=1)
     k = np.arange(n)
     m, s = np.nanmean(C, axis=0), np.nanstd(C, axis=0)
-    ax.fill_between(k, m - s, m + s, color=color, alpha=0.2, lw=0)
-    ax.plot(k, m, "o-", color=color, lw=1.8, ms=4, label=label)
+    count = np.isfinite(C).sum(axis=0)
+    ax.fill_between(k + dx, m - s, m + s, color=color, alpha=0.15, lw=0)
+    for row in C:
+        ax.plot(k + dx, row, color=color, lw=0.6, alpha=0.5)
+    ax.plot(k + dx, m, "o-", color=color, lw=1.8, ms=4, label=label)
+    for ki, ci, mi in zip(k, count, m):
+        if 0 < ci < len(runs):
+            ax.annotate(f"n={ci}", (ki + dx, mi), xytext=(3, 4), textcoords="offset points",
+                        fontsize=6.5, color=color)
     return k
 
 
@@ -189,9 +199,11 @@ def draw_rw_curves(groups, *, title="learning curves", ylabel="total cost of a 3
     each policy in the order it ran, mean ± 1 std over the runs (runs of different lengths are
     averaged where they have a policy). ``groups`` maps a label to ``(runs, color)``."""
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
-    for label, (runs, color) in groups.items():
-        _curve_band(ax, runs, color, f"{label} ({len(runs)} runs)")
-    ax.set_xlabel("policy on Σrw (0: the first; then after each Σrw update)")
+    width = 0.12 * (len(groups) - 1)
+    for j, (label, (runs, color)) in enumerate(groups.items()):
+        _curve_band(ax, runs, color, f"{label} (up to {len(runs)} runs; thin: each run)",
+                    dx=-width / 2 + 0.12 * j)
+    ax.set_xlabel("policy on Σrw (0: the first; then after each Σrw update; side by side per group)")
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)
@@ -222,29 +234,39 @@ def draw_turning(prior_runs, random_runs, final_prior, final_random, solved_cost
             t = ep.traj.time[1:]
             ok = f < solved_cost
             for ax, y in ((axes[1], ep.cost), (axes[2], np.cumsum(ep.cost))):
-                ax.plot(t, y, color=color, alpha=0.7 if ok else 0.45, lw=1.4 if ok else 0.7,
-                        ls="-" if ok else "--")
+                # unsolved: dashed (random) or dash-dotted (prior), thin and faint, so that two
+                # overlapping dashed lines do not blend into a third colour
+                ax.plot(t, y, color=color, alpha=0.8 if ok else 0.35, lw=1.4 if ok else 0.7,
+                        ls="-" if ok else ("--" if color == RANDOM else "-."))
     axes[0].legend(fontsize=7, loc="best")
     axes[0].set_title("(a) learned policies, first execution", loc="left", fontsize=9)
     axes[1].set_ylabel("instantaneous cost (eq 7)")
     axes[2].set_ylabel("cumulative cost")
-    axes[1].set_title("(b) every run (solid: solved, dashed: not)", loc="left", fontsize=9)
-    axes[2].set_title("(c)", loc="left", fontsize=9)
+    axes[1].set_title("(b) every run's instantaneous cost", loc="left", fontsize=9)
+    axes[2].set_title("(c) every run's cumulative cost", loc="left", fontsize=9)
+    from matplotlib.lines import Line2D
+    handles = [Line2D([], [], color=RANDOM, lw=1.4, label="random init, solved"),
+               Line2D([], [], color=RANDOM, lw=0.7, ls="--", alpha=0.6, label="random init, not solved"),
+               Line2D([], [], color=PRIOR, lw=1.4, label="OC prior, solved"),
+               Line2D([], [], color=PRIOR, lw=0.7, ls="-.", alpha=0.6, label="OC prior, not solved")]
+    for ax in axes[1:3]:
+        ax.legend(handles=handles, fontsize=6.5, loc="upper left" if ax is axes[2] else "upper right")
     for ax in axes[1:3]:
         ax.set_xlabel("t (s)")
     edges = np.r_[0.0, solved_cost, np.linspace(0.25, 1.0, 4)]
-    centres = np.arange(len(edges) - 1)
-    width = 0.38
+    # bars on the cost axis itself: each bin as wide as it is (unequal bins are not categories)
     for i, (label, runs, final, color) in enumerate(groups):
         counts, _ = np.histogram(np.clip(final, 0, 1), bins=edges)
-        axes[3].bar(centres + (i - 0.5) * width, counts, width=width, color=color, label=label)
-    axes[3].axvline(0.5, color="k", ls=":", lw=0.8)
-    axes[3].annotate("solved ← | → not solved", (0.5, 0.6), xycoords=("data", "axes fraction"),
-                     xytext=(3, 0), textcoords="offset points", ha="left", va="center",
-                     fontsize=7.5)
-    axes[3].set_xticks(centres)
-    axes[3].set_xticklabels([f"{a:.2f}–{b:.2f}" for a, b in zip(edges[:-1], edges[1:])],
-                            rotation=30, fontsize=7)
+        w = np.diff(edges)
+        axes[3].bar(edges[:-1] + w * (0.05 + 0.45 * i), counts, width=w * 0.45, align="edge",
+                    color=color, label=label)
+    axes[3].axvline(solved_cost, color="k", ls=":", lw=0.8)
+    axes[3].annotate(f"solved ← {solved_cost:g} → not solved", (solved_cost, 0.6),
+                     xycoords=("data", "axes fraction"), xytext=(3, 0), textcoords="offset points",
+                     ha="left", va="center", fontsize=7.5)
+    axes[3].set_xticks(edges)
+    axes[3].set_xticklabels([f"{e:.3g}" for e in edges], rotation=30, fontsize=7)
+    axes[3].set_xlim(0, 1.0)
     axes[3].set_xlabel(f"final-window cost: mean eq-7 cost over the last {final_window_s:g} s,\n"
                        "averaged over the run's executions", fontsize=8)
     axes[3].set_ylabel("learning runs")
@@ -255,11 +277,14 @@ def draw_turning(prior_runs, random_runs, final_prior, final_random, solved_cost
 
 
 def draw_snapshots(tidy, every_s: float = 0.25, radius: float | None = None, center=None,
-                   target_radius: float | None = None, title: str = ""):
+                   target_radius: float | None = None, title: str = "", ended_s: float | None = None,
+                   fit_s: float = 1.0):
     """Fig 9: the car every ``every_s`` seconds, top-down, from a converted episode (columns
     ``t, x, y, psi, vx, vy``: the measured pose), as an oriented rectangle with its velocity
-    vector; the fitted circle of the achieved ``radius`` (m, centred at ``center``) and the
-    target radius are marked."""
+    vector; the circle fitted to the last ``fit_s`` seconds (``radius`` m, centred at
+    ``center``); the target circle of ``target_radius`` through the start, tangent to the
+    start heading, on the side the car turns to (where the paper's car drifts, not concentric
+    with the fit); ``ended_s``: the episode ended early there (the car left the arena), marked."""
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import Normalize
     from matplotlib.lines import Line2D
@@ -277,9 +302,11 @@ def draw_snapshots(tidy, every_s: float = 0.25, radius: float | None = None, cen
         vX, vY = row.vx * c - row.vy * s, row.vx * s + row.vy * c
         ax.arrow(row.x, row.y, 0.2 * vX, 0.2 * vY, color=color, width=0.005, head_width=0.03,
                  length_includes_head=True)
-        if i % 4 == 0:                  # a time label every 4th snapshot: the first ones overlap
-            ax.annotate(f"{row.t:.2f} s", (row.x, row.y), fontsize=7, xytext=(4, -10),
-                        textcoords="offset points")
+        if i % 4 == 0 and i > 0:        # every 4th snapshot, off the outline (the start: a marker)
+            ax.annotate(f"{row.t:.1f} s", (row.x, row.y), fontsize=7, xytext=(14, 10),
+                        textcoords="offset points", color="0.2",
+                        arrowprops=dict(arrowstyle="-", color="0.6", lw=0.5),
+                        bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
     fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=ax, fraction=0.04, pad=0.02,
                  label="time of the snapshot (s)")
     ax.add_line(Line2D([], [], color="k", marker=r"$\rightarrow$", ls="", ms=12,
@@ -287,12 +314,22 @@ def draw_snapshots(tidy, every_s: float = 0.25, radius: float | None = None, cen
     ax.add_line(Line2D([], [], color="k", marker="s", mfc="none", ls="", ms=8,
                        label=f"car outline every {every_s:g} s"))
     th = np.linspace(0, 2 * np.pi, 200)
+    first = tidy.iloc[0]
+    ax.plot(first.x, first.y, "k^", ms=7, label=f"start, t = {float(first.t):.1f} s (from rest)")
+    side = 1.0
     if radius is not None and center is not None:
         ax.plot(center[0] + radius * np.cos(th), center[1] + radius * np.sin(th), "k--", lw=0.8,
-                label=f"achieved radius {radius:.2f} m")
-    if target_radius is not None and center is not None:
-        ax.plot(center[0] + target_radius * np.cos(th), center[1] + target_radius * np.sin(th), ":",
-                color="tab:red", lw=0.8, label=f"target {target_radius:.2f} m")
+                label=f"circle fitted to the last {fit_s:g} s: r = {radius:.2f} m")
+        h = np.array([np.cos(first.psi), np.sin(first.psi)])      # the side the car turned to
+        side = np.sign(h[0] * (center[1] - first.y) - h[1] * (center[0] - first.x)) or 1.0
+    if target_radius is not None:
+        c0 = (first.x - side * target_radius * np.sin(first.psi),
+              first.y + side * target_radius * np.cos(first.psi))
+        ax.plot(c0[0] + target_radius * np.cos(th), c0[1] + target_radius * np.sin(th), ":",
+                color="tab:red", lw=1.0, label=f"target: {target_radius:.2f} m circle from the start")
+    if ended_s is not None:
+        last = tidy.iloc[-1]
+        ax.plot(last.x, last.y, "rx", ms=9, mew=2, label=f"left the arena at {ended_s:.1f} s (episode ends)")
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")

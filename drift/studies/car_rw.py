@@ -1,4 +1,4 @@
-"""The car in the "real world" (paper §V-C, Figs 1, 8, 9 and the sample-efficiency table).
+"""The car in the "real world" (paper §V-B, Figs 1, 8, 9 and the sample-efficiency table).
 
 No car is attached to this project: the "real world" is Σrw, a simulator (calibrated to the real
 DART logs where a calibration is given, :func:`drift.simcar.sigma_rw`) behind the live-car

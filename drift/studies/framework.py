@@ -1,8 +1,8 @@
 """Fig 1: the framework Σs -> Σc -> Σrw (paper §IV), drawn with the modules that implement it.
 
-The drawing is annotated with one run of Algorithm 1 on the car as a table row gives it
+The drawing is annotated with every run of Algorithm 1 on the car as the table gives them
 (``figures/table_fig08_costs``, written by ``notebooks/fig08_alg1_car.py``), so that every number
-on the figure is a number of a table.
+on the figure is a number of a table, and no run is picked.
 """
 
 from __future__ import annotations
@@ -18,29 +18,35 @@ BOXES = (
                                         "RBF fit of π*: drift.ocp.rbf_init")),
     ("c", r"$\Sigma_c$: complex simulator", ("drift.vehicle.sigma_c", "PILCO: drift.pilco",
                                              "moment matching: drift.mm")),
-    ("rw", r"$\Sigma_{rw}$: the real world", ("live-car protocol: drift.logs.LiveCar",
+    ("rw", r"$\Sigma_{rw}$", ("live-car protocol: drift.logs.LiveCar",
                                               "logs: drift.logs.convert",
                                               "PILCO, prior mean: the Σc GP")),
 )
 BOX_W, BOX_H, GAP, Y0 = 3.4, 1.6, 2.2, 1.2
 
 
-def annotation(row) -> str:
-    """The line under the drawing for one row of ``table_fig08_costs`` (a mapping or a pandas
-    row with its columns)."""
-    scores = [s for s in str(row["line-4 Σc scores (best kept)"]).split(",") if s.strip()]
-    stop = "stopped by ‖π_new − π‖ < ε" if str(row["stopped by ε"]) == "True" else \
-        "stopped at the iteration limit"
-    return (f"Run {row['run']} of Algorithm 1 on the car (table_fig08_costs): {len(scores)} Σc "
-            f"instances at line 4, {row['re-plannings']} re-planning(s), {row['Σrw episodes']} "
-            f"Σrw episodes = {float(row['Σrw seconds']):.2f} s of Σrw data, {stop};\n"
-            f"total Σrw cost {float(row['Σc policy on Σrw']):.1f} with the Σc policy, "
-            f"{float(row['final policy on Σrw']):.1f} with the final one (means of evaluated episodes)")
+def annotation(table) -> str:
+    """The lines under the drawing for ``table_fig08_costs`` (a DataFrame, one row per run): every
+    run, none picked."""
+    runs = list(table.itertuples(index=False))
+    col = {c: i for i, c in enumerate(table.columns)}
+    get = lambda r, c: r[col[c]]
+    better = sum(float(get(r, "final policy on Σrw")) < float(get(r, "Σc policy on Σrw")) for r in runs)
+    stopped = sum(str(get(r, "stopped by ε")) == "True" for r in runs)
+    each = "; ".join(f"run {get(r, 'run')}: {get(r, 'Σrw episodes')} Σrw episodes "
+                     f"({float(get(r, 'Σrw seconds')):.1f} s), {get(r, 're-plannings')} re-planning(s), "
+                     f"cost {float(get(r, 'Σc policy on Σrw')):.1f} → {float(get(r, 'final policy on Σrw')):.1f}"
+                     for r in runs)
+    return (f"{len(runs)} runs of Algorithm 1 on the car (table_fig08_costs), total Σrw cost with the Σc "
+            f"policy → with the final one (means of evaluated episodes):\n{each}.\n"
+            f"The final policy is cheaper in {better} of {len(runs)} runs; {stopped} of {len(runs)} "
+            f"stopped by ‖π_new − π‖ < ε.")
 
 
-def draw_framework(row=None, rw_world: str = "simulator calibrated to real logs"):
-    """Fig 1: three boxes and the transfers between them; ``row``: a ``table_fig08_costs`` row
-    for the annotation (none: no annotation); ``rw_world``: what Σrw is here.
+def draw_framework(table=None, rw_world: str = "simulator calibrated to real logs"):
+    """Fig 1: three boxes and the transfers between them; ``table``: ``table_fig08_costs`` for
+    the annotation (none: no annotation); ``rw_world``: what Σrw is here, the Σrw box's heading
+    (the paper's Σrw is the real world).
     Returns ``(fig, boxes)``, ``boxes`` the list of ``(frame, text)`` pairs, each text meant to
     fit inside its frame: a box's patch, or the gap between two boxes for a transfer's label
     (:func:`overflowing` checks them)."""
@@ -55,8 +61,10 @@ def draw_framework(row=None, rw_world: str = "simulator calibrated to real logs"
         patch = FancyBboxPatch((x, Y0), BOX_W, BOX_H, boxstyle="round,pad=0.06",
                                fc="#fee6ce" if key == "rw" else "#eff3ff", ec="k")
         ax.add_patch(patch)
-        here = tuple(textwrap.wrap(f"(here: {rw_world})", 30)) if key == "rw" else ()
-        body = "\n".join(lines + here)
+        if key == "rw":              # the heading says what Σrw is here; the paper's is the real car
+            title = title + ": " + "\n".join(textwrap.wrap(rw_world, 28))
+            lines = lines + ("(the paper's Σrw: the real car)",)
+        body = "\n".join(lines)
         text = ax.text(x + BOX_W / 2, Y0 + BOX_H / 2, f"{title}\n{body}", ha="center",
                        va="center", fontsize=8.5, linespacing=1.4)
         boxes.append((patch, text))
@@ -77,8 +85,8 @@ def draw_framework(row=None, rw_world: str = "simulator calibrated to real logs"
           "forward transfer:\nπ and the Σc GP\n(TransferDynamics)", above=True)
     arrow(right_c + GAP - 0.12, right_c + 0.12, Y0 + 0.35,
           "reverse transfer:\nΣrw data mixed by\np_rw, eqs 1–5\n(MixedDynamics)", above=False)
-    if row is not None:
-        ax.text(width / 2, 0.02, annotation(row), ha="center", va="bottom", fontsize=8,
+    if table is not None:
+        ax.text(width / 2, -0.05, annotation(table), ha="center", va="bottom", fontsize=7.5,
                 style="italic", linespacing=1.4)
     ax.set_title("Fig 1: the framework (paper §IV, Algorithm 1) and the modules that implement it",
                  fontsize=9)

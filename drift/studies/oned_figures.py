@@ -12,7 +12,7 @@ from drift.pilco import moment_dynamics, transitions
 from drift.plotting import MIX_COLOR, REAL_COLOR, SIM_COLOR, SIMULATED_RW_NOTE
 from drift.studies.oned import fig4_panels
 
-X_SLICE = 1.5      # m: the state at which the GP is drawn against u
+X_SLICE = 1.5      # the state (dimensionless) at which the GP is drawn against u
 U_GRID = np.linspace(-1.0, 1.0, 201)
 
 
@@ -46,8 +46,8 @@ def _panel(ax, title, mean, sd, color, world):
     ax.plot(U_GRID, mean, color=color, lw=1.5)
     ax.plot(U_GRID, oned.velocity(U_GRID, world.a, world.b), "k--", lw=0.8)
     ax.set_title(title, loc="left")
-    ax.set_ylim(-6.5, 1.5)
     ax.set_xlim(-1, 1)
+    return float(np.max(mean + 2 * sd))          # the band's top: the shared y range holds it
 
 
 def _numbers(ax, u0, cost, how):
@@ -60,7 +60,7 @@ def _numbers(ax, u0, cost, how):
 
 
 def draw_fig4(result, cfg, numbers: dict):
-    """Eight panels a-h: the GP (or mixed) prediction of x_dot against u at x = 1.5 m, with data.
+    """Eight panels a-h: the GP (or mixed) prediction of x_dot against u at x = 1.5, with data.
 
     (a, b) Σc before and after learning; (c, d) the first Σrw visit (forward transfer); (e, f) the
     re-planning in Σc that first chose u0 > 0 (numbered when it was not the first): (e) the mixed
@@ -97,11 +97,15 @@ def draw_fig4(result, cfg, numbers: dict):
     n_new = len(rp.run.iterations)                  # Σc episodes the re-planning ran
     before, new = list(rp.run.episodes[:-n_new]), list(rp.run.episodes[-n_new:])
     tag = f" #{k + 1}" if k else ""
+    before_note = (f"re-planning #1{'–#' + str(k) if k > 1 else ''} kept u0 < 0" if k else "")
     for ax, strip, model, label in ((axes[4], strips[0], rp.run.iterations[0].model, "(e)"),
                                     (axes[5], strips[1], rp.run.model, "(f)")):
         m, s, p = _mixed_slice(model, rp.rw_model, cfg.mixing)
         what = "start" if label == "(e)" else "re-planned"
         _panel(ax, f"{label} re-planning{tag} in Σc: {what}", m, s, MIX_COLOR, real)
+        if label == "(e)" and before_note:
+            ax.text(0.02, 0.97, before_note, transform=ax.transAxes, ha="left",
+                    va="top", fontsize=7)
         _data(ax, before, SIM_COLOR, "Σc data")
         _data(ax, list(rw_stages[k].run.episodes), REAL_COLOR, "Σrw data")
         if label == "(f)":
@@ -134,7 +138,12 @@ def draw_fig4(result, cfg, numbers: dict):
     for ax in axes[6:]:
         ax.set_xlabel("action u (dimensionless)")
     for ax in axes[::4]:
-        ax.set_ylabel(r"$\dot x$ (m/s)")
+        ax.set_ylabel(r"$\dot x$ (state units / s)")
+    top = max([1.5] + [float(np.max(line.get_ydata())) for ax in axes for line in ax.lines
+                       if len(line.get_ydata()) == len(U_GRID)]
+              + [float(np.max(c.get_paths()[0].vertices[:, 1])) for ax in axes
+                 for c in ax.collections if c.get_paths() and len(c.get_paths()[0].vertices) > 2])
+    axes[0].set_ylim(-6.5, top + 0.3)             # shared: no band clipped at the top
     legend = fig.add_subplot(grid[2, 2:])
     legend.axis("off")
     handles = [Patch(fc=SIM_COLOR, alpha=0.5, label="Σc GP, mean ± 2σ"),
@@ -148,7 +157,7 @@ def draw_fig4(result, cfg, numbers: dict):
                Line2D([], [], ls=":", color="0.35", lw=0.8, label="u0: the policy's first action")]
     legend.legend(handles=handles, loc="center", ncol=2, fontsize=7, frameon=False)
     fig.suptitle(f"Algorithm 1 on the 1-D domain: the GP's prediction of ẋ against u at x = "
-                 f"{X_SLICE:g} m. {SIMULATED_RW_NOTE} — here the second 1-D world (b = 1.25).\n"
+                 f"{X_SLICE:g} (x and u dimensionless). {SIMULATED_RW_NOTE} — here the second 1-D world (b = 1.25).\n"
                  f"Each panel: its policy's first action u0 and total cost over the "
                  f"{cfg.real.H}-step horizon (an evaluated mean, or predicted where so marked).",
                  fontsize=9)

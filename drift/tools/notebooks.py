@@ -28,17 +28,26 @@ instead of each spawning one thread per core. A notebook that reads what another
 one writes names it in its jupytext header (``drift: after: [fig08_alg1_car]``,
 :func:`notebook_after`) and runs once that one has finished, when both are run.
 
+Every file a notebook writes (through :func:`drift.paths.atomic_write_bytes`, which appends it to
+the file ``$DRIFT_WRITTEN`` names, set here per notebook) is listed in the manifest
+``figures/outputs.csv`` (:func:`update_outputs`: ``notebook, file``; a run replaces the rows of the
+notebooks it ran), and a test fails on a committed file under ``figures/`` that no notebook
+writes, so nothing stale stays there.
+
 At the end the notebooks' claims (:mod:`drift.claims`, ``figures/claims/``) are merged into
 ``figures/claims.csv`` and checked against ``notebooks/known_differences.csv``, and the
 reproduction report and the README's results block are written
 (:func:`drift.tools.reproduction.finish`). The command exits non-zero when a notebook failed
 or the claims disagree with the known differences, and its last lines are the claims summary
-(``N claims: X reproduced, Y known differences (…)``) and its wall time.
+(the paper's claims first, then the model's checks and the lab's promises, each
+``N claims: X reproduced, Y known differences (…)``) and its wall time.
 """
 
 from __future__ import annotations
 
 import ast
+import csv
+import io
 import json
 import os
 import time
@@ -47,7 +56,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from drift.paths import FIGURES_DIR, NOTEBOOKS_DIR, OUT_DIR
+from drift.paths import FIGURES_DIR, NOTEBOOKS_DIR, OUT_DIR, WRITTEN_ENV, atomic_write_text
 
 KERNEL_NAME = "python3"
 SMOKE_FILE = NOTEBOOKS_DIR / "smoke.json"
@@ -85,6 +94,7 @@ class NotebookRun:
     output_path: Path
     wall_s: float
     error: str | None = None
+    written: tuple[str, ...] = ()      # the files it wrote (absolute paths, each once)
 
     @property
     def ok(self) -> bool:
@@ -311,12 +321,67 @@ def map_unordered(function: Callable[..., T], tasks: Sequence[tuple], jobs: int)
 
 def _run_one(path: Path, parameters: dict[str, Any], output_path: Path) -> NotebookRun:
     start = time.perf_counter()
+    log = Path(output_path).with_suffix(".written")
+    log.parent.mkdir(parents=True, exist_ok=True)
+    log.unlink(missing_ok=True)
+    before = os.environ.get(WRITTEN_ENV)
+    os.environ[WRITTEN_ENV] = str(log.resolve())   # inherited by the kernel: what it writes
     try:
         run_notebook(path, parameters, output_path)
         error = None
     except (NotebookError, NotebookStructureError) as exc:
         error = str(exc)
-    return NotebookRun(path.stem, output_path, time.perf_counter() - start, error)
+    finally:
+        if before is None:
+            os.environ.pop(WRITTEN_ENV, None)
+        else:
+            os.environ[WRITTEN_ENV] = before
+    written = tuple(dict.fromkeys(log.read_text(encoding="utf-8").split())) if log.exists() else ()
+    return NotebookRun(path.stem, output_path, time.perf_counter() - start, error, written)
+
+
+OUTPUTS_FILE = "outputs.csv"
+OUTPUTS_COLUMNS = ("notebook", "file")
+
+
+def read_outputs(figures_dir: str | os.PathLike[str]) -> dict[str, tuple[str, ...]]:
+    """``figures_dir/outputs.csv`` (the manifest) as ``{notebook: files}``, each file relative to
+    ``figures_dir``; none when it does not exist."""
+    path = Path(figures_dir) / OUTPUTS_FILE
+    if not path.exists():
+        return {}
+    out: dict[str, list[str]] = {}
+    with open(path, newline="", encoding="utf-8") as handle:
+        rows = list(csv.reader(handle))
+    if not rows or tuple(rows[0]) != OUTPUTS_COLUMNS:
+        raise ValueError(f"{path}: expected the columns {list(OUTPUTS_COLUMNS)}")
+    for notebook, file in rows[1:]:
+        out.setdefault(notebook, []).append(file)
+    return {k: tuple(v) for k, v in out.items()}
+
+
+def update_outputs(figures_dir: str | os.PathLike[str], runs: Sequence[NotebookRun]) -> Path:
+    """Rewrite the manifest ``figures_dir/outputs.csv``: for each successful run of ``runs``, the
+    files under ``figures_dir`` it wrote replace that notebook's rows; the other notebooks' rows
+    are kept (a run of ``--only NAME`` updates NAME's). Sorted by notebook, then file."""
+    figures_dir = Path(figures_dir).resolve()
+    outputs = dict(read_outputs(figures_dir))
+    for run in runs:
+        if not run.ok:
+            continue
+        files = []
+        for w in run.written:
+            p = Path(w)
+            if p.is_relative_to(figures_dir) and p.is_file():
+                files.append(p.relative_to(figures_dir).as_posix())
+        outputs[run.name] = tuple(sorted(set(files)))
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(OUTPUTS_COLUMNS)
+    for notebook in sorted(outputs):
+        for file in outputs[notebook]:
+            writer.writerow((notebook, file))
+    return atomic_write_text(figures_dir / OUTPUTS_FILE, buf.getvalue())
 
 
 AFTER_KEY = ("drift", "after")
@@ -413,8 +478,9 @@ def main(args) -> int:
     figures_dir.mkdir(parents=True, exist_ok=True)
     parameters = {p.stem: {**smoke.get(p.stem, {}), FIGURES_PARAMETER: str(figures_dir.resolve())}
                   for p in paths}
-    failed = []
+    failed, runs = [], []
     for run in run_notebooks(paths, parameters, output_dir, jobs=args.jobs):
+        runs.append(run)
         print(f"{'ok' if run.ok else 'FAIL':4} {run.name:<32} {run.wall_s:8.1f} s   {run.output_path}",
               flush=True)
         if not run.ok:
@@ -422,6 +488,7 @@ def main(args) -> int:
     for run in failed:
         print(f"\n{run.error}")
     print(f"\n{len(paths) - len(failed)} of {len(paths)} notebooks succeeded")
+    update_outputs(figures_dir, runs)
     claims = reproduction.finish(figures_dir, smoke=args.smoke, known_path=reproduction.KNOWN_FILE,
                                  readme=None if args.smoke else reproduction.README)
     print(f"wall time: {time.perf_counter() - start:.0f} s")

@@ -31,8 +31,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from drift.claims import (CLAIMS_DIRNAME, FULL, REPRODUCED, assess, merge_claims,
-                          read_known_differences)
+from drift.claims import (CLAIMS_DIRNAME, FULL, KINDS, LAB, MODEL, PAPER, REPRODUCED, assess,
+                          merge_claims, read_known_differences)
 from drift.paths import NOTEBOOKS_DIR, REPO_ROOT, atomic_write_text
 
 KNOWN_FILE = NOTEBOOKS_DIR / "known_differences.csv"
@@ -124,6 +124,11 @@ def _link(figure: str, prefix: str) -> str:
     return f"[{Path(figure).stem}]({prefix}{figure})" if figure else ""
 
 
+_KIND_TITLES = ((PAPER, "The paper's claims"), (MODEL, "Checks of this project's model"),
+                (LAB, "The lab's promises"))
+assert tuple(k for k, _ in _KIND_TITLES) == KINDS
+
+
 def report_markdown(claims: pd.DataFrame, known: Mapping[str, str]) -> str:
     """``figures/REPRODUCTION.md`` for the merged ledger ``claims`` and ``known`` differences."""
     claims = _full(claims)
@@ -135,15 +140,27 @@ def report_markdown(claims: pd.DataFrame, known: Mapping[str, str]) -> str:
              "edit it by hand. Every claim is recorded by the notebook named in the ledger "
              "(`drift.claims`), its verdict computed from the measured value and the threshold. "
              "Every Σrw (\"real-world\") number is a simulator result: no car is attached.", "",
-             f"**{a.summary()}.**", "",
-             "| paper item | claim | the paper | here | verdict | figure |",
-             "| --- | --- | --- | --- | --- | --- |"]
-    for item in _items(claims):
-        for row in claims[claims["item"] == item].itertuples(index=False):
-            here = _measured(row) + (f"; {row.note}" if row.note else "")
-            lines.append(f"| {_cell(item)} | `{row.claim}` | \"{_cell(row.paper)}\" | {_cell(here)} "
-                         f"| {_cell(_verdict(row, known))} | {_link(row.figure, '')} |")
-    return "\n".join(lines) + "\n"
+             "A claim's kind says what it tests: **paper**, a statement of the paper (its words "
+             "quoted verbatim, checked against the paper's text by a test); **model**, a check of "
+             "this project's own model or formula against the paper passage it serves (quoted "
+             "verbatim too); **lab**, a promise of the project's lab, in the words of the issue "
+             "that made it. The headline is the paper's claims.", "",
+             f"**{a.summary()}.**", ""]
+    for kind, title in _KIND_TITLES:
+        rows = claims[claims["kind"] == kind]
+        if not len(rows):
+            continue
+        lines += [f"## {title}: {a.of_kind(kind).count()}", "",
+                  "| paper item | claim | the words | here | verdict | figure |",
+                  "| --- | --- | --- | --- | --- | --- |"]
+        for item in _items(rows):
+            for row in rows[rows["item"] == item].itertuples(index=False):
+                here = _measured(row) + (f"; {row.note}" if row.note else "")
+                lines.append(f"| {_cell(item)} | `{row.claim}` | \"{_cell(row.paper)}\" | "
+                             f"{_cell(here)} | {_cell(_verdict(row, known))} | "
+                             f"{_link(row.figure, '')} |")
+        lines.append("")
+    return "\n".join(lines).rstrip("\n") + "\n"
 
 
 def results_block(claims: pd.DataFrame, known: Mapping[str, str]) -> str:
@@ -158,8 +175,9 @@ def results_block(claims: pd.DataFrame, known: Mapping[str, str]) -> str:
         rows = claims[claims["item"] == item]
         notebooks = ", ".join(f"`{n}.py`" for n in dict.fromkeys(rows["notebook"]))
         figures = ", ".join(_link(f, "figures/") for f in dict.fromkeys(rows["figure"]) if f)
-        n, ok = len(rows), int((rows["verdict"] == REPRODUCED).sum())
-        status = f"{ok} of {n} reproduced"
+        status = "; ".join(
+            f"{kind}: {int((sub['verdict'] == REPRODUCED).sum())} of {len(sub)} reproduced"
+            for kind in KINDS for sub in [rows[rows["kind"] == kind]] if len(sub))
         differ = [c for c in rows["claim"] if c in a.known]
         other = [c for c in rows["claim"] if c in a.unexpected]
         if differ:

@@ -189,8 +189,13 @@ def run_sweep(notebook: str | Path, grid: Mapping[str, Sequence[Any]],
     return table
 
 
-def draw_heatmap(table, grid: Mapping[str, Sequence[Any]], metric: str, out_dir: str | Path) -> list[Path]:
-    """Draw ``metric`` over the first two grid axes; write ``sweep_<metric>.png`` and ``.pdf``.
+def draw_heatmap(table, grid: Mapping[str, Sequence[Any]], metric: str, out_dir: str | Path, *,
+                 label: str | None = None, title: str | None = None,
+                 name: str | None = None) -> list[Path]:
+    """Draw ``metric`` over the first two grid axes; write ``<name>.png`` and ``.pdf`` (default
+    name ``sweep_<metric>``). ``label``: the colour bar's words for the metric (default its
+    column name); ``title``: the figure's (default: the label, the averaged axes and the seeds
+    of the table's ``seed`` column when it has one).
 
     Rows are the first axis, columns the second (a single column for a 1-D
     grid); further axes are averaged over, and the title says so. Returns the
@@ -224,13 +229,19 @@ def draw_heatmap(table, grid: Mapping[str, Sequence[Any]], metric: str, out_dir:
     for (i, j), value in _enumerate2d(data):  # dark text on the light (high) end of viridis
         ax.text(j, i, f"{value:.3g}", ha="center", va="center", fontsize=8,
                 color="k" if image.norm(value) > 0.6 else "w")
-    fig.colorbar(image, ax=ax, label=metric)
-    ax.set_title(metric + (f" (mean over {', '.join(others)})" if others else ""), fontsize=9)
+    label = label or metric
+    fig.colorbar(image, ax=ax, label=label)
+    if title is None:
+        seeds = sorted(set(table["seed"])) if "seed" in table.columns else []
+        title = (label + (f" (mean over {', '.join(others)})" if others else "")
+                 + (f", seed {', '.join(str(v) for v in seeds)}" if seeds else ""))
+    ax.set_title(title, fontsize=9)
     paths = []
     for fmt in ("png", "pdf"):
         buffer = io.BytesIO()
         fig.savefig(buffer, format=fmt, dpi=150)
-        paths.append(atomic_write_bytes(Path(out_dir) / f"sweep_{metric}.{fmt}", buffer.getvalue()))
+        paths.append(atomic_write_bytes(Path(out_dir) / f"{name or 'sweep_' + metric}.{fmt}",
+                                        buffer.getvalue()))
     return paths
 
 
