@@ -43,7 +43,7 @@ ax.plot(u, oned.velocity(u, real.a, real.b), color=REAL_COLOR, ls="--",
         label=r"$\Sigma_{rw}$ (b = 1.25)")
 ax.set_xlabel("action u (dimensionless)")
 ax.set_ylabel(r"$\dot x$ (state units / s)")
-ax.legend(loc="lower left")
+ax.legend(loc="lower center")
 ax.text(0.5, -1.6, "u ≥ 0: both $-3u^2$ (a = 3),\nthe curves coincide", ha="center", va="center",
         fontsize=7)
 ax.set_title("1-D domain dynamics (eq 6)")

@@ -155,7 +155,7 @@ initial_eps = [e for r in runs for e in r.initial]
 learned_eps = [e for r in runs for e in r.learned]
 fig = draw_mean_std(initial_eps, learned_eps, target,
                     labels=("optimal-control policy (Σs) in Σc", f"learned policy in Σc ({kept} updates)"),
-                    title=f"(b) {len(runs)} runs × {n_eval} executions")
+                    title=f"(b) Σc, {len(runs)} runs × {n_eval} executions")
 save_figure(fig, figures_dir, "fig06b_drift_sigma_c")
 
 # %% [markdown]

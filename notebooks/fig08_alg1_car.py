@@ -114,7 +114,7 @@ costs
 # %%
 fig = draw_rw_curves({"Algorithm 1": (alg1, DARK), "forward transfer only": (forward, "#31a354"),
                       "PILCO from scratch": (scratch, "#fdae6b")},
-                     title=f"Fig 8: learning on {rw_label}")
+                     title=f"Fig 8: learning on {rw_label}", stage_len=real_iter)
 save_figure(fig, figures_dir, "fig08c_learning_curves")
 pd.DataFrame([{"method": r.method, "seed": r.seed,
                "cost of each Σrw policy (mean of executions)": " ".join(f"{c:.1f}" for c in r.curve.mean(axis=1))}

@@ -23,9 +23,9 @@
 # throttle steps, sines, drift attempts — logged in the DART format and converted by the adapter,
 # exactly as for the real car), arrives at a model Σc⁺, and Algorithm 1 is run again with Σc⁺ in
 # place of Σc: same seeds, same Σs optimal-control prior, same Σrw, same sizes as Fig 8
-# (`notebooks/fig08_alg1_car.py`). Measured: the Σrw seconds Algorithm 1 needs to reach the
-# drift cost of the sample-efficiency table, before and after — and the identification session's
-# own seconds, which are Σrw data too.
+# (`notebooks/fig08_alg1_car.py`). Measured: the Σrw seconds Algorithm 1 needs to reach a fixed
+# drift cost (`threshold_cost`; reported, not a claim: the Σc policies' own costs are below it), before
+# and after — and the identification session's own seconds, which are Σrw data too.
 #
 # **Recorded at the end** (the claims ledger, `drift.claims`): the lab adopts each of the four
 # effects Σrw adds to Σc, and none other; the adopted model predicts the
@@ -199,15 +199,15 @@ fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
 colors = {"Σc (nominal)": "C0", "Σc⁺ (lab model)": "C3"}
 # the Σc⁺ runs start after the identification session: it is Σrw driving too, counted on the axis
 offsets = {"Σc (nominal)": 0.0, "Σc⁺ (lab model)": logs.seconds}
-# the session is a strip along the top (Σc⁺'s runs only), not a band behind Σc's runs
-axes[0].axvspan(0.0, logs.seconds, ymin=0.94, ymax=1.0, color="C3", alpha=0.35, lw=0,
+# the session is a strip along the bottom (Σc⁺'s runs only), not a band behind Σc's runs
+axes[0].axvspan(0.0, logs.seconds, ymin=0.0, ymax=0.05, color="C3", alpha=0.35, lw=0,
                 label=f"identification session for Σc⁺ only ({logs.seconds:.0f} s of Σrw logs)")
 for label, runs_ in (("Σc (nominal)", before), ("Σc⁺ (lab model)", after)):
     for i, r in enumerate(runs_):
         axes[0].plot(offsets[label] + np.cumsum(r.seconds), r.costs, "o-", color=colors[label],
                      alpha=0.8, label=f"Algorithm 1 with {label}" if i == 0 else None)
 axes[0].axhline(threshold_cost, color="k", lw=0.8, ls="--",
-                label=f"cost {threshold_cost:g}: the sample-efficiency threshold")
+                label=f"cost {threshold_cost:g}: the seconds-to-reach columns' cost (reported, not a claim)")
 axes[0].set_xlabel("Σrw seconds (s), the identification session included")
 axes[0].set_ylabel(f"total episode cost on Σrw (of at most {H})")
 axes[0].set_title("Σrw episodes of Algorithm 1 (one line per seed)", loc="left")

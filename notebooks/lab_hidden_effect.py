@@ -204,7 +204,7 @@ for col, s_ in enumerate(states):
         ax.bar(x + offset, vals, width=0.4, label=label)
     ax.set_xticks(x, list(models), rotation=30, ha="right", fontsize=7)
     ax.set_ylabel(f"RMSE ({units[s_]})")
-    ax.set_title(f"3. {s_}: {horizon}-step RMSE", loc="left")
+    ax.set_title(f"3{'abcd'[col]}. {s_}: {horizon}-step RMSE", loc="left")
     if col == 0:
         ax.legend(fontsize=7)
 unit_of = {q.name: q.unit for q in EFFECTS[hidden].params}
@@ -215,7 +215,7 @@ truth_text = ", ".join(f"{k} = {v:g} {unit_of[k]}" for k, v in hidden_values.ite
 fig.suptitle(f"Logs with a hidden {hidden} ({truth_text}) "
              f"in the lab's nominal car model (drift.vehicle.sigma_s without {hidden}; not the paper's Σs);\nthe lab adopts {adopted_text}" + (f" ({values})" if values else "")
              + ": the held-out error falls to the truth's", fontsize=10)
-fig.subplots_adjust(top=0.9)
+fig.subplots_adjust(top=0.86)
 save_figure(fig, figures_dir, "lab_hidden_effect")
 
 # %% [markdown]

@@ -120,19 +120,26 @@ ledger.claim("seeds.all_claims", item,
              "possible to find a policy involving positive u", int(table["all_claims"].sum()), ">=",
              min_fraction * len(seeds),
              kind="paper", what=f"seeds (of {len(seeds)}) on which every Fig 4 claim holds", figure=fig)
-ledger.claim("seeds.final_below_forward", item,
-             "This optimal policy (with respect to Σrw) is passed to Σrw",
-             float(table["cost_final"].median()), "<", float(table["cost_forward"].median()),
-             kind="paper", what="median Σrw cost of Algorithm 1's final policy (against forward transfer alone)",
-             note=f"evaluated means over {n_eval} Σrw episodes per seed", figure=fig)
-ledger.claim("seeds.final_below_restarts", item,
-             "The reverse transfer framework provides a way ... to revisit the simulator and "
-             "verify ... whether or not a better policy exists for the real world",
-             float(table["cost_final"].median()), "<", float(table["cost_restart_baseline"].median()),
-             kind="paper", what="median Σrw cost of Algorithm 1 (against random restarts on the forward-transfer "
-                  "model, no reverse transfer)",
-             note=f"the restart baseline finds u0 > 0 on {int((table['u0_restart_baseline'] > 0).sum())} "
-                  f"of {len(seeds)} seeds", figure=fig)
+# "passed to Σrw" as an improvement: paired by seed (the same Σrw world and draws for both
+# policies), it holds when the mean paired difference is more than 2 standard errors above zero
+from drift.claims import paired_difference
+
+for cid, base, words, against in (
+        ("seeds.final_below_forward", "cost_forward",
+         "This optimal policy (with respect to Σrw) is passed to Σrw", "forward transfer alone"),
+        ("seeds.final_below_restarts", "cost_restart_baseline",
+         "The reverse transfer framework provides a way ... to revisit the simulator and "
+         "verify ... whether or not a better policy exists for the real world",
+         "random restarts on the forward-transfer model, no reverse transfer")):
+    gain, gain_se = paired_difference(table[base], table["cost_final"])
+    extra = (f"; the restart baseline finds u0 > 0 on {int((table['u0_restart_baseline'] > 0).sum())} "
+             f"of {len(seeds)} seeds" if base == "cost_restart_baseline" else "")
+    ledger.claim(cid, item, words, gain / gain_se if gain_se > 0 else float("nan"), ">", 2.0,
+                 kind="paper", unit="SE",
+                 what=f"({against} − Algorithm 1's final policy) Σrw cost / SE of the paired differences over seeds",
+                 note=f"paired difference {gain:.2f} ± {gain_se:.2f} (SE) over {len(seeds)} seeds, each an "
+                      f"evaluated mean over {n_eval} Σrw episodes; medians {table['cost_final'].median():.2f} "
+                      f"(Algorithm 1), {table[base].median():.2f}" + extra, figure=fig)
 ledger.table()
 
 # %% [markdown]

@@ -126,3 +126,22 @@ def test_on_the_rubbery_floor_circles_it_beats_persistence_and_its_tire_sign_is_
     flipped = {**da.PARAMS, "d_t_f": -da.PARAMS["d_t_f"], "d_t_r": -da.PARAMS["d_t_r"]}
     bad = da.predict_dart_authors(m, (10,), flipped)
     assert np.all(_rmse(m, bad, 10) > 3 * _rmse(m, ours, 10))
+
+
+def test_on_the_drift_runs_it_over_rotates_in_the_measured_direction():
+    """Why it loses to persistence on the drift runs (their 10-step yaw-rate error is larger
+    than the signal): not a sign or a convention, since its yaw rate follows the measured one
+    (correlation > 0.8, the same sign in most rows), but an over-rotation: the drift runs are
+    slow full-lock, full-throttle slides on tape and tiles (mean vx about 0.5 m/s), far from
+    the rubbery-floor circles its values were fitted on, and there its yaw rate is more than
+    twice the measured one on average."""
+    from drift.lab.rank import combine
+
+    m = combine(list(_registered_logs("81_drifting_tapes_and_tiles").values()))
+    pred = da.predict_dart_authors(m, (10,))[10]["r"]
+    ok = pred.notna()
+    r, p = m["r"][ok].to_numpy(), pred[ok].to_numpy()
+    assert np.corrcoef(r, p)[0, 1] > 0.8                   # measured: 0.87
+    assert np.mean(np.sign(r) == np.sign(p)) > 0.75        # measured: 0.83
+    assert abs(p.mean()) > 2 * abs(r.mean())               # measured: −5.3 against −2.0 rad/s
+    assert _rmse(m, da.predict_dart_authors(m, (10,)), 10)[2] > 4 * _rmse(m, persistence(m, (10,)), 10)[2]

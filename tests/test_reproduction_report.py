@@ -342,3 +342,25 @@ def test_a_write_is_recorded_where_drift_written_says(tmp_path, monkeypatch):
     atomic_write_text(tmp_path / "x.md", "x")
     atomic_write_text(tmp_path / "y.md", "y")
     assert log.read_text().split() == [str((tmp_path / "x.md").resolve()), str((tmp_path / "y.md").resolve())]
+
+
+def test_every_reason_names_files_and_claims_that_exist():
+    """A known difference's reason points at its evidence: every table or figure it names
+    (``table_…``, ``fig…``) is a file under ``figures/`` that a notebook writes, every claim id
+    it names is in the ledger, every doc it names exists; so no reason cites a stale output."""
+    import re
+    claims, known = _committed()
+    ids = set(claims["claim"])
+    stems = {p.stem for p in FIGURES_DIR.rglob("*") if p.is_file()}
+    bad = {}
+    for cid, reason in known.items():
+        for name in re.findall(r"(?<![.\w])((?:table|fig)_?[A-Za-z0-9_]+)\b(?!\.[a-z])", reason):
+            if name not in stems:
+                bad.setdefault(cid, []).append(name)
+        for name in re.findall(r"\b([a-z0-9_]+\.[a-z0-9_]+)\b", reason):
+            if name.split(".")[0] in {c.split(".")[0] for c in ids} and name not in ids:
+                bad.setdefault(cid, []).append(name)
+        for doc in re.findall(r"\b(docs/[A-Za-z0-9_.-]+\.md)\b", reason):
+            if not (REPO_ROOT / doc).exists():
+                bad.setdefault(cid, []).append(doc)
+    assert not bad, f"reasons that name what does not exist: {bad}"

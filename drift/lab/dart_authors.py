@@ -29,6 +29,9 @@ negative ``d_t_f``, ``d_t_r`` are the authors' convention (slip angle ``atan2(V_
 force opposes the lateral velocity; flipped, the model runs away) —
 ``tests/test_lab_dart_authors.py``. On other floors (the lab-floor tire-model runs, tape and
 tiles) it loses to persistence: its tires and motor are the rubbery floor's (``docs/lab.md``).
+On the drift runs (slow full-lock, full-throttle slides on tape and tiles) its yaw rate follows
+the measured one (correlation 0.87) but is more than twice as large on average, so its 10-step
+yaw-rate error exceeds the signal: an over-rotation far from its fitting data, not a sign error.
 
 :func:`predict_dart_authors` gives the ``k``-step predictions: each window starts from the
 measured ``(vx, vy, r)`` at its origin row and the actuator states of the logged commands

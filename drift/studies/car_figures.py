@@ -76,7 +76,7 @@ def draw_rollout_pair(initial_ep, learned_ep, target, *, labels=("initial policy
     draw_topdown(ax0, initial_ep.traj, LIGHT, labels[0])
     draw_topdown(ax0, learned_ep.traj, DARK, labels[1])
     # below the axes: inside, it covers the y label, the ticks and the paths
-    ax0.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), fontsize=8, frameon=False)
+    ax0.legend(loc="upper center", bbox_to_anchor=(0.5, -0.22), fontsize=8, frameon=False)
     ax0.set_title(f"{title} top-down path")
     for i, (name, ylabel) in enumerate(STATE_PANELS):
         ax = fig.add_subplot(grid[i // 2, 1 + i % 2])
@@ -194,19 +194,45 @@ def draw_episodes(initial_eps, learned_eps, target, t_end: float, *,
     return fig
 
 
-def draw_rw_curves(groups, *, title="learning curves", ylabel="total cost of a 3 s episode (eq 7)"):
+def draw_rw_curves(groups, *, title="learning curves", ylabel="total cost of a 3 s episode (eq 7)",
+                   stage_len: int | None = None):
     """Learning curves of runs that keep a ``curve (k, n_eval)``: the mean over the executions of
     each policy in the order it ran, mean ± 1 std over the runs (runs of different lengths are
-    averaged where they have a policy). ``groups`` maps a label to ``(runs, color)``."""
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    averaged where they have a policy; a point of fewer runs says how many). ``groups`` maps a
+    label to ``(runs, color)``. A run with ``final_eval`` gets its final policy's own evaluation
+    (the cost tables') as an open star after its last point; a run whose ``info`` counts
+    ``replans`` gets each re-planning in Σc (Algorithm 1's line 7, after every ``stage_len``
+    Σrw updates) marked as a dotted line between the policies it separates."""
+    fig, ax = plt.subplots(figsize=(7.0, 5.0))
     width = 0.12 * (len(groups) - 1)
+    finals = replans = False
     for j, (label, (runs, color)) in enumerate(groups.items()):
-        _curve_band(ax, runs, color, f"{label} (up to {len(runs)} runs; thin: each run)",
-                    dx=-width / 2 + 0.12 * j)
-    ax.set_xlabel("policy on Σrw (0: the first; then after each Σrw update; side by side per group)")
+        dx = -width / 2 + 0.12 * j
+        _curve_band(ax, runs, color, f"{label} (up to {len(runs)} runs; thin: each run)", dx=dx)
+        for r in runs:
+            n = len(r.curve)
+            if getattr(r, "final_eval", None):
+                ax.plot(n - 1 + dx + 0.25, np.mean([e.total_cost for e in r.final_eval]), "*",
+                        mfc="none", mec=color, ms=8, mew=1.0)
+                finals = True
+            k_re = int((getattr(r, "info", None) or {}).get("replans", 0))
+            for k in range(1, k_re + 1) if stage_len else ():
+                x = min(k * stage_len, n - 1) + 0.5 + dx
+                ax.axvline(x, color=color, ls=":", lw=0.9, alpha=0.7)
+                replans = True
+    from matplotlib.lines import Line2D
+    handles, labels = ax.get_legend_handles_labels()
+    if finals:
+        handles.append(Line2D([], [], marker="*", mfc="none", mec="k", ls="", ms=8))
+        labels.append("a run's final policy, its own evaluation (the cost table's)")
+    if replans:
+        handles.append(Line2D([], [], color="k", ls=":", lw=0.9))
+        labels.append("Algorithm 1 re-plans in Σc (line 7); at the end: then stops by ε")
+    ax.set_xlabel("policy on Σrw (0: the first; then after each Σrw update), groups side by side")
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=8)
+    ax.legend(handles, labels, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2,
+              frameon=False)
     fig.tight_layout()
     return fig
 
