@@ -23,13 +23,15 @@
 # **Paper claims (§V-B).** Fig 8: the $\Sigma_c$ policy first applied to the real car is improved by
 # Algorithm 1 (mean ± std of 3 learning runs, 5 executions each); "the real car requires more counter
 # steering than the simulated car". Fig 9: from rest the car "quickly enters a controlled drifting
-# motion with a 0.8 m radius". The paper's point is sample efficiency. (Fig 1, annotated with the
-# first run here, is drawn by `fig01_framework.py` from `table_fig08_costs`.)
-# **Recorded at the end** (the claims ledger, `drift.claims`): the final policy beats the Σc policy
-# on Σrw on every run; the learned policy counter-steers longer than the Σc policy (the paper: δ
-# from 0.7 to 1.5 s); the radius of Fig 9, drawn from the run of median final cost, is within 20 %
-# of the target; Algorithm 1 needs fewer Σrw seconds than PILCO from scratch to reach the stated
-# cost (median over seeds). Σc is process noise alone, 10 L-BFGS iterations per update
+# motion with a 0.8 m radius". The paper's point is sample efficiency. (Fig 1, annotated with
+# every run here, is drawn by `fig01_framework.py` from `table_fig08_costs`.)
+# **Recorded at the end** (the claims ledger, `drift.claims`): the final policy is cheaper than the
+# Σc policy on Σrw, paired by execution, beyond 2 standard errors; in the paper's 0.7–1.5 s window
+# the learned policy counter-steers longer than the Σc policy by more than one control step beyond
+# 2 standard errors; the radius of Fig 9, drawn from the run of median final cost, is within 20 %
+# of the target; every random-action episode runs into a wall, and no run of PILCO from scratch
+# reaches, within its Σrw budget, the cost the Σc policy has on Σrw before any Σrw learning
+# (the same seed's). Σc is process noise alone, 10 L-BFGS iterations per update
 # (`docs/sigma-c.md`).
 #
 # **Line 4 as §IV prescribes:** `n_sim_instances` PILCO runs in Σc, all from the optimal-control

@@ -156,7 +156,7 @@ sweep = pd.read_csv(DATA_DIR / "sweeps" / "fig04_B_x0.csv")
 save_table(sweep, figures_dir, "sweep_fig04_B_x0")
 sweep_grid = {"B": sorted(sweep.B.unique().tolist()), "x0": sorted(sweep.x0.unique().tolist())}
 draw_heatmap(sweep, sweep_grid, "u0_replanned", figures_dir, name="sweep_fig04_B_x0",
-             label="u0 of the last re-planned policy (> 0: flipped)",
-             title=f"Fig 4 over the logistic's B and x0 (eq 4; Table I: B = 400, x0 = 0.02), "
-                   f"seed {', '.join(str(s) for s in sorted(sweep.seed.unique()))}")
+             label="re-planned u0 (> 0: flipped)",
+             title=f"Fig 4 over the logistic's B and x0 (eq 4)\nu0 of the last re-planned policy; "
+                   f"Table I: B = 400, x0 = 0.02;\nseed {', '.join(str(s) for s in sorted(sweep.seed.unique()))}")
 sweep.pivot_table(index="B", columns="x0", values="u0_replanned")

@@ -354,7 +354,7 @@ def test_every_reason_names_files_and_claims_that_exist():
     stems = {p.stem for p in FIGURES_DIR.rglob("*") if p.is_file()}
     bad = {}
     for cid, reason in known.items():
-        for name in re.findall(r"(?<![.\w])((?:table|fig)_?[A-Za-z0-9_]+)\b(?!\.[a-z])", reason):
+        for name in re.findall(r"(?<![.\w])((?:table_|fig_|fig\d)[A-Za-z0-9_]*)\b(?!\.[a-z])", reason):
             if name not in stems:
                 bad.setdefault(cid, []).append(name)
         for name in re.findall(r"\b([a-z0-9_]+\.[a-z0-9_]+)\b", reason):

@@ -62,7 +62,7 @@ def draw_framework(table=None, rw_world: str = "simulator calibrated to real log
                                fc="#fee6ce" if key == "rw" else "#eff3ff", ec="k")
         ax.add_patch(patch)
         if key == "rw":              # the heading says what Σrw is here; the paper's is the real car
-            title = title + ": " + "\n".join(textwrap.wrap(rw_world, 28))
+            title = title + ":\n" + "\n".join(textwrap.wrap(rw_world, 34))
             lines = lines + ("(the paper's Σrw: the real car)",)
         body = "\n".join(lines)
         text = ax.text(x + BOX_W / 2, Y0 + BOX_H / 2, f"{title}\n{body}", ha="center",
