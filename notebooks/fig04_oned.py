@@ -137,11 +137,21 @@ ledger.claim("fig04.u0_forward_negative", item,
 ledger.claim("fig04.u0_replanned_positive", item,
              "uses data from Σrw where possible to find a policy involving positive u",
              summary["u0_replanned"], ">", 0.0, kind="paper", what="u0 of the last re-planned policy", figure=fig)
+# "passed to Σrw" as an improvement: the final policy against the forward-only policy (d), episode
+# by episode on the same Σrw draws (those of the evaluated means), beyond 2 standard errors of the
+# paired differences
+from drift.claims import paired_difference
+
+fwd_eps = oned.real_costs(result.stage(6, 0).run.policy, cfg.real.H, n_eval, seed + 1000)
+fin_eps = oned.real_costs([s for s in result.stages if s.line == 6][-1].run.policy, cfg.real.H, n_eval, seed + 1000)
+assert np.isclose(np.mean(fin_eps), summary["cost_final"]) and np.isclose(np.mean(fwd_eps), summary["cost_forward"])
+gain, gain_se = paired_difference(fwd_eps, fin_eps)
 ledger.claim("fig04.final_cheaper", item,
-             "This optimal policy (with respect to Σrw) is passed to Σrw", summary["cost_final"],
-             "<", summary["cost_forward"],
-             kind="paper", what="(h) Σrw cost of the final policy (against the forward-only policy's, d)",
-             note=f"evaluated means over {n_eval} Σrw episodes each", figure=fig)
+             "This optimal policy (with respect to Σrw) is passed to Σrw",
+             gain / gain_se if gain_se > 0 else float("nan"), ">", 2.0, unit="SE",
+             kind="paper", what="(d − h) Σrw cost, forward-only policy − final policy, / SE of the paired differences",
+             note=f"paired difference {gain:.2f} ± {gain_se:.2f} (SE) over {n_eval} Σrw episodes; means "
+                  f"{summary['cost_final']:.2f} (final), {summary['cost_forward']:.2f} (forward only)", figure=fig)
 ledger.claim("fig04.stops_by_eps", item, "and the algorithm terminates", summary["converged"],
              "==", True, kind="paper", what="stopped by ‖π_new − π‖ < ε (line 8)",
              note=f"after {summary['outer_iterations']} re-plannings, {summary['rw_episodes']} Σrw episodes",

@@ -211,7 +211,7 @@ axes[0].axhline(threshold_cost, color="k", lw=0.8, ls="--",
 axes[0].set_xlabel("Σrw seconds (s), the identification session included")
 axes[0].set_ylabel(f"total episode cost on Σrw (of at most {H})")
 axes[0].set_title("Σrw episodes of Algorithm 1 (one line per seed)", loc="left")
-axes[0].legend(fontsize=7, loc="upper center")
+axes[0].legend(fontsize=7, loc="center right")      # clear of both groups of runs
 width = 0.38
 for k, (label, runs_) in enumerate((("Σc (nominal)", before), ("Σc⁺ (lab model)", after))):
     sim = [np.mean([e.total_cost for e in r.sim_eval]) for r in runs_]

@@ -92,11 +92,17 @@ def u_start(policy) -> float:
     return float(policy(X_START)[0])
 
 
-def real_cost(policy, H: int, n: int, seed: int) -> tuple[float, float]:
-    """Mean and standard deviation of the total Σrw cost over ``n`` episodes."""
+def real_costs(policy, H: int, n: int, seed: int) -> list[float]:
+    """The total Σrw cost of each of ``n`` episodes (draws from ``seed``: two policies evaluated
+    with one seed meet the same draws, so their costs pair episode by episode)."""
     rng = np.random.default_rng(seed)
     world = oned.real_world()
-    c = [world.rollout(policy, H, rng).total_cost for _ in range(n)]
+    return [float(world.rollout(policy, H, rng).total_cost) for _ in range(n)]
+
+
+def real_cost(policy, H: int, n: int, seed: int) -> tuple[float, float]:
+    """Mean and standard deviation of the total Σrw cost over ``n`` episodes (:func:`real_costs`)."""
+    c = real_costs(policy, H, n, seed)
     return float(np.mean(c)), float(np.std(c))
 
 
