@@ -244,10 +244,7 @@ print(ledger.claim("fig06.three_phases", "Fig 6", "turning into the drift, brief
                        f"{p} {phases[phases.group == 'learned policy'][p].mean():.0%}"
                        for p in ("turn_in", "counter_steer", "constant"))))
 
-# %% [markdown]
-# ## The numbers docs/sigma-c.md quotes (a generated snippet)
-
-# %%
+# The numbers docs/sigma-c.md quotes (a generated snippet), from the values above
 cs = counter_steer_table(groups, turn_sign)
 lp, oc = cs[cs.group == "learned policy"], cs[cs.group == "optimal-control policy"]
 ph = phases[phases.group == "learned policy"]

@@ -153,10 +153,7 @@ print(ledger.claim("fig07.random_fails", "Fig 7", "without prior information, PI
                    figure="fig07_turning.png",
                    note=f"{n_eval} executions per policy, {n_iter} updates, Σc process noise"))
 
-# %% [markdown]
-# ## The numbers docs/sigma-c.md quotes (a generated snippet)
-
-# %%
+# The numbers docs/sigma-c.md quotes (a generated snippet), from the values above
 solved_random = set(table[(table.init == "random") & table.solved].run)
 first_solved = (curve[(curve.init == "random") & (curve["final-window cost"] < solved_cost)
                       & curve.run.isin(solved_random)].groupby("run")["update"].min())

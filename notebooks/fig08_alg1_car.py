@@ -295,10 +295,7 @@ print(ledger.claim("sample_efficiency.scratch_unsolved", "§V-B", "For this prob
                    figure="table_sample_efficiency.md",
                    note="Σrw seconds to reach it: " + ", ".join(f"seed {k} {v:.2f}" for k, v in reach.items())))
 
-# %% [markdown]
-# ## The numbers docs/sigma-c.md quotes (a generated snippet)
-
-# %%
+# The numbers docs/sigma-c.md quotes (a generated snippet), from the values above
 final_of = lambda rs: {r.seed: float(np.mean([e.total_cost for e in r.final_eval])) for r in rs}
 alg1_final, scratch_final = final_of(alg1), final_of(scratch)
 n_scratch_better = sum(scratch_final[k] < alg1_final[k] for k in alg1_final)

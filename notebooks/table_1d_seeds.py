@@ -104,6 +104,25 @@ print("median Σrw cost: forward-only %.1f, Algorithm 1 %.1f, restart baseline %
 # largest number of re-plannings used was 4.
 
 # %% [markdown]
+# ## The reverse-transfer logistic's B and x0 (the committed `make sweep` result)
+# `make sweep` runs the Fig 4 notebook over B × x0 (one seed) and its table is committed in
+# `data/sweeps/fig04_B_x0.csv`; drawn here from it: the first action u0 of the last re-planned
+# policy (u0 > 0: the reverse transfer flipped the policy, as in Fig 4 e–f).
+
+# %%
+from drift.paths import DATA_DIR
+from drift.tools.sweep import draw_heatmap
+
+sweep = pd.read_csv(DATA_DIR / "sweeps" / "fig04_B_x0.csv")
+save_table(sweep, figures_dir, "sweep_fig04_B_x0")
+sweep_grid = {"B": sorted(sweep.B.unique().tolist()), "x0": sorted(sweep.x0.unique().tolist())}
+draw_heatmap(sweep, sweep_grid, "u0_replanned", figures_dir, name="sweep_fig04_B_x0",
+             label="re-planned u0 (> 0: flipped)",
+             title=f"Fig 4 over the logistic's B and x0 (eq 4)\nu0 of the last re-planned policy; "
+                   f"Table I: B = 400, x0 = 0.02;\nseed {', '.join(str(s) for s in sorted(sweep.seed.unique()))}")
+sweep.pivot_table(index="B", columns="x0", values="u0_replanned")
+
+# %% [markdown]
 # ## The claims, recorded
 # In the claims ledger (`figures/claims/table_1d_seeds.csv`), each verdict computed from the
 # measured value and the threshold; `check_claims` is False for the smoke run (its rows are
@@ -141,22 +160,3 @@ for cid, base, words, against in (
                       f"evaluated mean over {n_eval} Σrw episodes; medians {table['cost_final'].median():.2f} "
                       f"(Algorithm 1), {table[base].median():.2f}" + extra, figure=fig)
 ledger.table()
-
-# %% [markdown]
-# ## The reverse-transfer logistic's B and x0 (the committed `make sweep` result)
-# `make sweep` runs the Fig 4 notebook over B × x0 (one seed) and its table is committed in
-# `data/sweeps/fig04_B_x0.csv`; drawn here from it: the first action u0 of the last re-planned
-# policy (u0 > 0: the reverse transfer flipped the policy, as in Fig 4 e–f).
-
-# %%
-from drift.paths import DATA_DIR
-from drift.tools.sweep import draw_heatmap
-
-sweep = pd.read_csv(DATA_DIR / "sweeps" / "fig04_B_x0.csv")
-save_table(sweep, figures_dir, "sweep_fig04_B_x0")
-sweep_grid = {"B": sorted(sweep.B.unique().tolist()), "x0": sorted(sweep.x0.unique().tolist())}
-draw_heatmap(sweep, sweep_grid, "u0_replanned", figures_dir, name="sweep_fig04_B_x0",
-             label="re-planned u0 (> 0: flipped)",
-             title=f"Fig 4 over the logistic's B and x0 (eq 4)\nu0 of the last re-planned policy; "
-                   f"Table I: B = 400, x0 = 0.02;\nseed {', '.join(str(s) for s in sorted(sweep.seed.unique()))}")
-sweep.pivot_table(index="B", columns="x0", values="u0_replanned")
