@@ -235,9 +235,11 @@ med = summary["median_s"]
 print(f"Fig 8: mean cost on {rw_label}: Σc policy {sim_cost:.2f}, after Algorithm 1 {final_cost:.2f}; "
       f"better on {n_better} of {len(costs)} runs")
 # Fig 8's caption: "The dark lines show the improvement the policy search algorithm is able to
-# make over the initial policy". An improvement is a paired one: each execution of the final
-# policy against the same execution (the same draws) of the Σc policy, over every run; it holds
-# when the mean paired cost difference is more than 2 standard errors above zero.
+# make over the initial policy". Execution i of the final policy against execution i of the Σc
+# policy, in the same run, over every run (the two policies' executions are consecutive draws of one
+# evaluation stream, car_rw's _evaluate, so they are independent: the standard error of the
+# differences is that of two independent samples, and pairing by run removes the runs' spread); it
+# holds when the mean cost difference is more than 2 standard errors above zero.
 from drift.claims import paired_difference
 
 sim_costs = [e.total_cost for r in alg1 for e in r.sim_eval]
@@ -252,7 +254,7 @@ print(ledger.claim("fig08.beats_sim_policy", "Fig 8", "The light colored lines s
                    note=f"paired difference {gain:.2f} ± {gain_se:.2f} (SE) over {len(sim_costs)} "
                         f"executions of {len(alg1)} runs; better in {n_better} runs; Σrw is a simulator"))
 # "a longer period of counter-steering (see δ in Figure 8 from 0.7-1.5 seconds)": counter-steering
-# seconds inside that window, per execution, final policy against the Σc policy (paired as above).
+# seconds inside that window, per execution, final policy against the Σc policy (by run and index, as above).
 # Longer means longer by more than noise and by at least one control step (0.05 s; a shorter
 # difference is not a longer period): the lower end mean - 2 SE must exceed 0.05 s.
 from drift.studies.car_metrics import counter_steer
