@@ -104,6 +104,25 @@ print("median Σrw cost: forward-only %.1f, Algorithm 1 %.1f, restart baseline %
 # largest number of re-plannings used was 4.
 
 # %% [markdown]
+# ## The reverse-transfer logistic's B and x0 (the committed `make sweep` result)
+# `make sweep` runs the Fig 4 notebook over B × x0 (one seed) and its table is committed in
+# `data/sweeps/fig04_B_x0.csv`; drawn here from it: the first action u0 of the last re-planned
+# policy (u0 > 0: the reverse transfer flipped the policy, as in Fig 4 e–f).
+
+# %%
+from drift.paths import DATA_DIR
+from drift.tools.sweep import draw_heatmap
+
+sweep = pd.read_csv(DATA_DIR / "sweeps" / "fig04_B_x0.csv")
+save_table(sweep, figures_dir, "sweep_fig04_B_x0")
+sweep_grid = {"B": sorted(sweep.B.unique().tolist()), "x0": sorted(sweep.x0.unique().tolist())}
+draw_heatmap(sweep, sweep_grid, "u0_replanned", figures_dir, name="sweep_fig04_B_x0",
+             label="re-planned u0 (> 0: flipped)",
+             title=f"Fig 4 over the logistic's B and x0 (eq 4)\nu0 of the last re-planned policy; "
+                   f"Table I: B = 400, x0 = 0.02;\nseed {', '.join(str(s) for s in sorted(sweep.seed.unique()))}")
+sweep.pivot_table(index="B", columns="x0", values="u0_replanned")
+
+# %% [markdown]
 # ## The claims, recorded
 # In the claims ledger (`figures/claims/table_1d_seeds.csv`), each verdict computed from the
 # measured value and the threshold; `check_claims` is False for the smoke run (its rows are
@@ -119,18 +138,25 @@ ledger.claim("seeds.all_claims", item,
              "In (e) and (f), model data is passed back to Σc which uses data from Σrw where "
              "possible to find a policy involving positive u", int(table["all_claims"].sum()), ">=",
              min_fraction * len(seeds),
-             what=f"seeds (of {len(seeds)}) on which every Fig 4 claim holds", figure=fig)
-ledger.claim("seeds.final_below_forward", item,
-             "This optimal policy (with respect to Σrw) is passed to Σrw",
-             float(table["cost_final"].median()), "<", float(table["cost_forward"].median()),
-             what="median Σrw cost of Algorithm 1's final policy (against forward transfer alone)",
-             note=f"evaluated means over {n_eval} Σrw episodes per seed", figure=fig)
-ledger.claim("seeds.final_below_restarts", item,
-             "The reverse transfer framework provides a way ... to revisit the simulator and "
-             "verify ... whether or not a better policy exists for the real world",
-             float(table["cost_final"].median()), "<", float(table["cost_restart_baseline"].median()),
-             what="median Σrw cost of Algorithm 1 (against random restarts on the forward-transfer "
-                  "model, no reverse transfer)",
-             note=f"the restart baseline finds u0 > 0 on {int((table['u0_restart_baseline'] > 0).sum())} "
-                  f"of {len(seeds)} seeds", figure=fig)
+             kind="paper", what=f"seeds (of {len(seeds)}) on which every Fig 4 claim holds", figure=fig)
+# "passed to Σrw" as an improvement: paired by seed (the same Σrw world and draws for both
+# policies), it holds when the mean paired difference is more than 2 standard errors above zero
+from drift.claims import paired_difference
+
+for cid, base, words, against in (
+        ("seeds.final_below_forward", "cost_forward",
+         "This optimal policy (with respect to Σrw) is passed to Σrw", "forward transfer alone"),
+        ("seeds.final_below_restarts", "cost_restart_baseline",
+         "The reverse transfer framework provides a way ... to revisit the simulator and "
+         "verify ... whether or not a better policy exists for the real world",
+         "random restarts on the forward-transfer model, no reverse transfer")):
+    gain, gain_se = paired_difference(table[base], table["cost_final"])
+    extra = (f"; the restart baseline finds u0 > 0 on {int((table['u0_restart_baseline'] > 0).sum())} "
+             f"of {len(seeds)} seeds" if base == "cost_restart_baseline" else "")
+    ledger.claim(cid, item, words, gain / gain_se if gain_se > 0 else float("nan"), ">", 2.0,
+                 kind="paper", unit="SE",
+                 what=f"({against} − Algorithm 1's final policy) Σrw cost / SE of the paired differences over seeds",
+                 note=f"paired difference {gain:.2f} ± {gain_se:.2f} (SE) over {len(seeds)} seeds, each an "
+                      f"evaluated mean over {n_eval} Σrw episodes; medians {table['cost_final'].median():.2f} "
+                      f"(Algorithm 1), {table[base].median():.2f}" + extra, figure=fig)
 ledger.table()
