@@ -274,7 +274,7 @@ def test_the_same_log_twice_is_refused(sim, tmp_path, capsys, how):
         shutil.copyfile(first, second)
     else:
         assert main(["logs", "convert", str(first), "--out", str(tmp_path / "tidy")]) == 0
-        second = tmp_path / "tidy" / "dataset.csv"
+        second = tmp_path / "tidy" / first.name           # named after its input
     capsys.readouterr()
     assert _diagnose(first, second, _logs(sim)[1], *QUICK, "--out", tmp_path / "d") == 2
     _one_error_line(capsys, "same log", "both fitted and held out")

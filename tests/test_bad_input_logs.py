@@ -49,7 +49,8 @@ def short_bytes(real_path):
 
 
 def _convert(*argv) -> int:
-    return main(["logs", "convert", *map(str, argv)])
+    named = () if "--name" in argv else ("--name", "dataset")     # the files these tests read
+    return main(["logs", "convert", *map(str, argv), *named])
 
 
 def _one_error_line(capsys, *names) -> str:

@@ -227,7 +227,7 @@ def test_simulate_cli_writes_dart_logs_and_truth(tmp_path, capsys):
     args = parser.parse_args(["convert", str(out / "log_000.csv"), str(out / "log_001.csv"),
                               "--format", "dart", "--out", str(tmp_path / "tidy")])
     assert logs_cli.main(args) == 0
-    assert (tmp_path / "tidy" / "dataset.csv").is_file()
+    assert (tmp_path / "tidy" / "log_000_to_log_001.csv").is_file()
     capsys.readouterr()
 
 

@@ -39,7 +39,7 @@ def test_convert_writes_dataset_sidecar_and_summary(tmp_path, capsys):
                  "--surface", "test floor"]) == 0
     printed = capsys.readouterr().out
     assert [_sha(p) for p in raws] == hashes  # raw files untouched
-    table, meta = read_tidy(out / "dataset.csv")
+    table, meta = read_tidy(out / "a_to_b.csv")          # named after its inputs
     assert sorted(table.episode.unique()) == [0, 1]
     assert [e["source"] for e in meta["episodes"]] == ["../raw/a.csv", "../raw/b.csv"]
     assert [e["sha256"] for e in meta["episodes"]] == hashes

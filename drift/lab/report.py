@@ -119,8 +119,9 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
     ov_h = region_horizon if overlay_horizon is None else overlay_horizon
     if ov_h is not None:
         fig_out("lab_overlay", cmp.overlay_figure, measured, models, ov_h,
-                episode=overlay_episode)
-        lines += [f"Figures: `lab_error_vs_horizon`, `lab_overlay` (horizon {ov_h}).", ""]
+                episode=overlay_episode, states=states)
+        if figures:         # --no-figures: the report names no figure it did not draw
+            lines += [f"Figures: `lab_error_vs_horizon`, `lab_overlay` (horizon {ov_h}).", ""]
 
     # 2. per-model diagnosis
     for name in diagnose:
@@ -151,9 +152,10 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
             lines += [f"Error of the {region_horizon}-step prediction by operating region "
                       f"(table `lab_regions_{slug}`, block-bootstrap 95% intervals); the bin with "
                       "the largest RMSE of each variable:", "",
-                      _md(_worst_bins(by_region)), "",
-                      f"Heat maps of {worst_state} (the state with the largest NRMSE): "
-                      + ", ".join(f"`lab_heatmap_{slug}_{x}_{y}`" for x, y in pairs), ""]
+                      _md(_worst_bins(by_region)), ""]
+            if figures:
+                lines += [f"Heat maps of {worst_state} (the state with the largest NRMSE): "
+                          + ", ".join(f"`lab_heatmap_{slug}_{x}_{y}`" for x, y in pairs), ""]
             try:
                 worst = regions.worst_segments(measured, pred, window=worst_window, n=n_worst,
                                                states=states)
@@ -162,7 +164,8 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
             else:
                 written.extend(save_table(worst, out, f"lab_worst_{slug}"))
                 show = {m: p[region_horizon] for m, p in models.items() if region_horizon in p}
-                fig_out(f"lab_worst_{slug}", regions.segments_figure, measured, show, worst)
+                fig_out(f"lab_worst_{slug}", regions.segments_figure, measured, show, worst,
+                        states=states)
                 cols = ["episode", "t_start", "t_end", "score",
                         *[f"rmse_{s}" for s in states], "region"]
                 lines += [f"Worst {worst_window * DT:g} s segments (score: RMS error in units of "

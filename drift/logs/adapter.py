@@ -75,7 +75,9 @@ Processing steps (the code's comments carry the same numbers):
    wrap spikes (``|yaw_rate| > pi pose_rate_hz``: a yaw difference taken
    across the +/-pi wrap) are unwrapped by the multiple of ``2 pi pose_rate_hz``
    (``yaw_rate_wrap``); a sample further than ``max_yaw_rate_error`` from the
-   pose's yaw rate (the same filter at the frame) is skipped (``yaw_rate_spike``);
+   pose's yaw rate (the same filter at the frame) is skipped (``yaw_rate_spike``;
+   a glitch longer than the filter window leaves output rows without enough
+   recorded samples, and there the pose's yaw rate is used: the log is kept);
    the point velocity is shifted to the CoM (``v - r x d``, ``d`` the point's
    offset) and rotated into the body frame at each frame; then both are smoothed
    with the same local polynomial (its value at tau).
@@ -700,6 +702,7 @@ def _recorded_motion(raw: RawLog, chk: _Checked, psi: np.ndarray, tau: np.ndarra
         wraps = np.round(r_raw / turn)
         r_rec = r_raw - wraps * turn
         spike = np.abs(r_rec - r_pose) > options.max_yaw_rate_error
+        wraps = np.where(spike, 0.0, wraps)      # a glitch is not a wrap, whatever its size
         record.update(yaw_rate_wraps=int(np.count_nonzero(wraps)),
                       yaw_rate_spikes=int(np.count_nonzero(spike)),
                       yaw_rate_max_abs_raw=float(np.max(np.abs(r_raw))))
@@ -720,11 +723,16 @@ def _recorded_motion(raw: RawLog, chk: _Checked, psi: np.ndarray, tau: np.ndarra
                     note=note))
         keep = ~spike
         r_frames = np.where(keep, r_rec, r_pose)
-        try:
-            r_k = local_polynomial(t[keep], r_rec[keep, None], tau, half, order)[0][:, 0]
-        except ValueError as exc:
-            raise raw.error(f"too few usable yaw-rate samples for the filter: {exc}",
-                            role="yaw_rate") from None
+        # a glitch longer than the filter's window leaves control times with too few recorded
+        # samples: there the pose's yaw rate stands in (rows flagged yaw_rate_spike above)
+        count = (np.searchsorted(t[keep], tau + half, side="right")
+                 - np.searchsorted(t[keep], tau - half, side="left"))
+        enough = count >= order + 1
+        r_k = np.array(r_k, dtype=float, copy=True)
+        if enough.any():
+            r_k[enough] = local_polynomial(t[keep], r_rec[keep, None], tau[enough], half,
+                                           order)[0][:, 0]
+        record.update(yaw_rate_from_pose_rows=int(np.count_nonzero(~enough)))
     frame = fmt.velocity_frame
     if frame is not None:
         psi_m = chk.yaw
@@ -760,6 +768,16 @@ def sidecar(logs: Sequence[TidyLog]) -> dict[str, Any]:
         "processing": " ".join(steps.split()),
         "episodes": [dict(log.provenance) for log in logs],
     }
+
+
+def dataset_name(raw_paths: Sequence[str | os.PathLike[str]]) -> str:
+    """The default name (file stem) of the dataset converted from ``raw_paths``: the input's
+    stem for one file, ``<first>_to_<last>`` for several (so that datasets converted one log at a
+    time have names of their own, and ``--heldout run_2.csv`` names one of them)."""
+    stems = [Path(p).stem for p in raw_paths]
+    if not stems:
+        raise ValueError("dataset_name: no raw file")
+    return stems[0] if len(stems) == 1 else f"{stems[0]}_to_{stems[-1]}"
 
 
 def write_tidy(logs: Sequence[TidyLog], out_dir: str | os.PathLike[str],

@@ -2,11 +2,12 @@
 
 Command::
 
-    python -m drift logs convert RAW... --format dart --out DIR [--name dataset]
+    python -m drift logs convert RAW... --format dart --out DIR [--name NAME]
                                  [--rate 20] [--surface S] [--first-episode 0]
 
 Each RAW file becomes one episode (numbered from ``--first-episode`` in the
-order given); ``DIR/<name>.csv`` holds them all and ``DIR/<name>.json`` the
+order given); ``DIR/<name>.csv`` holds them all (``--name``, default the raw file's stem,
+``FIRST_to_LAST`` for several: :func:`drift.logs.adapter.dataset_name`) and ``DIR/<name>.json`` the
 provenance (processing steps and parameters, clock alignment, flagged
 segments). ``--format`` is a built-in format name or a format JSON file
 (:class:`drift.logs.LogFormat`). Every file is converted before anything is
@@ -23,7 +24,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from drift.logs.adapter import ConvertOptions, TidyLog, convert_file, write_tidy
+from drift.logs.adapter import ConvertOptions, TidyLog, convert_file, dataset_name, write_tidy
 from drift.logs.formats import FORMATS, LogFormatError, get_format
 from drift.paths import describe_os_error
 
@@ -36,7 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     conv.add_argument("--format", default="dart",
                       help=f"built-in format ({', '.join(sorted(FORMATS))}) or a format JSON file")
     conv.add_argument("--out", type=Path, required=True, help="output directory")
-    conv.add_argument("--name", default="dataset", help="dataset file name stem (default: dataset)")
+    conv.add_argument("--name", default=None,
+                      help="dataset file name stem (default: the raw file's stem; for several "
+                           "files FIRST_to_LAST)")
     conv.add_argument("--rate", type=float, default=ConvertOptions.rate_hz, help="control rate in Hz")
     conv.add_argument("--surface", default=None,
                       help="recording surface (default: the registry's, when the file is registered)")
@@ -81,7 +84,7 @@ def main(args: argparse.Namespace) -> int:
             print(f"error: {exc}", file=sys.stderr)
             return 2
     try:
-        csv_path, json_path = write_tidy(logs, args.out, args.name)
+        csv_path, json_path = write_tidy(logs, args.out, args.name or dataset_name(args.raw))
     except OSError as exc:
         print(f"error: cannot write the dataset: {describe_os_error(exc)}", file=sys.stderr)
         return 2

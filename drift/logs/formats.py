@@ -111,6 +111,14 @@ VELOCITY_PAIRS: dict[str, tuple[str, str]] = {"world": ("vx_world", "vy_world"),
                                               "body": ("vx_body", "vy_body")}
 
 
+#: the fields of a :class:`LogFormat` without a default.
+REQUIRED_FIELDS: tuple[str, ...] = ("name", "columns", "pose_rate_hz")
+#: the defaults of the fields a recorder may not have (``packet_rate_hz`` None: the pose rate).
+DEFAULTS: Mapping[str, Any] = MappingProxyType({
+    "car": "", "packet_rate_hz": None, "pose_point_forward_m": 0.0, "pose_point_left_m": 0.0,
+    "yaw_offset_rad": 0.0})
+
+
 class LogFormatError(ValueError):
     """A raw log that does not follow its format.
 
@@ -149,16 +157,23 @@ class LogFormat:
     ``wheel_radius_m``: m, required with a ``wheel_speed`` column, ``None`` without
     (nothing to convert). ``onboard_every_row``: the recorder writes the on-board values
     with every pose row (one loop at ``pose_rate_hz``), so each row is a packet.
+
+    Required: ``name``, ``columns`` (the five roles ``x, y, yaw, steering, throttle`` at least)
+    and ``pose_rate_hz``. Every other field has a default (:data:`DEFAULTS`, in
+    ``docs/datasets.md``): ``car`` "" (unnamed), ``packet_rate_hz`` the pose rate (a recorder
+    without on-board packets writes its commands with the pose rows), the motion-capture point
+    at the centre of mass and the yaw offset 0 (``pose_point_forward_m``,
+    ``pose_point_left_m``, ``yaw_offset_rad``: an unknown marker offset is 0 by assumption).
     """
 
     name: str
-    car: str
     columns: Mapping[str, str]
     pose_rate_hz: float
-    packet_rate_hz: float
-    pose_point_forward_m: float
-    pose_point_left_m: float
-    yaw_offset_rad: float
+    car: str = ""
+    packet_rate_hz: float | None = None
+    pose_point_forward_m: float = 0.0
+    pose_point_left_m: float = 0.0
+    yaw_offset_rad: float = 0.0
     wheel_radius_m: float | None = None
     scale: Mapping[str, float] = field(default_factory=dict)
     wheel_speed_window_s: float = 0.0
@@ -171,6 +186,8 @@ class LogFormat:
     description: str = ""
 
     def __post_init__(self) -> None:
+        if self.packet_rate_hz is None:
+            object.__setattr__(self, "packet_rate_hz", self.pose_rate_hz)
         columns = dict(self.columns)
         scale = {k: float(v) for k, v in dict(self.scale).items()}
         unknown = sorted(set(columns) - set(ROLES))
@@ -267,6 +284,12 @@ class LogFormat:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"LogFormat: unknown field(s) {unknown}; fields are {sorted(known)}")
+        missing = [f for f in REQUIRED_FIELDS if f not in data]
+        if missing:
+            raise ValueError(f"LogFormat: no value for the required field(s) {missing}; required "
+                             f"are only {list(REQUIRED_FIELDS)}, the others have defaults "
+                             f"({', '.join(f'{k}={v!r}' for k, v in DEFAULTS.items())}; "
+                             f"docs/datasets.md, 'Adding a log format')")
         return cls(**data)
 
     def __reduce__(self):
@@ -280,9 +303,13 @@ class LogFormat:
 
     @classmethod
     def from_json(cls, path: str | os.PathLike[str]) -> "LogFormat":
-        """Read a format written by :meth:`to_json` (or by hand)."""
+        """Read a format written by :meth:`to_json` (or by hand; without a ``name`` the file's
+        stem names it)."""
         with open(path, encoding="utf-8") as handle:
-            return cls.from_dict(json.load(handle))
+            data = json.load(handle)
+        if isinstance(data, dict):
+            data.setdefault("name", Path(path).stem)
+        return cls.from_dict(data)
 
 
 # The DART recorder (ROS_packages/racecar_pkg/src/record_sensors_and_vicon.py), as documented in
