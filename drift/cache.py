@@ -37,7 +37,9 @@ whose sha256 differs) is reported (:class:`ResultStoreWarning`, naming the file)
 (their pid no longer runs on this machine) or older than :data:`STALE_TMP_S` are removed; live
 writers in parallel processes (:mod:`drift.parallel`) keep theirs.
 
-Two stores: ``"cache"`` (``data/cache/results/``, not committed; ``DRIFT_CACHE`` moves it,
+A third store, ``"user"`` (the user's cache directory, :func:`user_cache_dir`; ``DRIFT_CACHE``
+moves it too), is where ``drift diagnose`` keeps its rankings by default, outside the package.
+Two stores of the project: ``"cache"`` (``data/cache/results/``, not committed; ``DRIFT_CACHE`` moves it,
 ``DRIFT_CACHE=off`` disables both stores) and ``"results"`` (``data/results/``, committed: the
 results of the long computations, so that a fresh ``make figures`` re-renders them; ``DRIFT_RESULTS``
 moves it). Canaries live in ``data/results/canary/`` (:func:`canary_dir`).
@@ -96,17 +98,34 @@ class BadResultFile(ValueError):
 
 # --- where the stores are --------------------------------------------------------------------------
 
+#: the stores :func:`cache_dir` knows.
+STORES = ("cache", "results", "user")
+
+
+def user_cache_dir() -> Path:
+    """The user's cache directory for drift's results, outside any checkout or installed
+    package: ``$XDG_CACHE_HOME/drift/results``, else ``~/.cache/drift/results``."""
+    base = os.environ.get("XDG_CACHE_HOME", "")
+    return (Path(base).expanduser() if base else Path.home() / ".cache") / "drift" / "results"
+
+
 def cache_dir(store: str = "cache") -> Path | None:
-    """Directory of ``store`` (``"cache"`` or ``"results"``), or None when caching is off."""
+    """Directory of ``store``, or None when caching is off: ``"cache"`` (the checkout's
+    ``data/cache/results``), ``"results"`` (committed, ``data/results``) or ``"user"`` (the
+    user's cache directory, :func:`user_cache_dir`: what an installed command such as ``drift
+    diagnose`` writes, never into its package). ``DRIFT_CACHE`` moves ``"cache"`` and
+    ``"user"``; ``DRIFT_RESULTS`` moves ``"results"``."""
     env = os.environ.get("DRIFT_CACHE", "")
     if env.lower() == "off":
         return None
     if store == "results":
         res = os.environ.get("DRIFT_RESULTS", "")
         return Path(res) if res else DATA_DIR / "results"
-    if store != "cache":
-        raise ValueError(f"store must be 'cache' or 'results', got {store!r}")
-    return Path(env) if env else DATA_DIR / "cache" / "results"
+    if store not in STORES:
+        raise ValueError(f"store must be one of {list(STORES)}, got {store!r}")
+    if env:
+        return Path(env)
+    return DATA_DIR / "cache" / "results" if store == "cache" else user_cache_dir()
 
 
 def canary_dir() -> Path:

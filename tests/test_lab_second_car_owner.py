@@ -86,3 +86,136 @@ def test_3_a_converted_dataset_is_named_after_its_input(run, tmp_path, capsys):
                  str(tmp_path / "all")]) == 0
     table, _ = read_tidy(tmp_path / "all" / "lap_0_to_lap_2.csv")
     assert sorted(pd.unique(table["episode"])) == [0, 1, 2]
+
+
+# -- 4-6: diagnose on a no-encoder log, where its store goes, progress and the stored ranking ---
+
+#: a tiny fit budget: these tests check the plumbing, not the fit.
+TINY = ("--fit", "motor_force", "--starts", "1", "--max-nfev", "2", "--boot", "20", "--horizon", "5")
+
+
+@pytest.fixture(scope="module")
+def short_logs(tmp_path_factory):
+    """Two 8 s runs of the second car (hidden 0.1 s latency) as raw files, its format, its model."""
+    d = tmp_path_factory.mktemp("owner")
+    truth = nominal_model().with_effect("latency", delay=0.1)
+    paths = []
+    for i in range(2):
+        rng = np.random.default_rng(40 + i)
+        paths.append(write_raw_csv(record(drive(truth, rng, duration_s=8.0), rng),
+                                   d / f"run_{i}.csv"))
+    fmt = RECORDER.to_json(d / "mocap30.json")
+    model = save_model(d / "my_car.json", nominal_model(), description="my car")
+    return paths, fmt, model
+
+
+def _diagnose(short_logs, out, *extra):
+    paths, fmt, model = short_logs
+    return main(["diagnose", *map(str, paths), "--format", str(fmt), "--model", str(model),
+                 "--heldout", paths[-1].name, *TINY, *extra, "--out", str(out)])
+
+
+def test_4_figures_without_an_encoder(short_logs, tmp_path, monkeypatch):
+    """The fast variant of the end-to-end run below: the report draws every figure of a model
+    compared with a no-encoder log (no omega column); rendering the files is left out."""
+    import drift.plotting
+    from drift.lab.predict import predict
+    from drift.lab.report import comparison_report
+    from drift.logs import convert_file
+
+    paths, fmt, _ = short_logs
+    data = convert_file(paths[0], get_format(str(fmt))).data
+    assert "omega" not in data.columns
+    drawn = []
+    monkeypatch.setattr(drift.plotting, "save_figure", lambda fig, out, name: drawn.append(name) or [])
+    preds = {"nominal": predict(nominal_model(), data, (5,))}
+    md = comparison_report(data, preds, tmp_path, figures=True, states=("vx", "vy", "r"))
+    assert {"lab_overlay", "lab_worst_nominal", "lab_error_vs_horizon"} <= set(drawn)
+    assert "`lab_overlay`" in md
+    md = comparison_report(data, preds, tmp_path / "none", figures=False, states=("vx", "vy", "r"))
+    assert "lab_overlay" not in md and "lab_heatmap" not in md
+
+
+@pytest.mark.slow
+def test_4_5_diagnose_with_figures_end_to_end_on_a_no_encoder_log(short_logs, tmp_path,
+                                                                  monkeypatch, capsys):
+    from drift import paths as drift_paths
+
+    monkeypatch.delenv("DRIFT_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    project_store = drift_paths.DATA_DIR / "cache" / "results"
+    before = set(project_store.glob("lab_*")) if project_store.is_dir() else set()
+    assert _diagnose(short_logs, tmp_path / "d", "--effects", "latency", "--no-misset") == 0, \
+        capsys.readouterr().err
+    out = tmp_path / "d"
+    text = (out / "report.md").read_text()
+    assert "Not measured: omega" in text
+    for name in ("lab_overlay", "lab_error_vs_horizon"):
+        assert (out / f"{name}.png").is_file(), name
+    named = {f.split("`")[0] for f in text.split("`lab_")[1:]}
+    assert named and all(list(out.glob(f"lab_{n}*")) for n in named)   # every figure it names
+    # (5) the result store is the user's cache directory, not the package's, and the report says so
+    store = tmp_path / "xdg" / "drift" / "results"
+    assert list(store.glob("lab_round-*.json")) and list(store.glob("lab_greedy-*.json"))
+    assert (set(project_store.glob("lab_*")) if project_store.is_dir() else set()) == before
+    assert f"Result store: `{store}`" in text
+
+
+def test_5_the_default_store_is_the_users_cache_directory(tmp_path, monkeypatch):
+    import argparse
+
+    from drift.cache import cache_dir
+    from drift.lab import cli
+
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    assert parser.parse_args(["x.csv"]).result_store == "user"
+    monkeypatch.delenv("DRIFT_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_dir("user") == tmp_path / "xdg" / "drift" / "results"
+    assert f"`{tmp_path / 'xdg' / 'drift' / 'results'}`" in cli.store_text("user")
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert cache_dir("user") == tmp_path / "home" / ".cache" / "drift" / "results"
+    monkeypatch.setenv("DRIFT_CACHE", str(tmp_path / "mine"))          # DRIFT_CACHE still wins
+    assert cache_dir("user") == tmp_path / "mine"
+    monkeypatch.setenv("DRIFT_CACHE", "off")
+    assert cache_dir("user") is None and "off" in cli.store_text("user")
+
+
+def test_6_progress_per_round_and_candidate_and_greedy_reuses_the_stored_ranking(
+        short_logs, tmp_path, monkeypatch):
+    import io
+    import sys
+
+    from drift.lab import rank
+    from drift.lab.store import stored_greedy
+    from drift.logs import convert_file
+
+    paths, fmt, _ = short_logs
+    train, held = (convert_file(p, get_format(str(fmt))).data for p in paths)
+    monkeypatch.setenv("DRIFT_CACHE", str(tmp_path / "store"))
+    options = dict(misset=False, store="user", fit_params=("motor_force",), horizon=5, n_boot=20,
+                   fit_options={"n_starts": 1, "max_nfev": 2, "stride": 20}, progress=True)
+    plain = stored_greedy(nominal_model(), [train], [held], ["latency", "servo_lag"],
+                          max_rounds=1, **options)
+    assert plain.adopted == ("latency",)
+    calls = []
+    real = rank.rank_effects
+    monkeypatch.setattr(rank, "rank_effects",
+                        lambda model, *a, **k: calls.append(model.effect_names) or real(model, *a, **k))
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    shown = Terminal()
+    monkeypatch.setattr(sys, "stderr", shown)
+    loop = stored_greedy(nominal_model(), [train], [held], ["latency", "servo_lag"],
+                         max_rounds=2, **options)
+    # round 1 came from the store: only round 2 (from the adopted latency) was ranked
+    assert calls == [nominal_model().effect_names + ("latency",)]
+    pd.testing.assert_frame_equal(loop.rankings[0].table, plain.rankings[0].table)
+    # a progress bar per round, naming the candidate being fitted
+    assert "round 2" in shown.getvalue() and "servo_lag" in shown.getvalue()
+    assert "round 1" not in shown.getvalue()

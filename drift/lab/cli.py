@@ -115,10 +115,13 @@ def add_arguments(parser) -> None:
                         help="rows between the starts of the fitted windows (default: the horizon)")
     budget.add_argument("--boot", type=int, default=200, metavar="N",
                         help="bootstrap resamples of the held-out rows (default 200)")
-    parser.add_argument("--result-store", default="cache", choices=("cache", "results", "off"),
-                        help="where the ranking is kept, so that the same inputs give it back "
-                             "at once (default cache: data/cache/results; results: the committed "
-                             "store of the notebooks; off)")
+    parser.add_argument("--result-store", default="user",
+                        choices=("user", "cache", "results", "off"),
+                        help="where every round's ranking is kept, so that the same inputs give "
+                             "it back at once (default user: the user's cache directory, "
+                             "$XDG_CACHE_HOME/drift/results or ~/.cache/drift/results, moved by "
+                             "$DRIFT_CACHE; cache: the checkout's data/cache/results; results: "
+                             "the committed store of the notebooks; off)")
     parser.add_argument("--calibrate", type=int, default=None, metavar="N",
                         help="calibrate the adopted fit through the logs' data chain with N "
                              "bootstrap replicates (logs of `drift simulate` only: needs its "
@@ -484,6 +487,17 @@ ERROR_UNIT = ("`heldout_error` is the normalized k-step prediction error E, dime
               "the training BIC (negative: better after paying for the parameters).")
 
 
+def store_text(store: str | None) -> str:
+    """The report's sentence on where the rankings are kept (:func:`drift.cache.cache_dir`)."""
+    from drift.cache import cache_dir
+
+    where = None if store is None else cache_dir(store)
+    if where is None:
+        return "Result store: off (every ranking computed, nothing kept)."
+    return (f"Result store: `{where}` (--result-store {store}; every round's ranking is kept "
+            f"there, so the same inputs give it back at once; $DRIFT_CACHE moves it).")
+
+
 def driving_notes(held_all, states) -> list[str]:
     """Report sentences on what the logs hold that the model or the scoring lacks: unmeasured
     states, reverse driving and braking (not modelled apart from a negative drive force)."""
@@ -543,8 +557,9 @@ def _run(args, model, candidates, train, held, chain, left_out, out, fit_params=
     rounds = int(getattr(args, "max_rounds", 4)) if args.greedy else 1
     if rounds < 1:
         raise ValueError(f"--max-rounds must be at least 1, got {rounds}")
-    store = getattr(args, "result_store", "cache")
+    store = getattr(args, "result_store", "user")
     store = None if store == "off" else store
+    store_md = store_text(store)
     misset = not getattr(args, "no_misset", False)
     horizons = sorted({1, 5, 10, 20} | ({int(args.horizon)} if args.horizon else set()))
     train_df = [d for _, d in train]
@@ -555,11 +570,12 @@ def _run(args, model, candidates, train, held, chain, left_out, out, fit_params=
     print(f"model {label} (effects: {', '.join(model.effect_names) or 'none'}); "
           f"{len(train)} training log(s), {len(held)} held out: {', '.join(n for n, _ in held)}")
     print(f"re-fitted with every candidate: {', '.join(fit_params)}")
+    print(store_md)
     flagged_md = left_out_text(left_out)
     print(flagged_md)
     # one round without --greedy: the same as the greedy loop's first round and its adoption
     history = stored_greedy(model, train_df, [d for _, d in held], candidates, misset=misset,
-                            max_rounds=rounds, store=store, **options)
+                            max_rounds=rounds, store=store, progress=True, **options)
     rankings = list(history.rankings)
     final = history.model if history.adopted else None
     adopted = list(history.adopted)
@@ -637,7 +653,7 @@ def _run(args, model, candidates, train, held, chain, left_out, out, fit_params=
     text = "\n".join([
         f"# drift diagnose: {label}", "",
         f"Training logs: {', '.join(n for n, _ in train)}. Held out: {', '.join(n for n, _ in held)}.",
-        "", f"Re-fitted with every candidate: {', '.join(fit_params)}.", "",
+        "", f"Re-fitted with every candidate: {', '.join(fit_params)}.", "", store_md, "",
         "## Data left out, and what the model lacks", "", flagged_md, "",
         *[n + "\n" for n in driving_notes(held_all, states)],
         "## Ranking of the candidate effects", "", unit, "",

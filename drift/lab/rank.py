@@ -319,13 +319,47 @@ def _param_text(res: FitResult, names: Sequence[str]) -> str:
                      for n in names)
 
 
+def _progress_bar(total: int, label: str | None):
+    """A tqdm bar on standard error (shown when it is a terminal), or None without a label."""
+    if label is None:
+        return None
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=label, unit="fit", leave=True, file=sys.stderr, disable=None)
+
+
+def _fit_hypotheses(model, fit_params, effects, refits, fit_one) -> dict:
+    """Steps 1-2: the reference (the base parameters re-fitted) and every candidate, from the
+    re-fitted base values (or the nearest valid start, see :func:`feasible_start`; a candidate
+    with no valid start is skipped and named in the verdict). ``fit_one(model, names, label)``
+    fits one hypothesis. Returns name -> fit, with ``"start notes"`` and ``"skipped"``."""
+    reference = fit_one(model, tuple(fit_params), REFERENCE)
+    fits = {REFERENCE: reference}
+    start_notes, skipped = {}, {}
+    for name, e in effects.items():
+        try:
+            m, start_notes[name] = feasible_start(reference.model, e)
+        except ValueError as err:
+            skipped[name] = str(err)
+            continue
+        fits[name] = fit_one(m, tuple(fit_params) + tuple(f"{name}.{p.name}" for p in e.params),
+                             name)
+    for name, own in refits.items():        # mis-set: the model's own effect re-fitted
+        extra = tuple(f"{own}.{p.name}" for p in model.effect(own).effect.params
+                      if f"{own}.{p.name}" not in fit_params)
+        fits[name] = fit_one(reference.model, tuple(fit_params) + extra, name)
+    return {**fits, "start notes": start_notes, "skipped": skipped}
+
+
 def rank_effects(model: Model, train, heldout, candidates: Iterable | None = None, *,
                  fit_params: Sequence[str] = DEFAULT_BASE, horizon: int = K_FIT,
                  k_fit: int | None = None, burn_in: int = BURN_IN, substeps: int | None = None,
                  drop_threshold: float = ADOPTION["drop_threshold"], n_boot: int = 200,
                  block_rows: int = 100, rng: np.random.Generator | None = None,
-                 fit_options: Mapping | None = None, misset: bool | Sequence[str] = False
-                 ) -> Ranking:
+                 fit_options: Mapping | None = None, misset: bool | Sequence[str] = False,
+                 progress: str | None = None) -> Ranking:
     """Rank candidate effects for ``model`` on ``train`` / ``heldout`` logs (module docstring).
 
     Parameters
@@ -346,6 +380,8 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
         effect of ``model`` with parameters, or a list of ``refit:<effect>`` names. Off by
         default, so that the default candidates (and the stored confusion results) stay the
         library's missing effects. ``candidates`` may name ``refit:<effect>`` too.
+    progress : label of a progress bar (tqdm, on standard error when it is a terminal) that
+        counts the fitted hypotheses and names the one being fitted; None: no bar.
     """
     t0 = time.perf_counter()
     if not isinstance(model, Model):
@@ -395,30 +431,29 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
     if not effects and not refits:
         raise ValueError("no candidate effect to rank")
 
-    # 1. reference: re-fit the base parameters
-    def fit_one(m, names):
-        # the same windows for every hypothesis; a stiffer start model integrates with more
-        # substeps (stable_substeps) instead of being refused
-        return fit(m, train_df, names, rng=np.random.default_rng(rng.integers(2**32)),
-                   **{**opts, "substeps": stable_substeps(m, substeps)})
+    # 1.-2. the reference and every candidate (_fit_hypotheses), the same windows for every
+    # hypothesis; a stiffer start model integrates with more substeps (stable_substeps) instead
+    # of being refused
+    bar = _progress_bar(1 + len(effects) + len(refits), progress)
 
-    reference = fit_one(model, tuple(fit_params))
-    fits: dict[str, FitResult] = {REFERENCE: reference}
-    # 2. candidates, from the re-fitted base values (or the nearest valid start, see
-    # feasible_start); a candidate with no valid start is skipped and named in the verdict
-    start_notes, skipped = {}, {}
-    for name, e in list(effects.items()):
-        try:
-            m, start_notes[name] = feasible_start(reference.model, e)
-        except ValueError as err:
-            skipped[name] = str(err)
-            del effects[name]
-            continue
-        fits[name] = fit_one(m, tuple(fit_params) + tuple(f"{name}.{p.name}" for p in e.params))
-    for name, own in refits.items():        # mis-set: the model's own effect re-fitted
-        extra = tuple(f"{own}.{p.name}" for p in model.effect(own).effect.params
-                      if f"{own}.{p.name}" not in fit_params)
-        fits[name] = fit_one(reference.model, tuple(fit_params) + extra)
+    def fit_one(m, names, label):
+        if bar is not None:
+            bar.set_postfix_str(label)
+        res = fit(m, train_df, names, rng=np.random.default_rng(rng.integers(2**32)),
+                  **{**opts, "substeps": stable_substeps(m, substeps)})
+        if bar is not None:
+            bar.update(1)
+        return res
+
+    try:
+        fits = _fit_hypotheses(model, fit_params, effects, refits, fit_one)
+    finally:
+        if bar is not None:
+            bar.close()
+    reference: FitResult = fits[REFERENCE]
+    start_notes, skipped = fits.pop("start notes"), fits.pop("skipped")
+    for name in skipped:
+        del effects[name]
     if not effects and not refits:
         raise ValueError(f"no candidate effect can be fitted: {skipped}")
 
@@ -602,11 +637,14 @@ class History:
 
 
 def greedy(model: Model, train, heldout, candidates: Iterable | None = None, *,
-           max_rounds: int = 4, **options) -> History:
+           max_rounds: int = 4, rank=None, progress: bool = False, **options) -> History:
     """rank -> adopt the best -> re-rank, until the adoption rule fails (or ``max_rounds``).
 
     ``options`` go to :func:`rank_effects` (``misset=True``: in every round, ``refit:<effect>``
-    for each effect of the current model not adopted or re-fitted in an earlier round).
+    for each effect of the current model not adopted or re-fitted in an earlier round);
+    ``rank``: the function that ranks one round, called as :func:`rank_effects` is (default
+    :func:`rank_effects`; :func:`drift.lab.store.stored_greedy` passes one that keeps each
+    round in the result store); ``progress``: a progress bar per round (``"round 1"``, ...).
     Returns a :class:`History`; its
     ``model`` is the last adopted model (``model`` itself when nothing was adopted).
     """
@@ -625,7 +663,8 @@ def greedy(model: Model, train, heldout, candidates: Iterable | None = None, *,
         own = misset_candidates(current, exclude=done) if misset else []
         if cands is not None and not cands and not own:
             break
-        r = rank_effects(current, train, heldout, cands, misset=own, **options)
+        shown = {"progress": f"round {len(rankings) + 1}"} if progress else {}
+        r = (rank or rank_effects)(current, train, heldout, cands, misset=own, **shown, **options)
         rankings.append(r)
         if r.adopted is None:
             break

@@ -173,6 +173,12 @@ def _check_tree(tree) -> _Tree:
     return _Tree(tree)
 
 
+def _check_round(tree) -> _Tree:
+    if not isinstance(tree, dict) or not {"table", "fits", "verdict"} <= set(tree):
+        raise ValueError("not a stored ranking")
+    return _Tree(tree)
+
+
 #: the stored greedy loops (committed in ``data/results/`` for the notebooks; see the module doc).
 GREEDY = Study("lab_greedy", NUMERICS, history_to_data, _check_tree, store="results",
                depends=("lab", "vehicle"))
@@ -284,13 +290,46 @@ def stored_greedy(model, train, heldout, candidates: Iterable | None = None, *,
     run_options = {k: v for k, v in options.items() if k != "rng_seed"}
     if rng_seed is not None:
         run_options["rng"] = np.random.default_rng(int(rng_seed))
-    compute = lambda: greedy(model, train, heldout, cands, **run_options)
+    progress = bool(options.pop("progress", False))     # shown, not data
+    run_options.pop("progress", None)
+    user = [c for c in (cands or ()) if isinstance(c, Effect) and EFFECTS.get(c.name) is not c]
+    rank = None if store is None or rng_seed is not None else stored_rank(store, user)
+    compute = lambda: greedy(model, train, heldout, cands, rank=rank, progress=progress,
+                             **run_options)
     params = None if store is None else greedy_params(model, train, heldout, cands, options)
     got = through_store(GREEDY, params, compute, store)
     if not isinstance(got, _Tree):
         return got
-    user = [c for c in (cands or ()) if isinstance(c, Effect) and EFFECTS.get(c.name) is not c]
     return history_from_data(got.tree, user)
+
+
+#: every round of a stored greedy loop on its own (:func:`stored_rank`): a longer loop, or a
+#: plain ranking before a greedy one, finds the rounds it shares with an earlier run.
+ROUND = Study("lab_round", NUMERICS, _ranking_data, _check_round, store="results",
+              depends=("lab", "vehicle"))
+
+
+def stored_rank(store: str, user_effects: Iterable[Effect] = ()):
+    """A ``rank`` for :func:`~drift.lab.rank.greedy` that keeps each round in ``store``
+    (:data:`ROUND`; key: the round's model, logs, candidates, mis-set candidates and options; a
+    round with a random generator is computed and not stored). ``user_effects``: the user's
+    :class:`Effect` objects a stored round may name."""
+    from drift.lab import rank as lab_rank
+
+    user = {e.name: e for e in user_effects}
+
+    def rank(model, train, heldout, candidates=None, **options):
+        shown = {k: options.pop(k) for k in ("progress",) if k in options}
+        compute = lambda: lab_rank.rank_effects(model, train, heldout, candidates, **shown,
+                                                **options)
+        if options.get("rng") is not None:
+            return compute()
+        options.pop("rng", None)
+        params = greedy_params(model, train, heldout, candidates, options)
+        got = through_store(ROUND, params, compute, store)
+        return _ranking(got.tree, user) if isinstance(got, _Tree) else got
+
+    return rank
 
 
 #: the stored fits of a model's base parameters (the notebooks' nominal models).
