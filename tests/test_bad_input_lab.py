@@ -119,7 +119,8 @@ def test_diagnose_replaces_its_previous_output_whole(sim, tmp_path, capsys):
     assert _diagnose(*_logs(sim)[:2], *QUICK, "--out", out) == 0
     capsys.readouterr()
     manifest = json.loads((out / "manifest.json").read_text())
-    assert sorted(manifest["files"]) == sorted(p.name for p in out.iterdir() if p.name != "manifest.json")
+    assert sorted(manifest["files"]) == sorted(p.relative_to(out).as_posix() for p in out.rglob("*")
+                                               if p.is_file() and p.name != "manifest.json")
     assert "lab_resid_old_model.png" not in manifest["files"] and "report.md" in manifest["files"]
 
 
@@ -340,9 +341,11 @@ def test_calibrate_notices_a_stale_log(sim, tmp_path, capsys, how):
     run = tmp_path / "run"
     shutil.copytree(sim, run)
     logs = _logs(run)
-    if how == "unlisted":                   # another file (not a copy: that is refused as such)
+    if how == "unlisted":       # another run's log (not a re-saved copy: that is refused as such)
+        assert main(["simulate", "--seed", "2", "--duration", "5", "--out", str(tmp_path / "o")]) == 0
         logs.append(run / "log_009.csv")
-        logs[-1].write_text(logs[0].read_text().replace("\n", "\r\n"))
+        shutil.copyfile(tmp_path / "o" / "log_000.csv", logs[-1])
+        capsys.readouterr()
     else:
         logs[1].write_text(logs[1].read_text().replace("\n", "\r\n"))
     assert _diagnose(*logs, *QUICK, "--calibrate", "3", "--out", tmp_path / "d") == 2

@@ -75,7 +75,9 @@ def test_2_a_yaw_rate_glitch_is_flagged_and_the_log_kept(run):
 def test_3_a_converted_dataset_is_named_after_its_input(run, tmp_path, capsys):
     _, raw = run
     raw_dir = tmp_path / "raw"
-    paths = [write_raw_csv(raw, raw_dir / f"lap_{i}.csv") for i in range(3)]
+    laps = [type(raw)(table=raw.table.iloc[10 * i:].reset_index(drop=True), fmt=raw.fmt,
+                      source=f"lap {i}") for i in range(3)]     # three files, not one thrice
+    paths = [write_raw_csv(lap, raw_dir / f"lap_{i}.csv") for i, lap in enumerate(laps)]
     fmt = RECORDER.to_json(tmp_path / "mocap30.json")
     for p in paths:
         assert main(["logs", "convert", str(p), "--format", str(fmt), "--out",

@@ -167,15 +167,34 @@ class _Tree:
     tree: dict
 
 
+def _decodes(tree, decode, what: str) -> None:
+    """``ValueError`` when ``decode(tree)`` fails (a tree that reads but does not decode is
+    damage), except for an unknown effect: a tree naming a user's effect is decoded by the
+    caller, which knows the effect."""
+    try:
+        decode(tree)
+    except KeyError as exc:
+        if not str(exc.args[0] if exc.args else "").startswith("unknown effect"):
+            raise ValueError(f"not a stored {what} ({exc.__class__.__name__}: {exc})") from None
+    except Exception as exc:        # noqa: BLE001 - any failure to decode is damage
+        raise ValueError(f"not a stored {what} ({exc.__class__.__name__}: {exc})") from None
+
+
 def _check_tree(tree) -> _Tree:
+    """The tree, decoded whole as a check (:func:`_decodes`)."""
     if not isinstance(tree, dict) or not {"rankings", "adopted", "model"} <= set(tree):
         raise ValueError("not a stored greedy loop")
+    if isinstance(tree["rankings"], list) and not tree["rankings"]:
+        raise ValueError("not a stored greedy loop (no round)")
+    _decodes(tree, history_from_data, "greedy loop")
     return _Tree(tree)
 
 
 def _check_round(tree) -> _Tree:
+    """One stored round, decoded whole as a check (:func:`_decodes`)."""
     if not isinstance(tree, dict) or not {"table", "fits", "verdict"} <= set(tree):
         raise ValueError("not a stored ranking")
+    _decodes(tree, lambda t: _ranking(t, {}), "ranking")
     return _Tree(tree)
 
 
@@ -298,9 +317,23 @@ def stored_greedy(model, train, heldout, candidates: Iterable | None = None, *,
                              **run_options)
     params = None if store is None else greedy_params(model, train, heldout, cands, options)
     got = through_store(GREEDY, params, compute, store)
+    return _decoded(GREEDY, params, got, lambda t: history_from_data(t, user), compute, store)
+
+
+def _decoded(study, params, got, decode, compute, store):
+    """``got`` (what :func:`through_store` gave) decoded; a stored tree that does not decode
+    with the user's effects is damage: quarantined, recomputed and stored again."""
     if not isinstance(got, _Tree):
         return got
-    return history_from_data(got.tree, user)
+    try:
+        return decode(got.tree)
+    except Exception as exc:        # noqa: BLE001 - a stored result that does not decode: damage
+        from drift.cache import cache_dir, quarantine
+
+        path = cache_dir(store) / f"{study.name}-{study.key(params)}.json"
+        quarantine([path, path.with_suffix(".npz")],
+                   f"its data does not decode ({exc.__class__.__name__}: {exc})")
+    return through_store(study, params, compute, store)       # recomputed and stored again
 
 
 #: every round of a stored greedy loop on its own (:func:`stored_rank`): a longer loop, or a
@@ -327,7 +360,7 @@ def stored_rank(store: str, user_effects: Iterable[Effect] = ()):
         options.pop("rng", None)
         params = greedy_params(model, train, heldout, candidates, options)
         got = through_store(ROUND, params, compute, store)
-        return _ranking(got.tree, user) if isinstance(got, _Tree) else got
+        return _decoded(ROUND, params, got, lambda t: _ranking(t, user), compute, store)
 
     return rank
 
