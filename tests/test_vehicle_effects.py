@@ -258,6 +258,6 @@ def test_effects_cli_lists_every_effect_parameter(capsys):
 
     assert cli.main(argparse.Namespace(csv=True)) == 0
     out = capsys.readouterr().out.splitlines()
-    assert out[0] == "effect,parameter,unit,default,lower,upper,meaning"
+    assert out[0] == "effect,parameter,unit,default,lower,upper,plausible,meaning"
     names = {line.split(",")[0] for line in out[1:]}
     assert names == set(EFFECTS)

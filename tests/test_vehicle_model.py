@@ -33,13 +33,13 @@ MODELS = {
 
 def sample_points(model: Model, rng: np.random.Generator, count: int = 6):
     """States across the operating range (drift-like ones included) and commands."""
-    points = [(State(vx=0.68, vy=0.78, r=-3.7, omega=3.18 / R_W, delta=-0.3, throttle_lag=0.9),
-               (-1.0, 1.0))]
+    points = [(State(vx=0.68, vy=0.78, r=-3.7, omega=3.18 / R_W, delta=-0.3, throttle_lag=0.9,
+                     reverse_armed=0.3), (-1.0, 1.0))]
     for _ in range(count - 1):
         vx = rng.uniform(0.1, 3.5)
         values = dict(vx=vx, vy=rng.uniform(-1.0, 1.0), r=rng.uniform(-4.0, 4.0),
                       omega=vx * rng.uniform(0.5, 4.0) / R_W, delta=rng.uniform(-0.3, 0.3),
-                      throttle_lag=rng.uniform(-1.0, 1.0))
+                      throttle_lag=rng.uniform(-1.0, 1.0), reverse_armed=rng.uniform(0.0, 1.0))
         points.append((State(**values), tuple(rng.uniform(-1.0, 1.0, 2))))
     names = model.state_names
     return [(State(**{n: getattr(x, n) for n in names}), u) for x, u in points]
@@ -157,8 +157,12 @@ def test_numpy_backend_evaluates_many_states_at_once():
 def test_rest_with_zero_inputs_has_zero_derivative(name):
     model = MODELS[name]
     rest = State(**{n: 0.0 for n in model.state_names})
-    d = model.rhs(rest, (0.0, 0.0)).to_array(model.state_names)
-    assert np.all(d == 0.0)
+    d = model.rhs(rest, (0.0, 0.0))
+    # the speed controller's clock runs at rest: at neutral, stopped, it arms reverse
+    moving = [n for n in model.state_names if n != "reverse_armed"]
+    assert np.all(d.to_array(moving) == 0.0)
+    if "reverse_armed" in model.state_names:
+        assert d.reverse_armed > 0.0
 
 
 @pytest.mark.parametrize("name", list(MODELS))

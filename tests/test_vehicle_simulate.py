@@ -93,7 +93,10 @@ def test_rest_stays_at_rest_and_straight_stays_straight_for_every_effect():
         if name != "rear_drive":
             model = model.with_effect(name)
     rest = simulate(model, REST, np.zeros((40, 2)))
-    assert np.all(rest.states == 0.0)
+    # every state but the speed controller's clock, which at rest stays armed for reverse
+    still = [i for i, n in enumerate(rest.names) if n != "reverse_armed"]
+    assert len(still) == len(rest.names) - 1 and np.all(rest.states[:, still] == 0.0)
+    assert np.all(rest.reverse_armed > 0.99)
     straight = simulate(model, REST, np.tile([0.0, 1.0], (40, 1)))
     assert np.all(straight.vy == 0.0) and np.all(straight.r == 0.0) and np.all(straight.y == 0.0)
     assert straight.vx[-1] > 1.0

@@ -798,8 +798,8 @@ def _run(args, model, candidates, train, held, chain, left_out, out, fit_params=
             cal_md = "\n".join([head, "", cal_table.to_markdown(index=False, floatfmt=".4g")])
             print(cal_table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     keep_cols = ("effect", "rank", "heldout_error", "error_drop", "drop_lower95", "drop_upper95",
-                 "delta_bic", "delta_aicc", "rank_first_freq", "adopted", "health", "parameters",
-                 "flags")
+                 "delta_bic", "delta_aicc", "rank_first_freq", "adopted", "plausible", "health",
+                 "parameters", "stand_in", "flags")
     tables = []
     for i, r in enumerate(rankings):
         t = r.table[[c for c in keep_cols if c in r.table.columns]].copy()

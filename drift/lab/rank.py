@@ -30,6 +30,15 @@ For a current model and training / held-out logs (split by whole log),
    candidates that pass, the one with the lowest held-out error is adopted;
    when none passes the verdict says "no candidate explains the error
    significantly".
+5b. **Plausible values** (:func:`implausible`): a candidate passes only when its
+   fitted values are physical: each effect parameter inside its plausible range
+   (:meth:`drift.vehicle.Effect.plausible`, listed by ``drift effects``), and no
+   re-fitted base parameter moved by more than :data:`BASE_FACTOR` from the
+   model's value where the re-fit alone (the reference) kept it within. A
+   candidate that would pass but is not plausible is a **stand-in** for an
+   effect the model lacks (a resistance re-fit standing in for a missing
+   brake): column ``plausible`` false, the reasons in ``stand_in``, named in
+   the verdict, never adopted.
 6. **"None of the above"**: a ridge-regression residual model on top of the
    best candidate (inputs: state and commands at the window start, the mean
    commands over the window, their squares and pairwise products), fitted on
@@ -69,6 +78,41 @@ REFERENCE = "(re-fit only)"
 NONE_OF_THE_ABOVE = "(none of the above)"
 #: name prefix of a "mis-set, not missing" candidate (module docstring).
 MISSET = "refit:"
+#: a re-fitted base parameter more than this factor from the model's value (up or down) is not
+#: plausible, unless the reference's re-fit moved it as far (module docstring, step 5b).
+BASE_FACTOR = 2.0
+
+
+def implausible(res: FitResult, reference: FitResult, model: Model) -> list[str]:
+    """Why the fitted values of a candidate ``res`` are not physical (module docstring, step 5b),
+    one reason per parameter; empty when they are. ``reference``: the re-fit without the
+    candidate; ``model``: the model ranked from (its base values are what the user gave)."""
+    reasons = []
+    params = res.model.params
+    for name, value in res.values.items():
+        effect_name, _, p = name.rpartition(".")
+        if effect_name:
+            effect = res.model.effect(effect_name).effect
+            spec = next(s for s in effect.params if s.name == p)
+            lo, hi = effect.plausible(params)[p]
+            ref = reference.values.get(name)
+            if lo <= value <= hi or (ref is not None and not lo <= ref <= hi):
+                continue
+            near = 1e-3 * (spec.upper - spec.lower)
+            at = (" (at its lower bound)" if value <= spec.lower + near
+                  else " (at its upper bound)" if value >= spec.upper - near else "")
+            reasons.append(f"{name} = {value:.3g} {spec.unit} outside its plausible range "
+                           f"[{lo:.3g}, {hi:.3g}]{at}")
+            continue
+        given = float(getattr(model.params, name))
+        if given == 0.0:
+            continue
+        ratio, ref_ratio = value / given, reference.values.get(name, given) / given
+        outside = lambda r: not 1.0 / BASE_FACTOR <= r <= BASE_FACTOR
+        if outside(ratio) and not outside(ref_ratio):
+            reasons.append(f"{name} = {value:.3g} is {ratio:.2f}x the model's {given:.3g} (the "
+                           f"re-fit alone: {ref_ratio:.2f}x)")
+    return reasons
 
 
 def misset_candidates(model: Model, exclude: Iterable[str] = ()) -> list[str]:
@@ -535,6 +579,8 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
         for s, before, after in zip(states, rmse_ref, rmse):
             row[f"{s}_before"] = before
             row[f"{s}_after"] = after
+        reasons = implausible(res, reference, model) if name in cand_names else []
+        row.update(plausible=not reasons, stand_in="; ".join(reasons))
         if res is not None and name != REFERENCE:
             own = [n for n in res.values if n not in reference.values]
             row.update(delta_bic=res.bic() - reference.bic(), delta_aicc=res.aicc() - reference.aicc(),
@@ -552,7 +598,8 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
         row["passes"] = bool(name in cand_names and res.health != "failed"
                              and row["error_drop"] >= drop_threshold
                              and row["drop_lower95"] > ADOPTION["drop_lower_above"]
-                             and row["delta_bic"] < ADOPTION["delta_bic_below"])
+                             and row["delta_bic"] < ADOPTION["delta_bic_below"]
+                             and row["plausible"])
         if name in cand_names and errors[name] > e_ref * 1.02:
             row["flags"] = "; ".join(filter(None, [row["flags"],
                                                     "held-out error above the re-fit reference"]))
@@ -589,6 +636,15 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
         verdict = (f"no candidate explains the error significantly (rule: drop >= "
                    f"{drop_threshold:.0%} with interval above 0 and dBIC < 0; best {best}: "
                    f"drop {1 - errors[best] / e_ref:.1%})")
+    stand_ins = table[table["effect"].isin(cand_names) & ~table["plausible"]
+                      & (table["error_drop"] >= drop_threshold)
+                      & (table["drop_lower95"] > ADOPTION["drop_lower_above"])
+                      & (table["delta_bic"] < ADOPTION["delta_bic_below"])]
+    if not stand_ins.empty:
+        verdict += ("; not adopted, fitted values outside the plausible range (a stand-in for an "
+                    "effect the model lacks): " + "; ".join(
+                        f"{r.effect} (drop {r.error_drop:.1%}: {r.stand_in})"
+                        for r in stand_ins.itertuples()))
     if incomplete:
         verdict += (f"; a residual model removes {1 - errors[NONE_OF_THE_ABOVE] / remaining:.1%} "
                     "of the remaining held-out error: the effect library is incomplete")

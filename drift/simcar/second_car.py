@@ -65,21 +65,31 @@ def nominal_model() -> Model:
 
 
 def drive(model: Model, rng: np.random.Generator, *, duration_s: float = 40.0,
-          reverse_fraction: float = 0.4, max_speed: float = 2.5) -> Trajectory:
+          reverse_fraction: float = 0.4, max_speed: float = 2.5,
+          brake_stops: bool = False) -> Trajectory:
     """A closed-loop run of ``model`` at 30 Hz: stretches of 1.5-3.5 s, each forward or (with
     probability ``reverse_fraction``) reverse at a throttle of 0.25-0.7, with a steering target
     drawn in [-1, 1] plus a 0.3-1 Hz sine; the commands are smoothed with a 0.15 s first-order
     filter; the throttle is cut back above ``max_speed`` (m/s), and the steering turns back
-    towards the origin beyond 4 m."""
+    towards the origin beyond 4 m. ``brake_stops``: before a reverse stretch that follows a
+    forward one (or starts the run), the driver brakes for 0.6-1.4 s at a throttle of -0.3 to
+    -0.7 and rests at neutral for 0.6-1.2 s, as an RC car's speed controller asks before it
+    reverses (:class:`drift.vehicle.effects.BrakeReverse`)."""
     dt = 1.0 / RATE_HZ
     steps = int(round(duration_s * RATE_HZ))
-    plan, t = [], 0.0
+    plan, t, last = [], 0.0, 1.0
     while t < duration_s:
         length = rng.uniform(1.5, 3.5)
         sign = -1.0 if rng.uniform() < reverse_fraction else 1.0
-        plan.append((t, t + length, sign * rng.uniform(0.25, 0.7), rng.uniform(-1, 1),
-                     rng.uniform(0.2, 0.6), rng.uniform(0.3, 1.0), rng.uniform(0, 2 * math.pi)))
-        t += length
+        stretch = (sign * rng.uniform(0.25, 0.7), rng.uniform(-1, 1), rng.uniform(0.2, 0.6),
+                   rng.uniform(0.3, 1.0), rng.uniform(0, 2 * math.pi))
+        if brake_stops and sign < 0 < last:
+            brake, pause = rng.uniform(0.6, 1.4), rng.uniform(0.6, 1.2)
+            plan.append((t, t + brake, -rng.uniform(0.3, 0.7), *stretch[1:]))
+            plan.append((t + brake, t + brake + pause, 0.0, *stretch[1:]))
+            t += brake + pause
+        plan.append((t, t + length, *stretch))
+        t, last = t + length, sign
     starts = np.array([p[0] for p in plan])
     alpha = dt / 0.15
     smoothed = np.zeros(2)

@@ -8,8 +8,8 @@ import pandas as pd
 
 
 def effects_table() -> pd.DataFrame:
-    """One row per (effect, parameter): unit, default, bounds and meaning."""
-    from drift.vehicle.effects import EFFECTS
+    """One row per (effect, parameter): unit, default, bounds, plausible range and meaning."""
+    from drift.vehicle.effects import EFFECTS, plausible_text
 
     rows = []
     for name, effect in EFFECTS.items():
@@ -17,10 +17,11 @@ def effects_table() -> pd.DataFrame:
         summary = doc[0] if doc else ""
         if not effect.params:
             rows.append(dict(effect=name, parameter="", unit="", default="", lower="", upper="",
-                             meaning=summary))
+                             plausible="", meaning=summary))
         for p in effect.params:
             rows.append(dict(effect=name, parameter=p.name, unit=p.unit, default=p.default,
-                             lower=p.lower, upper=p.upper, meaning=p.meaning))
+                             lower=p.lower, upper=p.upper, plausible=plausible_text(effect, p),
+                             meaning=p.meaning))
     return pd.DataFrame(rows)
 
 

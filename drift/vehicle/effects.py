@@ -63,9 +63,18 @@ from __future__ import annotations
 from types import MappingProxyType
 from typing import Any, Mapping
 
+import numpy as np
+
 from drift.vehicle.backend import smooth_abs
-from drift.vehicle.params import Param, Values, format_table
+from drift.vehicle.params import GRAVITY, Param, Values, format_table
 from drift.vehicle.tires import TireCurves, magic
+
+
+def plausible_text(effect, p: Param) -> str:
+    """The plausible range of ``p`` as text: the numbers, or the rule of an effect whose range
+    scales with the car (:meth:`Effect.plausible` overridden)."""
+    rule = getattr(effect, "PLAUSIBLE_RULES", {}).get(p.name)
+    return rule or f"[{p.plausible_range[0]:g}, {p.plausible_range[1]:g}]"
 
 
 class Effect:
@@ -100,16 +109,22 @@ class Effect:
     def check(self, v: Values, params) -> None:
         """Cross-check ``v`` against the vehicle parameters; raise ``ValueError``."""
 
+    def plausible(self, params) -> dict[str, tuple[float, float]]:
+        """Parameter name -> the range the physics allows (:attr:`Param.plausible_range`) for
+        a car with the vehicle parameters ``params`` (an effect whose range scales with the car
+        overrides this)."""
+        return {p.name: p.plausible_range for p in self.params}
+
     def describe(self) -> str:
         """Plain-text table of the effect's parameters."""
         doc = (type(self).__doc__ or "").strip().splitlines()
         head = f"{self.name}: {doc[0] if doc else ''}"
         if not self.params:
             return head + "\n(no parameters)"
-        rows = [(p.name, f"{p.default:g}", p.unit, f"[{p.lower:g}, {p.upper:g}]", p.meaning)
-                for p in self.params]
+        rows = [(p.name, f"{p.default:g}", p.unit, f"[{p.lower:g}, {p.upper:g}]",
+                 plausible_text(self, p), p.meaning) for p in self.params]
         return head + "\n" + format_table(rows, ("parameter", "default", "unit", "bounds",
-                                                 "meaning"))
+                                                 "plausible", "meaning"))
 
     def __repr__(self):
         return f"<effect {self.name}>"
@@ -167,14 +182,17 @@ class ServoLag(Effect):
     ``delta_cmd`` is the steering map of the command. For small errors this is
     the first-order lag ``(delta_cmd - delta)/tau``; large steps are slewed at
     no more than ``rate``. Adds the state ``delta`` (rad), which then is the
-    road-wheel angle. Plausible range: hobby servos 0.03-0.2 s, 3-15 rad/s
+    road-wheel angle. Plausible range (hobby servos 0.03-0.2 s, 3-15 rad/s): ``tau``
+    0.02-0.3 s, ``rate`` above 1 rad/s (at its upper bound: no rate limit seen)
     (DART's own fit uses a first-order steering filter; 0.1 s is our default).
     Initial ``delta`` is 0 (wheels straight) unless the caller gives it.
     """
 
     name = "servo_lag"
-    params = (Param("tau", "s", 0.1, 0.005, 2.0, "time constant of the steering servo"),
-              Param("rate", "rad/s", 8.0, 0.1, 100.0, "maximum steering slew rate"))
+    params = (Param("tau", "s", 0.1, 0.005, 2.0, "time constant of the steering servo",
+                    plausible=(0.02, 0.3)),
+              Param("rate", "rad/s", 8.0, 0.1, 100.0, "maximum steering slew rate",
+                    plausible=(1.0, 100.0)))     # the upper bound: no rate limit in the logs
     states = ("delta",)
 
     def steering_angle(self, v, q, B):
@@ -193,12 +211,13 @@ class Latency(Effect):
 
     ``u_applied(t) = u_cmd(t - delay)``, with the commands before ``t = 0`` equal
     to zero. Handled by the simulator (a command history), not in the ODE, and
-    rounded to the nearest inner integration step. Plausible range 0-0.2 s (a
+    rounded to the nearest inner integration step. Plausible range 0-0.25 s (a
     10 Hz on-board loop and radio link give about 0.05-0.1 s).
     """
 
     name = "latency"
-    params = (Param("delay", "s", 0.05, 0.0, 1.0, "time from command to actuation"),)
+    params = (Param("delay", "s", 0.05, 0.0, 1.0, "time from command to actuation",
+                    plausible=(0.0, 0.25)),)
 
     def delay(self, v):
         return v.delay
@@ -222,12 +241,13 @@ class CombinedSlip(Effect):
     the mechanism of a power-on drift (the theoretical-slip models of the
     drifting literature). ``w`` (dimensionless) weights lateral against
     longitudinal slip (an anisotropic friction ellipse in slip space);
-    plausible 0.5-2.
+    plausible 0.3-3.
     """
 
     name = "combined_slip"
     params = (Param("slip_weight", "-", 1.0, 0.1, 10.0,
-                    "weight of lateral slip tan(alpha) against longitudinal slip in the combined slip"),)
+                    "weight of lateral slip tan(alpha) against longitudinal slip in the combined slip",
+                    plausible=(0.3, 3.0)),)
 
     def tire_coefficients(self, v, q, B):
         w = v.slip_weight
@@ -288,12 +308,13 @@ class MotorCurve(Effect):
     the free speed ``v_free`` (m/s at the wheel surface), and braking against
     the motion (plugging) is stronger at speed. At full throttle it equals the
     DART fit ``(25.36 - 4.815 v)`` with ``v_free = 25.36 / 4.815 = 5.267`` m/s.
-    Plausible range 3-15 m/s for this class of car.
+    Plausible range 2-20 m/s for this class of car.
     """
 
     name = "motor_curve"
     params = (Param("v_free", "m/s", 25.36 / 4.815, 0.5, 50.0,
-                    "wheel surface speed at which the motor force vanishes (no-load speed)"),)
+                    "wheel surface speed at which the motor force vanishes (no-load speed)",
+                    plausible=(2.0, 20.0)),)
 
     def drive_force(self, v, q, B):
         f0 = q.drive
@@ -306,11 +327,13 @@ class MotorDeadband(Effect):
     ``throttle_eff = throttle - t0 tanh(throttle / t0)`` (dimensionless): about 0
     for ``|throttle| < t0``, ``throttle - t0 sign(throttle)`` above. With the
     default ``t0 = 0.1638`` (DART fit ``c = -0.1638``) the motor force at full
-    throttle is ``0.836 F_motor``, as in the DART motor fit. Plausible 0-0.3.
+    throttle is ``0.836 F_motor``, as in the DART motor fit. Plausible 0-0.4.
     """
 
     name = "motor_deadband"
-    params = (Param("threshold", "-", 0.1638, 1e-3, 0.9, "throttle below which the motor gives no force"),)
+    params = (Param("threshold", "-", 0.1638, 1e-3, 0.9,
+                    "throttle below which the motor gives no force",
+                    plausible=(1e-3, 0.4)),)
 
     def throttle(self, v, q, B):
         t0 = v.threshold
@@ -326,14 +349,28 @@ class RollingResistance(Effect):
     ``1.266 tanh(7.666 v) + 0.7393 v`` (``v_roll = 1/7.666`` m/s). The DART fit's
     quadratic term is negative (-0.1123 v^2: a fit valid below ~3 m/s that would
     propel the car above 6.6 m/s); we use a positive aerodynamic drag instead,
-    ``c_drag = rho Cd A / 2 ~ 0.01`` N s^2/m^2 (A ~ 0.02 m^2, Cd ~ 0.8).
+    ``c_drag = rho Cd A / 2 ~ 0.01`` N s^2/m^2 (A ~ 0.02 m^2, Cd ~ 0.8). Plausible: ``c_roll``
+    up to 0.15 m g and ``c_visc`` up to 0.2 m g per m/s (small cars on a hard floor roll at
+    0.01-0.1 of their weight), ``v_roll`` 0.01-1 m/s, ``c_drag`` up to 0.1 (A up to 0.1 m^2).
     """
 
     name = "rolling_resistance"
     params = (Param("c_roll", "N", 1.266, 0.0, 20.0, "rolling (Coulomb) resistance force"),
-              Param("v_roll", "m/s", 1.0 / 7.666, 1e-3, 5.0, "speed scale of the rolling term's tanh"),
+              Param("v_roll", "m/s", 1.0 / 7.666, 1e-3, 5.0, "speed scale of the rolling term's tanh",
+                    plausible=(0.01, 1.0)),
               Param("c_visc", "N s/m", 0.7393, 0.0, 20.0, "viscous resistance coefficient"),
-              Param("c_drag", "N s^2/m^2", 0.01, 0.0, 5.0, "aerodynamic drag coefficient rho Cd A / 2"))
+              Param("c_drag", "N s^2/m^2", 0.01, 0.0, 5.0, "aerodynamic drag coefficient rho Cd A / 2",
+                    plausible=(0.0, 0.1)))
+    #: plausible ``c_roll / (m g)`` (a rolling-resistance coefficient) and ``c_visc / (m g)``
+    #: (1/(m/s)): small cars on a hard floor roll at 0.01-0.1 of their weight.
+    ROLL_OF_WEIGHT, VISC_OF_WEIGHT = 0.15, 0.2
+    PLAUSIBLE_RULES = {"c_roll": f"[0, {ROLL_OF_WEIGHT:g} m g]",
+                       "c_visc": f"[0, {VISC_OF_WEIGHT:g} m g s/m]"}
+
+    def plausible(self, params) -> dict[str, tuple[float, float]]:
+        g = params.mass * GRAVITY
+        return {**super().plausible(params), "c_roll": (0.0, self.ROLL_OF_WEIGHT * g),
+                "c_visc": (0.0, self.VISC_OF_WEIGHT * g)}
 
     def resistance(self, v, q, B):
         vx, vy = q.x.vx, q.x.vy
@@ -355,7 +392,9 @@ class FrictionChange(Effect):
     """
 
     name = "friction_change"
-    params = (Param("mu_scale", "-", 0.5, 0.05, 2.0, "surface friction relative to the fitted tire curves"),)
+    params = (Param("mu_scale", "-", 0.5, 0.05, 2.0,
+                    "surface friction relative to the fitted tire curves",
+                    plausible=(0.1, 1.2)),)
 
     def tires(self, v, q, B):
         def scaled(t: TireCurves):
@@ -400,9 +439,11 @@ class KineticFriction(Effect):
 
     name = "kinetic_friction"
     params = (Param("kinetic_ratio", "-", 0.6, 0.05, 1.0,
-                    "friction of a fast-sliding patch relative to the curves (kinetic / peak)"),
+                    "friction of a fast-sliding patch relative to the curves (kinetic / peak)",
+                    plausible=(0.3, 1.0)),
               Param("v_slide", "m/s", 1.0, 0.02, 20.0,
-                    "sliding speed of the contact patch at which the friction is half-way down"))
+                    "sliding speed of the contact patch at which the friction is half-way down",
+                    plausible=(0.2, 3.0)))
 
     def tire_coefficients(self, v, q, B):
         def scaled(mu, kappa, alpha, vref):
@@ -428,7 +469,9 @@ class MotorLag(Effect):
     """
 
     name = "motor_lag"
-    params = (Param("tau", "s", 0.084, 0.005, 2.0, "time constant of the motor's response to throttle"),)
+    params = (Param("tau", "s", 0.084, 0.005, 2.0,
+                    "time constant of the motor's response to throttle",
+                    plausible=(0.01, 0.5)),)
     states = ("throttle_lag",)
 
     def throttle(self, v, q, B):
@@ -442,11 +485,76 @@ class MotorLag(Effect):
         return {"throttle_lag": u.throttle}
 
 
+class BrakeReverse(Effect):
+    """The speed controller's brake and reverse (an RC car's ESC).
+
+    A hobby speed controller does not drive backwards when the throttle goes below neutral
+    while the car rolls forward: it **brakes**, with a force that opposes the wheel's motion
+    and vanishes at standstill; it **reverses** only after the throttle has rested at neutral
+    with the car stopped for about :attr:`NEUTRAL_PAUSE_S` seconds. With ``u`` the throttle
+    command, ``t`` the effective throttle of the effects before this one, ``F`` the drive force
+    before this one (N), ``v_w = omega R`` (m/s, wheel surface speed) and the state
+    ``reverse_armed`` ``a`` (0: brake, 1: reverse)::
+
+        a_dot = n(u) s(v_w) (1 - a) / 0.2 - f(u) a / 0.05
+        F_new = (1 - b(t)) F + b(t) (a reverse_ratio F
+                                     + (1 - a) brake_ratio F_motor t tanh(v_w / 0.3))
+
+    with the smooth switches ``n(u) = exp(-(u / 0.05)^2)`` (throttle at neutral),
+    ``s(v) = 1 / (1 + (v / 0.2)^2)`` (wheel stopped),
+    ``f(u) = (1 + tanh((u - 0.1) / 0.02)) / 2`` (forward throttle: disarms reverse within
+    0.05 s) and ``b(t) = (1 - tanh(t / 0.02)) / 2`` (throttle below neutral). ``brake_ratio``
+    (dimensionless) is the brake force at full brake over the motor force ``F_motor``,
+    ``reverse_ratio`` the reverse drive over the forward one (ESCs limit reverse to 25-100 %).
+    Plausible ``brake_ratio`` 0.2-3, ``reverse_ratio`` 0.2-1.2. The neutral pause (0.2 s, as
+    hobby ESCs' firmware) is fixed, not fitted: the logs barely determine it (on the second
+    car's generated logs the 5-step error changes by 0.3 % between 0.01 and 0.5 s, so a fit
+    drifts to a bound); subclass to change it. Adds the state ``reverse_armed``, at the start
+    (of a run, or of a fitted window) 1 when the car already rolls backwards or rests stopped at
+    neutral (armed, or about to be: the best guess without the command history), else 0. Off
+    in every built-in world.
+    """
+
+    name = "brake_reverse"
+    params = (Param("brake_ratio", "-", 1.0, 0.0, 5.0,
+                    "brake force at full brake command over the motor force", plausible=(0.2, 3.0)),
+              Param("reverse_ratio", "-", 0.6, 0.0, 2.0,
+                    "reverse drive force over the forward drive force", plausible=(0.2, 1.2)))
+    states = ("reverse_armed",)
+    #: throttle band of neutral (-), the wheel speed of "stopped" (m/s), the speed over which the
+    #: brake force builds up (m/s), the disarm time (s) and the neutral pause (s): fixed.
+    NEUTRAL, STOPPED, BRAKE_SPEED, DISARM_S, NEUTRAL_PAUSE_S = 0.05, 0.2, 0.3, 0.05, 0.2
+
+    def drive_force(self, v, q, B):
+        wheel = q.x.omega * q.p.wheel_radius
+        below = 0.5 * (1.0 - B.tanh(q.throttle / 0.02))
+        a = q.x.reverse_armed
+        brake = v.brake_ratio * q.p.motor_force * q.throttle * B.tanh(wheel / self.BRAKE_SPEED)
+        return (1.0 - below) * q.drive + below * (a * v.reverse_ratio * q.drive + (1.0 - a) * brake)
+
+    def derivatives(self, v, q, B):
+        u = q.u.throttle
+        wheel = q.x.omega * q.p.wheel_radius
+        neutral = B.exp(-(u / self.NEUTRAL) ** 2)
+        stopped = 1.0 / (1.0 + (wheel / self.STOPPED) ** 2)
+        forward = 0.5 * (1.0 + B.tanh((u - 2.0 * self.NEUTRAL) / 0.02))
+        a = q.x.reverse_armed
+        return {"reverse_armed": neutral * stopped * (1.0 - a) / self.NEUTRAL_PAUSE_S
+                - forward * a / self.DISARM_S}
+
+    def initial_state(self, v, x, u):
+        vx, throttle = np.asarray(x.vx, dtype=float), np.asarray(u.throttle, dtype=float)
+        resting = (np.abs(throttle) < self.NEUTRAL) & (np.abs(vx) < self.STOPPED)
+        armed = np.where((vx < -0.02) | resting, 1.0, 0.0)          # per window when arrays
+        return {"reverse_armed": armed if armed.ndim else float(armed)}
+
+
 #: Built-in effects by name (read-only). User effects need not be registered:
 #: pass the object to :meth:`Model.with_effect`.
 EFFECTS: Mapping[str, Effect] = MappingProxyType({e.name: e for e in (
     ServoLag(), Latency(), CombinedSlip(), LoadTransfer(), MotorCurve(), MotorDeadband(),
-    RollingResistance(), FrictionChange(), RearDrive(), KineticFriction(), MotorLag())})
+    RollingResistance(), FrictionChange(), RearDrive(), KineticFriction(), MotorLag(),
+    BrakeReverse())})
 
 
 def get_effect(name_or_effect) -> Effect:

@@ -30,7 +30,11 @@ class Param:
     """Specification of one physical parameter.
 
     ``name``, ``unit`` (SI, ``"-"`` if dimensionless), ``default``, closed
-    bounds ``lower <= value <= upper`` and a one-line physical ``meaning``.
+    bounds ``lower <= value <= upper`` and a one-line physical ``meaning``;
+    ``plausible``: the closed range ``(low, high)`` inside the bounds that the
+    physics allows for a car of this kind (None: the bounds). The bounds keep a
+    fit numerically valid; a fitted value outside the plausible range is a
+    symptom (:func:`drift.lab.rank.implausible`), not an answer.
     """
 
     name: str
@@ -39,11 +43,23 @@ class Param:
     lower: float
     upper: float
     meaning: str
+    plausible: tuple[float, float] | None = None
 
     def __post_init__(self):
         if not (self.lower <= self.default <= self.upper):
             raise ValueError(f"parameter {self.name!r}: default {self.default} outside "
                              f"[{self.lower}, {self.upper}]")
+        if self.plausible is not None:
+            lo, hi = self.plausible
+            if not (self.lower <= lo <= self.default <= hi <= self.upper):
+                raise ValueError(f"parameter {self.name!r}: plausible range {self.plausible} "
+                                 f"must hold the default {self.default} and lie within the "
+                                 f"bounds [{self.lower}, {self.upper}]")
+
+    @property
+    def plausible_range(self) -> tuple[float, float]:
+        """``plausible``, or the bounds when none is given."""
+        return self.plausible if self.plausible is not None else (self.lower, self.upper)
 
     def check(self, value: Any, owner: str = "") -> float:
         """Return ``value`` as a float, or raise ``ValueError`` naming the parameter."""
