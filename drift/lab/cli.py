@@ -106,6 +106,10 @@ def add_arguments(parser) -> None:
                         help="adopt effects one after another until the adoption rule fails")
     parser.add_argument("--max-rounds", type=int, default=4, metavar="N",
                         help="at most N rounds of the greedy loop (default 4)")
+    parser.add_argument("--refit-adopted", action="store_true",
+                        help="with --greedy: re-fit the parameters of every effect adopted in an "
+                             "earlier round with the base ones in the later rounds (an effect "
+                             "adopted while another was missing gives back what it absorbed)")
     budget = parser.add_argument_group("fit budget (every hypothesis is fitted with the same)")
     budget.add_argument("--starts", type=int, default=None, metavar="N",
                         help="multi-start: random starts per fit (default 4)")
@@ -127,6 +131,9 @@ def add_arguments(parser) -> None:
                              "bootstrap replicates (logs of `drift simulate` only: needs its "
                              "truth.json beside them)")
     parser.add_argument("--no-figures", action="store_true", help="tables and report only (faster)")
+    parser.add_argument("--region", default=None, choices=REGIONS,
+                        help="rank, fit and score on the rows of one operating region only "
+                             "(forward, reverse or braking driving)")
     parser.add_argument("--include-flagged", default=INCLUDED_FLAGS, metavar="KINDS",
                         help="comma-separated flag kinds whose rows are fitted and scored anyway "
                              f"(default {INCLUDED_FLAGS}; '' leaves every flagged row out)")
@@ -389,14 +396,64 @@ def leave_out_flagged(logs, include=("deadman", "yaw_rate_wrap")):
         if out.all():
             dropped.append(name)
             continue
-        keep = df[~out].copy()
-        run = np.cumsum(np.r_[True, np.diff(np.flatnonzero(~out)) > 1])
-        keep["episode"] = number + run - 1
-        number += int(run[-1])
-        kept.append((name, keep.reset_index(drop=True)))
+        kept.append((name, _stretches(df, ~out, number)))
+        number = int(kept[-1][1]["episode"].max()) + 1
     n_out = sum(len(d) for _, d in logs) - sum(len(d) for _, d in kept)
     return kept, {"rows": n_out, "of": total, "by_kind": by_kind, "logs_dropped": dropped,
                   "included": sorted(include)}
+
+
+def _stretches(df, keep, first: int):
+    """The rows ``keep`` of ``df``, each run of consecutive kept rows its own episode (numbered
+    from ``first``), so that no prediction window spans a left-out row."""
+    import numpy as np
+
+    out = df[keep].copy()
+    run = np.cumsum(np.r_[True, np.diff(np.flatnonzero(keep)) > 1])
+    out["episode"] = first + run - 1
+    return out.reset_index(drop=True)
+
+
+#: the operating regions ``--region`` selects, by the driving direction (rows moving at least
+#: 0.05 m/s): forward (throttle not against the motion), reverse, braking (throttle against a
+#: forward motion).
+REGIONS = ("forward", "reverse", "braking")
+
+
+def region_rows(df, region: str):
+    """Boolean mask of the rows of ``df`` in ``region`` (:data:`REGIONS`)."""
+    import numpy as np
+
+    vx = df["vx"].to_numpy(dtype=float)
+    thr = df["throttle_cmd"].to_numpy(dtype=float)
+    masks = {"forward": (vx > STILL["vx"]) & (thr >= 0.0), "reverse": vx < -STILL["vx"],
+             "braking": (vx > STILL["vx"]) & (thr < 0.0)}
+    if region not in masks:
+        raise ValueError(f"--region {region!r}: regions are {', '.join(REGIONS)}")
+    return masks[region]
+
+
+def keep_region(logs, region: str | None):
+    """Logs cut to the rows of ``region`` (each stretch its own episode, as flagged rows are cut),
+    and the report's sentence; ``(logs, "")`` without a region. A log with no row there goes."""
+    if region is None:
+        return logs, ""
+    kept, number, rows, total = [], 0, 0, 0
+    for name, df in logs:
+        mask = region_rows(df, region)
+        total += len(df)
+        if mask.any():
+            kept.append((name, _stretches(df, mask, number)))
+            number = int(kept[-1][1]["episode"].max()) + 1
+            rows += int(mask.sum())
+    if not kept:
+        raise ValueError(f"--region {region}: no row of the logs is in it")
+    return kept, (f"Region {region} (--region): ranking, fitting and scoring on its {rows} of "
+                  f"{total} rows only ({_REGION_TEXT[region]}).")
+
+
+_REGION_TEXT = {"forward": "vx > 0.05 m/s, the throttle at or above neutral",
+                "reverse": "vx < -0.05 m/s", "braking": "vx > 0.05 m/s, the throttle below neutral"}
 
 
 def left_out_text(left_out) -> str:
@@ -410,6 +467,8 @@ def left_out_text(left_out) -> str:
             + (": " + "; ".join(kinds) if kinds else "") + ".")
     if left_out["logs_dropped"]:
         text += f" Logs with no row left: {', '.join(left_out['logs_dropped'])}."
+    if left_out.get("region"):
+        text += " " + left_out["region"]
     if left_out["included"]:
         text += (f" Rows flagged {', '.join(left_out['included'])} are kept (--include-flagged"
                  + ("; dead-man released: the throttle is cut and throttle_cmd records the 0 "
@@ -662,6 +721,11 @@ def _main(args) -> int:
     logs, left_out = leave_out_flagged(load_datasets(args.datasets, fmt, model.params.wheel_radius),
                                        include)
     train, held = split(logs, args.heldout, args.datasets, left_out["logs_dropped"])
+    if getattr(args, "region", None):
+        held_names = {n for n, _ in held}
+        both, left_out["region"] = keep_region(train + held, args.region)
+        train = [(n, d) for n, d in both if n not in held_names]
+        held = [(n, d) for n, d in both if n in held_names]
     check_moving(train, "training")
     check_moving(held, "held-out")
     chain = None
@@ -694,6 +758,25 @@ def store_text(store: str | None) -> str:
             f"there, so the same inputs give it back at once; $DRIFT_CACHE moves it).")
 
 
+def first_screen(rankings) -> str:
+    """The report's table of the rounds, for its first screen: per round the model ranked from,
+    the adopted effect, the held-out error before and after it, and the candidates that would
+    have passed but are stand-ins (values outside their plausible range)."""
+    import pandas as pd
+
+    from drift.lab.rank import REFERENCE
+
+    rows = []
+    for i, r in enumerate(rankings):
+        t = r.table
+        stand = t[~t["plausible"].astype(bool)]["effect"].tolist() if "plausible" in t else []
+        rows.append({"round": i + 1, "from": " + ".join(r.model.effect_names) or "no effects",
+                     "adopted": r.adopted or "(none)", "heldout_error_before": r.errors[REFERENCE],
+                     "heldout_error_after": r.errors[r.adopted] if r.adopted else float("nan"),
+                     "not plausible (stand-ins)": ", ".join(stand)})
+    return pd.DataFrame(rows).to_markdown(index=False, floatfmt=".4g")
+
+
 def driving_notes(held_all, states) -> list[str]:
     """Report sentences on what the logs hold that the model or the scoring lacks: unmeasured
     states, reverse driving and braking (not modelled apart from a negative drive force)."""
@@ -718,8 +801,10 @@ def driving_notes(held_all, states) -> list[str]:
                      f"{100 * braking:.0f} % braking (throttle against the motion). The model has "
                      f"no reverse gear logic or brake: a negative throttle is a negative drive force "
                      f"(the motor run backwards, plugging while the car still moves forward), as "
-                     f"for the DART car; a real speed controller's brake and reverse delay are not "
-                     f"in it. The error by region (variable vx, signed) shows those rows apart.")
+                     f"for the DART car. A hobby speed controller brakes there instead and "
+                     f"reverses only after a pause at neutral: the library's effect "
+                     f"brake_reverse (a candidate unless --effects leaves it out). The error by "
+                     f"region (variable vx, signed) shows those rows apart.")
     return notes
 
 
@@ -729,7 +814,7 @@ def _run(args, model, candidates, train, held, chain, left_out, out, fit_params=
 
     from drift.lab.baselines import persistence
     from drift.lab.fit import DEFAULT_BASE
-    from drift.lab.model_io import save_model
+    from drift.lab.model_io import model_card, save_model
     from drift.lab.predict import predict
     from drift.lab.rank import NONE_OF_THE_ABOVE, REFERENCE, measured_states
     from drift.lab.report import comparison_report
@@ -750,6 +835,8 @@ def _run(args, model, candidates, train, held, chain, left_out, out, fit_params=
                              f"least 1, got {v}")
     if fit_options:
         options["fit_options"] = fit_options
+    if args.greedy and getattr(args, "refit_adopted", False):
+        options["refit_adopted"] = True     # only when asked: the stored loops keep their keys
     rounds = int(getattr(args, "max_rounds", 4)) if args.greedy else 1
     if rounds < 1:
         raise ValueError(f"--max-rounds must be at least 1, got {rounds}")
@@ -815,6 +902,9 @@ def _run(args, model, candidates, train, held, chain, left_out, out, fit_params=
     source = f"{COMMAND} {' '.join(Path(p).name for p in args.datasets)}"
     save_model(out / "final_model.json", final_model,
                description=f"{what}; re-fitted: {', '.join(fit_params)}", source=source)
+    atomic_write_text(out / "model_card.md",
+                      f"{model_card(final_model, 'Model card: the final model')}\n\n"
+                      f"{model_card(model, f'Model card: the model given ({label})')}\n")
     # the model of every round: its re-fitted reference and, when one was adopted, the adoption
     (out / "rounds").mkdir()
     for i, r in enumerate(rankings):
@@ -848,23 +938,27 @@ def _run(args, model, candidates, train, held, chain, left_out, out, fit_params=
     stop = ("Stop: one round (no --greedy)." if not args.greedy else
             f"Stop after round {len(rankings)}: {rankings[-1].verdict}" if rankings[-1].adopted is None
             else f"Stop after round {len(rankings)}: no candidate left or the round limit reached")
-    text = "\n".join([
-        f"# drift diagnose: {label}", "",
-        f"Training logs: {', '.join(n for n, _ in train)}. Held out: {', '.join(n for n, _ in held)}.",
-        "", f"Re-fitted with every candidate: {', '.join(fit_params)}.", "", store_md, "",
-        "## Data left out, and what the model lacks", "", flagged_md, "",
-        *[n + "\n" for n in driving_notes(held_all, states)],
-        "## Ranking of the candidate effects", "", unit, "",
-        "Candidates `refit:<effect>` re-fit an effect the model already has (mis-set, not "
-        "missing)." if misset else "", "",
-        *rounds_md, stop, "",
+    final_md = (
         f"Final model: `final_model.json` ({what}; `drift diagnose --model final_model.json` and "
         f"`RealWorldConfig(sim_model=...)` accept it). "
         + (f"The effect(s) that did it: {', '.join(adopted)} (held-out error "
            + ", ".join(f"round {i + 1} {r.errors[REFERENCE]:.4g} -> {r.errors[r.adopted]:.4g}"
                        for i, r in enumerate(rankings) if r.adopted) + "). "
            if adopted else "No effect was adopted. ")
-        + "Every round's models are in `rounds/`.", "",
+        + "Every round's models are in `rounds/`; the equation and unit of every parameter of "
+          "the final model and of the model given: `model_card.md`.")
+    text = "\n".join([
+        f"# drift diagnose: {label}", "",
+        "## Verdict", "", final_md, "", stop, "", first_screen(rankings), "",
+        *[n + "\n" for n in driving_notes(held_all, states)],
+        *([left_out["region"], ""] if left_out.get("region") else []),
+        f"Training logs: {', '.join(n for n, _ in train)}. Held out: {', '.join(n for n, _ in held)}.",
+        "", f"Re-fitted with every candidate: {', '.join(fit_params)}.", "", store_md, "",
+        "## Data left out", "", flagged_md, "",
+        "## Ranking of the candidate effects", "", unit, "",
+        "Candidates `refit:<effect>` re-fit an effect the model already has (mis-set, not "
+        "missing)." if misset else "", "",
+        *rounds_md, stop, "", final_md, "",
         *(["## Calibration through the data chain", "", cal_md, ""] if chain is not None else []),
         md])
     atomic_write_text(out / "report.md", text + "\n")

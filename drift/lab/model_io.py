@@ -177,3 +177,34 @@ def load_model(path: str | os.PathLike[str]) -> Model | NoisyModel:
     except json.JSONDecodeError as exc:
         raise ValueError(f"{where} is not valid JSON: {exc}") from None
     return model_from_dict(data, where=where)
+
+
+def model_card(model: Model, title: str = "Model card") -> str:
+    """The model card of ``model`` (markdown): for each base parameter its value, unit, the
+    equation it enters (:data:`drift.vehicle.params.EQUATIONS`) and meaning; for each enabled
+    effect, its equation (the first paragraph of its docstring) and its parameters with value,
+    unit and plausible range. What a user needs to map a car's published parameters onto the
+    model's (``drift diagnose`` writes the card of the model it was given and of the final
+    model)."""
+    from drift.vehicle.effects import plausible_text
+    from drift.vehicle.params import EQUATIONS
+
+    params = model.params
+    rows = [(s.name, f"{getattr(params, s.name):.6g}", s.unit, EQUATIONS.get(s.name, ""),
+             s.meaning) for s in type(params).specs()]
+    out = [f"# {title}", "", "## Base parameters", "",
+           _markdown(rows, ("parameter", "value", "unit", "enters", "meaning")), ""]
+    for e in model.effects:
+        doc = (type(e.effect).__doc__ or "").strip().split("\n\n")
+        out += [f"## Effect `{e.name}`", "", " ".join(doc[0].split()), ""]
+        if e.effect.params:
+            rows = [(p.name, f"{e.values[p.name]:.6g}", p.unit, plausible_text(e.effect, p),
+                     p.meaning) for p in e.effect.params]
+            out += [_markdown(rows, ("parameter", "value", "unit", "plausible", "meaning")), ""]
+    return "\n".join(out)
+
+
+def _markdown(rows, header) -> str:
+    """A markdown table (no dependencies)."""
+    line = lambda cells: "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
+    return "\n".join([line(header), line(["---"] * len(header)), *map(line, rows)])

@@ -693,15 +693,19 @@ class History:
 
 
 def greedy(model: Model, train, heldout, candidates: Iterable | None = None, *,
-           max_rounds: int = 4, rank=None, progress: bool = False, **options) -> History:
+           max_rounds: int = 4, rank=None, progress: bool = False, refit_adopted: bool = False,
+           **options) -> History:
     """rank -> adopt the best -> re-rank, until the adoption rule fails (or ``max_rounds``).
 
     ``options`` go to :func:`rank_effects` (``misset=True``: in every round, ``refit:<effect>``
     for each effect of the current model not adopted or re-fitted in an earlier round);
     ``rank``: the function that ranks one round, called as :func:`rank_effects` is (default
     :func:`rank_effects`; :func:`drift.lab.store.stored_greedy` passes one that keeps each
-    round in the result store); ``progress``: a progress bar per round (``"round 1"``, ...).
-    Returns a :class:`History`; its
+    round in the result store); ``progress``: a progress bar per round (``"round 1"``, ...);
+    ``refit_adopted``: the parameters of every effect adopted in an earlier round are re-fitted
+    with the base ones in the later rounds (``fit_params``), so that an effect adopted while
+    another was still missing does not keep what it absorbed of it (a latency fitted short
+    while the brake was missing). Returns a :class:`History`; its
     ``model`` is the last adopted model (``model`` itself when nothing was adopted).
     """
     misset = options.pop("misset", False)
@@ -727,6 +731,12 @@ def greedy(model: Model, train, heldout, candidates: Iterable | None = None, *,
             break
         current = adopt(current, r)
         adopted.append(r.adopted)
+        if refit_adopted:
+            name = r.adopted[len(MISSET):] if r.adopted.startswith(MISSET) else r.adopted
+            base = tuple(options.get("fit_params", DEFAULT_BASE))
+            options["fit_params"] = base + tuple(
+                n for n in (f"{name}.{p.name}" for p in current.effect(name).effect.params)
+                if n not in base)
         if pool is None and all(n in current.effect_names for n in EFFECTS):
             break
     return History(tuple(rankings), tuple(adopted), current)

@@ -172,6 +172,38 @@ class VehicleParams:
             ("parameter", "value", "unit", "bounds", "meaning"))
 
 
+#: the equation each base parameter enters (:mod:`drift.vehicle.model`'s docstring), for the
+#: model card (:func:`drift.lab.model_io.model_card`): what a car's published value must mean.
+EQUATIONS: Mapping[str, str] = {
+    "mass": "m (vx_dot - r vy) = Fx_f cos(delta) - Fy_f sin(delta) + Fx_r - X_res; "
+            "static loads Fz_f = m g lr / l, Fz_r = m g lf / l",
+    "lf": "Fz_r = m g lf / l; Jz r_dot = lf (Fx_f sin(delta) + Fy_f cos(delta)) - lr Fy_r",
+    "lr": "Fz_f = m g lr / l; Jz r_dot = lf (...) - lr Fy_r",
+    "yaw_inertia": "Jz r_dot = lf (Fx_f sin(delta) + Fy_f cos(delta)) - lr Fy_r",
+    "wheel_radius": "kappa = (omega R - v_lon) / vref; "
+                    "J_w omega_dot = R (F_d - Fx_f - Fx_r) - T_res",
+    "wheel_inertia": "J_w omega_dot = R (F_d - Fx_f - Fx_r) - T_res (all wheels and the rotor, "
+                     "reflected to the wheels)",
+    "steer_left": "delta = a g + b g^2, g = tanh(k s) / tanh(k), a = (left + right) / 2, "
+                  "b = (left - right) / 2: delta(+1) = left",
+    "steer_right": "the same map: delta(-1) = -right",
+    "steer_shape": "the same map: k, g = tanh(k s) / tanh(k)",
+    "motor_force": "F_d = F_motor throttle at zero wheel speed (per unit throttle, at the wheels; "
+                   "motor_curve makes it F_d - |F_d| omega R / v_free, a back-EMF that scales with "
+                   "the throttle: no resistance when coasting, which is rolling_resistance's)",
+    "tire_b_front": "mu_y,f(alpha) = D sin(C atan(B alpha)), Fy_f = Fz_f mu_y,f",
+    "tire_c_front": "mu_y,f(alpha) = D sin(C atan(B alpha))",
+    "tire_d_front": "mu_y,f(alpha) = D sin(C atan(B alpha)): the front axle's peak friction",
+    "tire_b_rear": "mu_y,r(alpha) = D sin(C atan(B alpha)), Fy_r = Fz_r mu_y,r",
+    "tire_c_rear": "mu_y,r(alpha) = D sin(C atan(B alpha))",
+    "tire_d_rear": "mu_y,r(alpha) = D sin(C atan(B alpha)): the rear axle's peak friction",
+    "tire_b_long": "mu_x(kappa) = Dx sin(Cx atan(Bx kappa)), Fx = Fz mu_x (both axles)",
+    "tire_c_long": "mu_x(kappa) = Dx sin(Cx atan(Bx kappa))",
+    "tire_d_long": "mu_x(kappa) = Dx sin(Cx atan(Bx kappa)): the longitudinal peak friction",
+    "v_eps": "vref = (v_lon^4 + v_eps^4)^(1/4), the slips' reference speed",
+}
+
+
 class Values(Mapping[str, Any]):
     """Immutable name -> value mapping with attribute access (``v.tau``).
 
