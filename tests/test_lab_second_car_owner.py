@@ -131,9 +131,12 @@ def test_4_figures_without_an_encoder(short_logs, tmp_path, monkeypatch):
     drawn = []
     monkeypatch.setattr(drift.plotting, "save_figure", lambda fig, out, name: drawn.append(name) or [])
     preds = {"nominal": predict(nominal_model(), data, (5,))}
-    md = comparison_report(data, preds, tmp_path, figures=True, states=("vx", "vy", "r"))
+    md = comparison_report(data, preds, tmp_path, figures=True, states=("vx", "vy", "r"),
+                           episode_names={0: "run_0.csv#0"})
     assert {"lab_overlay", "lab_worst_nominal", "lab_error_vs_horizon"} <= set(drawn)
     assert "`lab_overlay`" in md
+    worst = md.split("Worst ")[1].split("\n\n")[1]          # the worst-segment table
+    assert "| log " in worst and "run_0.csv#0" in worst     # by the log's name, not an episode
     md = comparison_report(data, preds, tmp_path / "none", figures=False, states=("vx", "vy", "r"))
     assert "lab_overlay" not in md and "lab_heatmap" not in md
 

@@ -924,7 +924,9 @@ def _run(args, model, candidates, train, held, chain, left_out, out, fit_params=
     if calibrated is not None:
         preds[f"+ {' + '.join(adopted)} (calibrated)"] = predict(calibrated, held_all, horizons)
     md = comparison_report(held_all, preds, out, figures=not args.no_figures, states=states,
-                           title=f"Diagnosis of {label} on {len(held)} held-out log(s)")
+                           title=f"Diagnosis of {label} on {len(held)} held-out log(s)",
+                           episode_names={int(ep): n for n, d in held
+                                          for ep in pd.unique(d["episode"])})
     scale = ranking.fits[REFERENCE].scale
     unit = ERROR_UNIT.format(scales=", ".join(f"{s} {scale[s]:.3g}" for s in states))
     rounds_md = []

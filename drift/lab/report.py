@@ -44,7 +44,8 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
                       overlay_episode=None, heldout_episodes: Sequence | None = None,
                       max_lag: int = 20, n_worst: int = 5, worst_window: int = 20,
                       seed: int = 0, title: str = "Model against measurements",
-                      figures: bool = True, states: Sequence[str] = cmp.STATES) -> str:
+                      figures: bool = True, states: Sequence[str] = cmp.STATES,
+                      episode_names: Mapping | None = None) -> str:
     """Write the lab's comparison tables and figures into ``out_dir``; return the Markdown.
 
     Parameters
@@ -64,6 +65,8 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
     figures : False: write the tables and the Markdown only (drawing is most of the run time).
     states : the measured states compared (default all four; leave out one the logs do not
         measure, e.g. ``omega`` without a wheel encoder).
+    episode_names : episode -> the log it comes from (as the user named it), shown beside the
+        episode number in the worst-segment table (an episode is a stretch of a log).
 
     Returns the Markdown summary (also written as ``out_dir/comparison.md``).
     """
@@ -168,6 +171,9 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
                         states=states)
                 cols = ["episode", "t_start", "t_end", "score",
                         *[f"rmse_{s}" for s in states], "region"]
+                if episode_names:
+                    worst = worst.assign(log=worst["episode"].map(dict(episode_names)))
+                    cols.insert(1, "log")
                 lines += [f"Worst {worst_window * DT:g} s segments (score: RMS error in units of "
                           "each state's std):", "", _md(worst[cols], ".3g"), ""]
         if "free" in preds:
