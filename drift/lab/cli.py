@@ -21,11 +21,16 @@ residual tests, error by operating region, worst segments, engineering plots
 (:func:`drift.lab.report.comparison_report`); (2) the ranking of the candidate effects
 (:func:`drift.lab.rank.rank_effects`, or the greedy loop with ``--greedy``; with the "mis-set,
 not missing" candidates ``refit:<effect>`` unless ``--no-misset``); (3) the comparison again
-with the adopted model. Written to ``--out``: ``report.md`` (every round of the greedy loop,
-its stop verdict), ``ranking.csv`` (one row per round and candidate: ``round, effect, rank,
-error_drop, delta_bic, adopted`` and the fitted parameters), ``final_model.json`` (the model
-the run arrives at — the last adopted one, else the re-fitted reference — accepted by
-``--model`` and by ``RealWorldConfig(sim_model=...)``), the figures and tables. With ``--calibrate N`` (logs written by ``python -m drift simulate``, whose
+with the adopted model. ``--region forward|reverse|braking`` keeps only that region's rows of
+every log (:func:`keep_region`); ``--refit-adopted`` re-fits, in the greedy loop, the effects
+adopted in earlier rounds. Written to ``--out``: ``report.md`` (first the verdict and a table
+of the rounds, :func:`first_screen`; then every round of the greedy loop, its stop verdict),
+``ranking.csv`` (one row per round and candidate: ``round, effect, rank, error_drop,
+delta_bic, adopted, plausible``, the fitted parameters and, for a stand-in, why its values are
+not plausible), ``final_model.json`` (the model the run arrives at — the last adopted one,
+else the re-fitted reference — accepted by ``--model`` and by
+``RealWorldConfig(sim_model=...)``), ``model_card.md`` (each parameter's unit and the equation
+it enters, :func:`drift.lab.model_io.model_card`), the figures and tables. With ``--calibrate N`` (logs written by ``python -m drift simulate``, whose
 ``truth.json`` describes their data chain): the adopted fit (with ``--greedy`` the last one)
 calibrated through that chain
 (:mod:`drift.lab.calibrate`, ``N`` replicates twice: new drives for the intervals, the same
