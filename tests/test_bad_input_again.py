@@ -78,7 +78,7 @@ def _resaved(a: Path, how: str, d: Path) -> Path:
         return _write(d / "a_head.csv", b"".join(data.splitlines(keepends=True)[:1001]))
     assert how == "a tidy dataset without raw hashes"
     with contextlib.redirect_stdout(io.StringIO()):
-        assert main(["logs", "convert", str(a), "--out", str(d / "tidy")]) == 0
+        assert main(["logs", "convert", str(a), "--name", "dataset", "--out", str(d / "tidy")]) == 0
     sidecar = d / "tidy" / "dataset.json"
     meta = json.loads(sidecar.read_text())
     for e in meta["episodes"]:
@@ -131,7 +131,7 @@ def test_convert_refuses_to_replace_a_users_file(sim, tmp_path, capsys, mine):
     names = ["dataset.csv", "dataset.json"] if mine == "both" else [mine]
     for name in names:
         (out / name).write_text(f"my own {name}\n")
-    assert main(["logs", "convert", str(sim[0]), "--out", str(out)]) == 2
+    assert main(["logs", "convert", str(sim[0]), "--name", "dataset", "--out", str(out)]) == 2
     _one_error_line(capsys, "not part of a dataset written by drift logs convert")
     assert sorted(p.name for p in out.iterdir()) == sorted(names)
     assert all((out / n).read_text() == f"my own {n}\n" for n in names)
@@ -139,8 +139,8 @@ def test_convert_refuses_to_replace_a_users_file(sim, tmp_path, capsys, mine):
 
 def test_convert_replaces_its_own_previous_dataset(sim, tmp_path, capsys):
     out = tmp_path / "d"
-    assert main(["logs", "convert", str(sim[0]), "--out", str(out)]) == 0
-    assert main(["logs", "convert", str(sim[1]), "--out", str(out)]) == 0
+    assert main(["logs", "convert", str(sim[0]), "--name", "dataset", "--out", str(out)]) == 0
+    assert main(["logs", "convert", str(sim[1]), "--name", "dataset", "--out", str(out)]) == 0
     capsys.readouterr()
     _, meta = read_tidy(out / "dataset.csv")
     assert meta["episodes"][0]["sha256"] == _sha(sim[1])
@@ -419,9 +419,7 @@ def test_a_model_file_of_the_wrong_type_is_one_line(sim, tmp_path, capsys, data,
     ({"pose_rate_hz": True}, "pose_rate_hz must be a number, got True"),
     ({"yaw_offset_rad": 1e300}, "yaw_offset_rad must be within [-pi, pi]"),
     ({"yaw_wrapped": "yes"}, "yaw_wrapped must be true or false"),
-    ({"car": None, "pose_rate_hz": None}, "missing field(s) ['car', 'pose_rate_hz'] (the fields "
-                                          "are documented in the drift.logs.formats module and "
-                                          "docs/datasets.md)")])
+    ({"car": None, "pose_rate_hz": None}, "required field(s) ['pose_rate_hz']")])
 @pytest.mark.parametrize("command", ["diagnose", "convert"])
 def test_a_format_file_names_the_field_that_is_wrong(sim, tmp_path, capsys, change, problem, command):
     data = DART.to_dict()

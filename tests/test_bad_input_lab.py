@@ -119,7 +119,8 @@ def test_diagnose_replaces_its_previous_output_whole(sim, tmp_path, capsys):
     assert _diagnose(*_logs(sim)[:2], *QUICK, "--out", out) == 0
     capsys.readouterr()
     manifest = json.loads((out / "manifest.json").read_text())
-    assert sorted(manifest["files"]) == sorted(p.name for p in out.iterdir() if p.name != "manifest.json")
+    assert sorted(manifest["files"]) == sorted(p.relative_to(out).as_posix() for p in out.rglob("*")
+                                               if p.is_file() and p.name != "manifest.json")
     assert "lab_resid_old_model.png" not in manifest["files"] and "report.md" in manifest["files"]
 
 
@@ -274,7 +275,7 @@ def test_the_same_log_twice_is_refused(sim, tmp_path, capsys, how):
         shutil.copyfile(first, second)
     else:
         assert main(["logs", "convert", str(first), "--out", str(tmp_path / "tidy")]) == 0
-        second = tmp_path / "tidy" / "dataset.csv"
+        second = tmp_path / "tidy" / first.name           # named after its input
     capsys.readouterr()
     assert _diagnose(first, second, _logs(sim)[1], *QUICK, "--out", tmp_path / "d") == 2
     _one_error_line(capsys, "same log", "both fitted and held out")

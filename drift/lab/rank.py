@@ -30,6 +30,15 @@ For a current model and training / held-out logs (split by whole log),
    candidates that pass, the one with the lowest held-out error is adopted;
    when none passes the verdict says "no candidate explains the error
    significantly".
+5b. **Plausible values** (:func:`implausible`): a candidate passes only when its
+   fitted values are physical: each effect parameter inside its plausible range
+   (:meth:`drift.vehicle.Effect.plausible`, listed by ``drift effects``), and no
+   re-fitted base parameter moved by more than :data:`BASE_FACTOR` from the
+   model's value where the re-fit alone (the reference) kept it within. A
+   candidate that would pass but is not plausible is a **stand-in** for an
+   effect the model lacks (a resistance re-fit standing in for a missing
+   brake): column ``plausible`` false, the reasons in ``stand_in``, named in
+   the verdict, never adopted.
 6. **"None of the above"**: a ridge-regression residual model on top of the
    best candidate (inputs: state and commands at the window start, the mean
    commands over the window, their squares and pairwise products), fitted on
@@ -69,6 +78,41 @@ REFERENCE = "(re-fit only)"
 NONE_OF_THE_ABOVE = "(none of the above)"
 #: name prefix of a "mis-set, not missing" candidate (module docstring).
 MISSET = "refit:"
+#: a re-fitted base parameter more than this factor from the model's value (up or down) is not
+#: plausible, unless the reference's re-fit moved it as far (module docstring, step 5b).
+BASE_FACTOR = 2.0
+
+
+def implausible(res: FitResult, reference: FitResult, model: Model) -> list[str]:
+    """Why the fitted values of a candidate ``res`` are not physical (module docstring, step 5b),
+    one reason per parameter; empty when they are. ``reference``: the re-fit without the
+    candidate; ``model``: the model ranked from (its base values are what the user gave)."""
+    reasons = []
+    params = res.model.params
+    for name, value in res.values.items():
+        effect_name, _, p = name.rpartition(".")
+        if effect_name:
+            effect = res.model.effect(effect_name).effect
+            spec = next(s for s in effect.params if s.name == p)
+            lo, hi = effect.plausible(params)[p]
+            ref = reference.values.get(name)
+            if lo <= value <= hi or (ref is not None and not lo <= ref <= hi):
+                continue
+            near = 1e-3 * (spec.upper - spec.lower)
+            at = (" (at its lower bound)" if value <= spec.lower + near
+                  else " (at its upper bound)" if value >= spec.upper - near else "")
+            reasons.append(f"{name} = {value:.3g} {spec.unit} outside its plausible range "
+                           f"[{lo:.3g}, {hi:.3g}]{at}")
+            continue
+        given = float(getattr(model.params, name))
+        if given == 0.0:
+            continue
+        ratio, ref_ratio = value / given, reference.values.get(name, given) / given
+        outside = lambda r: not 1.0 / BASE_FACTOR <= r <= BASE_FACTOR
+        if outside(ratio) and not outside(ref_ratio):
+            reasons.append(f"{name} = {value:.3g} is {ratio:.2f}x the model's {given:.3g} (the "
+                           f"re-fit alone: {ref_ratio:.2f}x)")
+    return reasons
 
 
 def misset_candidates(model: Model, exclude: Iterable[str] = ()) -> list[str]:
@@ -319,13 +363,47 @@ def _param_text(res: FitResult, names: Sequence[str]) -> str:
                      for n in names)
 
 
+def _progress_bar(total: int, label: str | None):
+    """A tqdm bar on standard error (shown when it is a terminal), or None without a label."""
+    if label is None:
+        return None
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=label, unit="fit", leave=True, file=sys.stderr, disable=None)
+
+
+def _fit_hypotheses(model, fit_params, effects, refits, fit_one) -> dict:
+    """Steps 1-2: the reference (the base parameters re-fitted) and every candidate, from the
+    re-fitted base values (or the nearest valid start, see :func:`feasible_start`; a candidate
+    with no valid start is skipped and named in the verdict). ``fit_one(model, names, label)``
+    fits one hypothesis. Returns name -> fit, with ``"start notes"`` and ``"skipped"``."""
+    reference = fit_one(model, tuple(fit_params), REFERENCE)
+    fits = {REFERENCE: reference}
+    start_notes, skipped = {}, {}
+    for name, e in effects.items():
+        try:
+            m, start_notes[name] = feasible_start(reference.model, e)
+        except ValueError as err:
+            skipped[name] = str(err)
+            continue
+        fits[name] = fit_one(m, tuple(fit_params) + tuple(f"{name}.{p.name}" for p in e.params),
+                             name)
+    for name, own in refits.items():        # mis-set: the model's own effect re-fitted
+        extra = tuple(f"{own}.{p.name}" for p in model.effect(own).effect.params
+                      if f"{own}.{p.name}" not in fit_params)
+        fits[name] = fit_one(reference.model, tuple(fit_params) + extra, name)
+    return {**fits, "start notes": start_notes, "skipped": skipped}
+
+
 def rank_effects(model: Model, train, heldout, candidates: Iterable | None = None, *,
                  fit_params: Sequence[str] = DEFAULT_BASE, horizon: int = K_FIT,
                  k_fit: int | None = None, burn_in: int = BURN_IN, substeps: int | None = None,
                  drop_threshold: float = ADOPTION["drop_threshold"], n_boot: int = 200,
                  block_rows: int = 100, rng: np.random.Generator | None = None,
-                 fit_options: Mapping | None = None, misset: bool | Sequence[str] = False
-                 ) -> Ranking:
+                 fit_options: Mapping | None = None, misset: bool | Sequence[str] = False,
+                 progress: str | None = None) -> Ranking:
     """Rank candidate effects for ``model`` on ``train`` / ``heldout`` logs (module docstring).
 
     Parameters
@@ -346,6 +424,8 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
         effect of ``model`` with parameters, or a list of ``refit:<effect>`` names. Off by
         default, so that the default candidates (and the stored confusion results) stay the
         library's missing effects. ``candidates`` may name ``refit:<effect>`` too.
+    progress : label of a progress bar (tqdm, on standard error when it is a terminal) that
+        counts the fitted hypotheses and names the one being fitted; None: no bar.
     """
     t0 = time.perf_counter()
     if not isinstance(model, Model):
@@ -395,30 +475,29 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
     if not effects and not refits:
         raise ValueError("no candidate effect to rank")
 
-    # 1. reference: re-fit the base parameters
-    def fit_one(m, names):
-        # the same windows for every hypothesis; a stiffer start model integrates with more
-        # substeps (stable_substeps) instead of being refused
-        return fit(m, train_df, names, rng=np.random.default_rng(rng.integers(2**32)),
-                   **{**opts, "substeps": stable_substeps(m, substeps)})
+    # 1.-2. the reference and every candidate (_fit_hypotheses), the same windows for every
+    # hypothesis; a stiffer start model integrates with more substeps (stable_substeps) instead
+    # of being refused
+    bar = _progress_bar(1 + len(effects) + len(refits), progress)
 
-    reference = fit_one(model, tuple(fit_params))
-    fits: dict[str, FitResult] = {REFERENCE: reference}
-    # 2. candidates, from the re-fitted base values (or the nearest valid start, see
-    # feasible_start); a candidate with no valid start is skipped and named in the verdict
-    start_notes, skipped = {}, {}
-    for name, e in list(effects.items()):
-        try:
-            m, start_notes[name] = feasible_start(reference.model, e)
-        except ValueError as err:
-            skipped[name] = str(err)
-            del effects[name]
-            continue
-        fits[name] = fit_one(m, tuple(fit_params) + tuple(f"{name}.{p.name}" for p in e.params))
-    for name, own in refits.items():        # mis-set: the model's own effect re-fitted
-        extra = tuple(f"{own}.{p.name}" for p in model.effect(own).effect.params
-                      if f"{own}.{p.name}" not in fit_params)
-        fits[name] = fit_one(reference.model, tuple(fit_params) + extra)
+    def fit_one(m, names, label):
+        if bar is not None:
+            bar.set_postfix_str(label)
+        res = fit(m, train_df, names, rng=np.random.default_rng(rng.integers(2**32)),
+                  **{**opts, "substeps": stable_substeps(m, substeps)})
+        if bar is not None:
+            bar.update(1)
+        return res
+
+    try:
+        fits = _fit_hypotheses(model, fit_params, effects, refits, fit_one)
+    finally:
+        if bar is not None:
+            bar.close()
+    reference: FitResult = fits[REFERENCE]
+    start_notes, skipped = fits.pop("start notes"), fits.pop("skipped")
+    for name in skipped:
+        del effects[name]
     if not effects and not refits:
         raise ValueError(f"no candidate effect can be fitted: {skipped}")
 
@@ -500,6 +579,8 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
         for s, before, after in zip(states, rmse_ref, rmse):
             row[f"{s}_before"] = before
             row[f"{s}_after"] = after
+        reasons = implausible(res, reference, model) if name in cand_names else []
+        row.update(plausible=not reasons, stand_in="; ".join(reasons))
         if res is not None and name != REFERENCE:
             own = [n for n in res.values if n not in reference.values]
             row.update(delta_bic=res.bic() - reference.bic(), delta_aicc=res.aicc() - reference.aicc(),
@@ -517,7 +598,8 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
         row["passes"] = bool(name in cand_names and res.health != "failed"
                              and row["error_drop"] >= drop_threshold
                              and row["drop_lower95"] > ADOPTION["drop_lower_above"]
-                             and row["delta_bic"] < ADOPTION["delta_bic_below"])
+                             and row["delta_bic"] < ADOPTION["delta_bic_below"]
+                             and row["plausible"])
         if name in cand_names and errors[name] > e_ref * 1.02:
             row["flags"] = "; ".join(filter(None, [row["flags"],
                                                     "held-out error above the re-fit reference"]))
@@ -554,6 +636,15 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
         verdict = (f"no candidate explains the error significantly (rule: drop >= "
                    f"{drop_threshold:.0%} with interval above 0 and dBIC < 0; best {best}: "
                    f"drop {1 - errors[best] / e_ref:.1%})")
+    stand_ins = table[table["effect"].isin(cand_names) & ~table["plausible"]
+                      & (table["error_drop"] >= drop_threshold)
+                      & (table["drop_lower95"] > ADOPTION["drop_lower_above"])
+                      & (table["delta_bic"] < ADOPTION["delta_bic_below"])]
+    if not stand_ins.empty:
+        verdict += ("; not adopted, fitted values outside the plausible range (a stand-in for an "
+                    "effect the model lacks): " + "; ".join(
+                        f"{r.effect} (drop {r.error_drop:.1%}: {r.stand_in})"
+                        for r in stand_ins.itertuples()))
     if incomplete:
         verdict += (f"; a residual model removes {1 - errors[NONE_OF_THE_ABOVE] / remaining:.1%} "
                     "of the remaining held-out error: the effect library is incomplete")
@@ -602,12 +693,19 @@ class History:
 
 
 def greedy(model: Model, train, heldout, candidates: Iterable | None = None, *,
-           max_rounds: int = 4, **options) -> History:
+           max_rounds: int = 4, rank=None, progress: bool = False, refit_adopted: bool = False,
+           **options) -> History:
     """rank -> adopt the best -> re-rank, until the adoption rule fails (or ``max_rounds``).
 
     ``options`` go to :func:`rank_effects` (``misset=True``: in every round, ``refit:<effect>``
-    for each effect of the current model not adopted or re-fitted in an earlier round).
-    Returns a :class:`History`; its
+    for each effect of the current model not adopted or re-fitted in an earlier round);
+    ``rank``: the function that ranks one round, called as :func:`rank_effects` is (default
+    :func:`rank_effects`; :func:`drift.lab.store.stored_greedy` passes one that keeps each
+    round in the result store); ``progress``: a progress bar per round (``"round 1"``, ...);
+    ``refit_adopted``: the parameters of every effect adopted in an earlier round are re-fitted
+    with the base ones in the later rounds (``fit_params``), so that an effect adopted while
+    another was still missing does not keep what it absorbed of it (a latency fitted short
+    while the brake was missing). Returns a :class:`History`; its
     ``model`` is the last adopted model (``model`` itself when nothing was adopted).
     """
     misset = options.pop("misset", False)
@@ -626,12 +724,19 @@ def greedy(model: Model, train, heldout, candidates: Iterable | None = None, *,
         own = [c for c in own if c not in (cands or ())]        # named in candidates: once
         if cands is not None and not cands and not own:
             break
-        r = rank_effects(current, train, heldout, cands, misset=own, **options)
+        shown = {"progress": f"round {len(rankings) + 1}"} if progress else {}
+        r = (rank or rank_effects)(current, train, heldout, cands, misset=own, **shown, **options)
         rankings.append(r)
         if r.adopted is None:
             break
         current = adopt(current, r)
         adopted.append(r.adopted)
+        if refit_adopted:
+            name = r.adopted[len(MISSET):] if r.adopted.startswith(MISSET) else r.adopted
+            base = tuple(options.get("fit_params", DEFAULT_BASE))
+            options["fit_params"] = base + tuple(
+                n for n in (f"{name}.{p.name}" for p in current.effect(name).effect.params)
+                if n not in base)
         if pool is None and all(n in current.effect_names for n in EFFECTS):
             break
     return History(tuple(rankings), tuple(adopted), current)

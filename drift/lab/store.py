@@ -167,22 +167,34 @@ class _Tree:
     tree: dict
 
 
-def _check_tree(tree) -> _Tree:
-    """The tree, decoded whole as a check (a tree that reads but does not decode is damage:
-    ``ValueError``); a loop whose models name a user's effect is decoded by
-    :func:`stored_greedy`, which knows the effect."""
-    if not isinstance(tree, dict) or not {"rankings", "adopted", "model"} <= set(tree):
-        raise ValueError("not a stored greedy loop")
+def _decodes(tree, decode, what: str) -> None:
+    """``ValueError`` when ``decode(tree)`` fails (a tree that reads but does not decode is
+    damage), except for an unknown effect: a tree naming a user's effect is decoded by the
+    caller, which knows the effect."""
     try:
-        history = history_from_data(tree)
+        decode(tree)
     except KeyError as exc:
         if not str(exc.args[0] if exc.args else "").startswith("unknown effect"):
-            raise ValueError(f"not a stored greedy loop ({exc.__class__.__name__}: {exc})") from None
+            raise ValueError(f"not a stored {what} ({exc.__class__.__name__}: {exc})") from None
     except Exception as exc:        # noqa: BLE001 - any failure to decode is damage
-        raise ValueError(f"not a stored greedy loop ({exc.__class__.__name__}: {exc})") from None
-    else:
-        if not history.rankings:
-            raise ValueError("not a stored greedy loop (no round)")
+        raise ValueError(f"not a stored {what} ({exc.__class__.__name__}: {exc})") from None
+
+
+def _check_tree(tree) -> _Tree:
+    """The tree, decoded whole as a check (:func:`_decodes`)."""
+    if not isinstance(tree, dict) or not {"rankings", "adopted", "model"} <= set(tree):
+        raise ValueError("not a stored greedy loop")
+    if isinstance(tree["rankings"], list) and not tree["rankings"]:
+        raise ValueError("not a stored greedy loop (no round)")
+    _decodes(tree, history_from_data, "greedy loop")
+    return _Tree(tree)
+
+
+def _check_round(tree) -> _Tree:
+    """One stored round, decoded whole as a check (:func:`_decodes`)."""
+    if not isinstance(tree, dict) or not {"table", "fits", "verdict"} <= set(tree):
+        raise ValueError("not a stored ranking")
+    _decodes(tree, lambda t: _ranking(t, {}), "ranking")
     return _Tree(tree)
 
 
@@ -297,21 +309,60 @@ def stored_greedy(model, train, heldout, candidates: Iterable | None = None, *,
     run_options = {k: v for k, v in options.items() if k != "rng_seed"}
     if rng_seed is not None:
         run_options["rng"] = np.random.default_rng(int(rng_seed))
-    compute = lambda: greedy(model, train, heldout, cands, **run_options)
+    progress = bool(options.pop("progress", False))     # shown, not data
+    run_options.pop("progress", None)
+    user = [c for c in (cands or ()) if isinstance(c, Effect) and EFFECTS.get(c.name) is not c]
+    rank = None if store is None or rng_seed is not None else stored_rank(store, user)
+    compute = lambda: greedy(model, train, heldout, cands, rank=rank, progress=progress,
+                             **run_options)
     params = None if store is None else greedy_params(model, train, heldout, cands, options)
     got = through_store(GREEDY, params, compute, store)
+    return _decoded(GREEDY, params, got, lambda t: history_from_data(t, user), compute, store)
+
+
+def _decoded(study, params, got, decode, compute, store):
+    """``got`` (what :func:`through_store` gave) decoded; a stored tree that does not decode
+    with the user's effects is damage: quarantined, recomputed and stored again."""
     if not isinstance(got, _Tree):
         return got
-    user = [c for c in (cands or ()) if isinstance(c, Effect) and EFFECTS.get(c.name) is not c]
     try:
-        return history_from_data(got.tree, user)
-    except Exception as exc:        # noqa: BLE001 - a stored loop that does not decode: damage
+        return decode(got.tree)
+    except Exception as exc:        # noqa: BLE001 - a stored result that does not decode: damage
         from drift.cache import cache_dir, quarantine
 
-        path = cache_dir(store) / f"{GREEDY.name}-{GREEDY.key(params)}.json"
+        path = cache_dir(store) / f"{study.name}-{study.key(params)}.json"
         quarantine([path, path.with_suffix(".npz")],
                    f"its data does not decode ({exc.__class__.__name__}: {exc})")
-    return through_store(GREEDY, params, compute, store)       # recomputed and stored again
+    return through_store(study, params, compute, store)       # recomputed and stored again
+
+
+#: every round of a stored greedy loop on its own (:func:`stored_rank`): a longer loop, or a
+#: plain ranking before a greedy one, finds the rounds it shares with an earlier run.
+ROUND = Study("lab_round", NUMERICS, _ranking_data, _check_round, store="results",
+              depends=("lab", "vehicle"))
+
+
+def stored_rank(store: str, user_effects: Iterable[Effect] = ()):
+    """A ``rank`` for :func:`~drift.lab.rank.greedy` that keeps each round in ``store``
+    (:data:`ROUND`; key: the round's model, logs, candidates, mis-set candidates and options; a
+    round with a random generator is computed and not stored). ``user_effects``: the user's
+    :class:`Effect` objects a stored round may name."""
+    from drift.lab import rank as lab_rank
+
+    user = {e.name: e for e in user_effects}
+
+    def rank(model, train, heldout, candidates=None, **options):
+        shown = {k: options.pop(k) for k in ("progress",) if k in options}
+        compute = lambda: lab_rank.rank_effects(model, train, heldout, candidates, **shown,
+                                                **options)
+        if options.get("rng") is not None:
+            return compute()
+        options.pop("rng", None)
+        params = greedy_params(model, train, heldout, candidates, options)
+        got = through_store(ROUND, params, compute, store)
+        return _decoded(ROUND, params, got, lambda t: _ranking(t, user), compute, store)
+
+    return rank
 
 
 #: the stored fits of a model's base parameters (the notebooks' nominal models).

@@ -114,6 +114,14 @@ VELOCITY_PAIRS: dict[str, tuple[str, str]] = {"world": ("vx_world", "vy_world"),
 MAX_POSE_POINT_M = 10.0
 
 
+#: the fields of a :class:`LogFormat` without a default.
+REQUIRED_FIELDS: tuple[str, ...] = ("name", "columns", "pose_rate_hz")
+#: the defaults of the fields a recorder may not have (``packet_rate_hz`` None: the pose rate).
+DEFAULTS: Mapping[str, Any] = MappingProxyType({
+    "car": "", "packet_rate_hz": None, "pose_point_forward_m": 0.0, "pose_point_left_m": 0.0,
+    "yaw_offset_rad": 0.0})
+
+
 class LogFormatError(ValueError):
     """A raw log that does not follow its format.
 
@@ -152,16 +160,23 @@ class LogFormat:
     ``wheel_radius_m``: m, required with a ``wheel_speed`` column, ``None`` without
     (nothing to convert). ``onboard_every_row``: the recorder writes the on-board values
     with every pose row (one loop at ``pose_rate_hz``), so each row is a packet.
+
+    Required: ``name``, ``columns`` (the five roles ``x, y, yaw, steering, throttle`` at least)
+    and ``pose_rate_hz``. Every other field has a default (:data:`DEFAULTS`, in
+    ``docs/datasets.md``): ``car`` "" (unnamed), ``packet_rate_hz`` the pose rate (a recorder
+    without on-board packets writes its commands with the pose rows), the motion-capture point
+    at the centre of mass and the yaw offset 0 (``pose_point_forward_m``,
+    ``pose_point_left_m``, ``yaw_offset_rad``: an unknown marker offset is 0 by assumption).
     """
 
     name: str
-    car: str
     columns: Mapping[str, str]
     pose_rate_hz: float
-    packet_rate_hz: float
-    pose_point_forward_m: float
-    pose_point_left_m: float
-    yaw_offset_rad: float
+    car: str = ""
+    packet_rate_hz: float | None = None
+    pose_point_forward_m: float = 0.0
+    pose_point_left_m: float = 0.0
+    yaw_offset_rad: float = 0.0
     wheel_radius_m: float | None = None
     scale: Mapping[str, float] = field(default_factory=dict)
     wheel_speed_window_s: float = 0.0
@@ -174,6 +189,8 @@ class LogFormat:
     description: str = ""
 
     def __post_init__(self) -> None:
+        if self.packet_rate_hz is None:
+            object.__setattr__(self, "packet_rate_hz", self.pose_rate_hz)
         self._check_types()
         columns = dict(self.columns)
         scale = {k: float(v) for k, v in dict(self.scale).items()}
@@ -312,11 +329,12 @@ class LogFormat:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"LogFormat: unknown field(s) {unknown}; fields are {sorted(known)}")
-        missing = [f.name for f in dataclasses.fields(cls) if f.name not in data
-                   and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+        missing = [f for f in REQUIRED_FIELDS if f not in data]
         if missing:
-            raise ValueError(f"LogFormat: missing field(s) {missing} (the fields are documented in "
-                             f"the drift.logs.formats module and docs/datasets.md)")
+            raise ValueError(f"LogFormat: no value for the required field(s) {missing}; required "
+                             f"are only {list(REQUIRED_FIELDS)}, the others have defaults "
+                             f"({', '.join(f'{k}={v!r}' for k, v in DEFAULTS.items())}; "
+                             f"docs/datasets.md, 'Adding a log format')")
         return cls(**data)
 
     def __reduce__(self):
@@ -330,9 +348,13 @@ class LogFormat:
 
     @classmethod
     def from_json(cls, path: str | os.PathLike[str]) -> "LogFormat":
-        """Read a format written by :meth:`to_json` (or by hand)."""
+        """Read a format written by :meth:`to_json` (or by hand; without a ``name`` the file's
+        stem names it)."""
         with open(path, encoding="utf-8") as handle:
-            return cls.from_dict(json.load(handle))
+            data = json.load(handle)
+        if isinstance(data, dict):
+            data.setdefault("name", Path(path).stem)
+        return cls.from_dict(data)
 
 
 # The DART recorder (ROS_packages/racecar_pkg/src/record_sensors_and_vicon.py), as documented in

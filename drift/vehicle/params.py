@@ -30,7 +30,11 @@ class Param:
     """Specification of one physical parameter.
 
     ``name``, ``unit`` (SI, ``"-"`` if dimensionless), ``default``, closed
-    bounds ``lower <= value <= upper`` and a one-line physical ``meaning``.
+    bounds ``lower <= value <= upper`` and a one-line physical ``meaning``;
+    ``plausible``: the closed range ``(low, high)`` inside the bounds that the
+    physics allows for a car of this kind (None: the bounds). The bounds keep a
+    fit numerically valid; a fitted value outside the plausible range is a
+    symptom (:func:`drift.lab.rank.implausible`), not an answer.
     """
 
     name: str
@@ -39,11 +43,23 @@ class Param:
     lower: float
     upper: float
     meaning: str
+    plausible: tuple[float, float] | None = None
 
     def __post_init__(self):
         if not (self.lower <= self.default <= self.upper):
             raise ValueError(f"parameter {self.name!r}: default {self.default} outside "
                              f"[{self.lower}, {self.upper}]")
+        if self.plausible is not None:
+            lo, hi = self.plausible
+            if not (self.lower <= lo <= self.default <= hi <= self.upper):
+                raise ValueError(f"parameter {self.name!r}: plausible range {self.plausible} "
+                                 f"must hold the default {self.default} and lie within the "
+                                 f"bounds [{self.lower}, {self.upper}]")
+
+    @property
+    def plausible_range(self) -> tuple[float, float]:
+        """``plausible``, or the bounds when none is given."""
+        return self.plausible if self.plausible is not None else (self.lower, self.upper)
 
     def check(self, value: Any, owner: str = "") -> float:
         """Return ``value`` as a float, or raise ``ValueError`` naming the parameter."""
@@ -154,6 +170,38 @@ class VehicleParams:
             [(s.name, f"{getattr(self, s.name):.6g}", s.unit, f"[{s.lower:g}, {s.upper:g}]",
               s.meaning) for s in self.specs()],
             ("parameter", "value", "unit", "bounds", "meaning"))
+
+
+#: the equation each base parameter enters (:mod:`drift.vehicle.model`'s docstring), for the
+#: model card (:func:`drift.lab.model_io.model_card`): what a car's published value must mean.
+EQUATIONS: Mapping[str, str] = {
+    "mass": "m (vx_dot - r vy) = Fx_f cos(delta) - Fy_f sin(delta) + Fx_r - X_res; "
+            "static loads Fz_f = m g lr / l, Fz_r = m g lf / l",
+    "lf": "Fz_r = m g lf / l; Jz r_dot = lf (Fx_f sin(delta) + Fy_f cos(delta)) - lr Fy_r",
+    "lr": "Fz_f = m g lr / l; Jz r_dot = lf (...) - lr Fy_r",
+    "yaw_inertia": "Jz r_dot = lf (Fx_f sin(delta) + Fy_f cos(delta)) - lr Fy_r",
+    "wheel_radius": "kappa = (omega R - v_lon) / vref; "
+                    "J_w omega_dot = R (F_d - Fx_f - Fx_r) - T_res",
+    "wheel_inertia": "J_w omega_dot = R (F_d - Fx_f - Fx_r) - T_res (all wheels and the rotor, "
+                     "reflected to the wheels)",
+    "steer_left": "delta = a g + b g^2, g = tanh(k s) / tanh(k), a = (left + right) / 2, "
+                  "b = (left - right) / 2: delta(+1) = left",
+    "steer_right": "the same map: delta(-1) = -right",
+    "steer_shape": "the same map: k, g = tanh(k s) / tanh(k)",
+    "motor_force": "F_d = F_motor throttle at zero wheel speed (per unit throttle, at the wheels; "
+                   "motor_curve makes it F_d - |F_d| omega R / v_free, a back-EMF that scales with "
+                   "the throttle: no resistance when coasting, which is rolling_resistance's)",
+    "tire_b_front": "mu_y,f(alpha) = D sin(C atan(B alpha)), Fy_f = Fz_f mu_y,f",
+    "tire_c_front": "mu_y,f(alpha) = D sin(C atan(B alpha))",
+    "tire_d_front": "mu_y,f(alpha) = D sin(C atan(B alpha)): the front axle's peak friction",
+    "tire_b_rear": "mu_y,r(alpha) = D sin(C atan(B alpha)), Fy_r = Fz_r mu_y,r",
+    "tire_c_rear": "mu_y,r(alpha) = D sin(C atan(B alpha))",
+    "tire_d_rear": "mu_y,r(alpha) = D sin(C atan(B alpha)): the rear axle's peak friction",
+    "tire_b_long": "mu_x(kappa) = Dx sin(Cx atan(Bx kappa)), Fx = Fz mu_x (both axles)",
+    "tire_c_long": "mu_x(kappa) = Dx sin(Cx atan(Bx kappa))",
+    "tire_d_long": "mu_x(kappa) = Dx sin(Cx atan(Bx kappa)): the longitudinal peak friction",
+    "v_eps": "vref = (v_lon^4 + v_eps^4)^(1/4), the slips' reference speed",
+}
 
 
 class Values(Mapping[str, Any]):
