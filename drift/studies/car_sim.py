@@ -480,8 +480,8 @@ def learning_runs(seeds, cfg: CarStudyConfig, init: str = "ocp", *, jobs: int | 
 
 #: the learner configurations compared on the Fig 6 drift (``docs/sigma-c.md``, the ablation
 #: notebook ``car_learning_ablation``): the reference PILCO as the figures ran it, then the
-#: learned noise propagated, alone and with a tighter hyperparameter curb or fewer policy
-#: centres. Every arm has ``ABLATION_UPDATES`` updates and ``ABLATION_EVAL`` executions of each
+#: learned noise propagated, alone and with a tighter hyperparameter curb, fewer policy centres
+#: or a larger optimiser budget per update. Every arm has ``ABLATION_UPDATES`` updates and ``ABLATION_EVAL`` executions of each
 #: policy (common random numbers), so that a curve is judged at convergence on enough executions.
 ABLATION_UPDATES = 12
 ABLATION_EVAL = 20
@@ -492,4 +492,5 @@ ABLATION_ARMS = {
     "noise, tight curb": replace(_ABLATION_BASE, propagate_noise=True, curb_snr=100.0,
                                  curb_ls=10.0),
     "noise, 10 centres": replace(_ABLATION_BASE, propagate_noise=True, n_basis=10),
+    "noise, 30 L-BFGS its": replace(_ABLATION_BASE, propagate_noise=True, opt_iter=30),
 }

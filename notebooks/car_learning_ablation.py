@@ -1,0 +1,208 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Does the car keep learning? PILCO's updates on the Fig 6 drift, learner by learner
+#
+# **What the paper says.** Fig 6 compares the optimal-control prior in $\Sigma_c$ with "the
+# policy from $\Sigma_c$ after several policy improvement steps are made", and §II describes
+# PILCO's loop as repeating "until satisfactory performance is obtained". A learner whose
+# updates make the executed policy worse after a few steps, while its model predicts that they
+# keep helping, does not do what that loop needs.
+#
+# **What this notebook measures.** The Fig 6 drift in $\Sigma_c$ (simulation only), learned from
+# the optimal-control prior with each configuration of `drift.studies.car_sim.ABLATION_ARMS`:
+# the reference PILCO as the figures ran it, the dynamics GP's learned noise propagated in the
+# predictions (`drift.mm.propagate.WithNoise`), and that with one more change each (a tighter
+# hyperparameter curb, fewer policy centres, a larger optimiser budget per update).
+# Every arm: `n_runs` learning runs of `ABLATION_UPDATES` updates, every update's policy executed
+# `ABLATION_EVAL` times with common random numbers. Judged on the whole curve, at its end, not at
+# a chosen update: the rise from each run's best update to its last (paired over the common
+# executions, in standard errors), the last policy against the prior (paired over runs), and how
+# often the executed states fall inside the predicted ±2 std. `docs/sigma-c.md` reads the tables.
+
+# %% tags=["parameters"]
+figures_dir = "../figures"
+arms = ["reference", "noise", "noise, tight curb", "noise, 10 centres", "noise, 30 L-BFGS its"]
+n_runs = 5
+overrides = {}
+rise_se = 2.0
+jobs = 2
+
+# %%
+from dataclasses import replace
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from drift.domains.car import DT
+from drift.plotting import save_figure, save_table, use_style
+from drift.studies import car_sim
+
+use_style()
+configs = {arm: replace(car_sim.ABLATION_ARMS[arm], **overrides) for arm in arms}
+runs = {arm: car_sim.learning_runs(range(n_runs), cfg, "ocp", jobs=jobs, progress=arm)
+        for arm, cfg in configs.items()}
+assert all(len(r) == n_runs for r in runs.values()), "one learning run per seed and arm"
+
+# %% [markdown]
+# ## The learning curves
+# Per arm and update: the executed cost of the update's policy (mean of its executions, then the
+# mean over runs, with the standard error over runs) and the cost the model predicted for it.
+
+# %%
+curve_rows = []
+for arm, rs in runs.items():
+    C = np.array([r.curve.mean(axis=1) for r in rs])              # (runs, updates + 1)
+    P = np.array([np.r_[np.nan, r.predicted] for r in rs])
+    for k in range(C.shape[1]):
+        curve_rows.append({"arm": arm, "update": k, "executed mean": C[:, k].mean(),
+                           "executed SE": C[:, k].std(ddof=1) / np.sqrt(len(C)) if len(C) > 1 else np.nan,
+                           "predicted mean": np.nanmean(P[:, k]) if k else np.nan})
+curves = pd.DataFrame(curve_rows)
+save_table(curves, figures_dir, "table_ablation_curves", floatfmt=".3g")
+
+fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+for i, arm in enumerate(arms):
+    c = curves[curves["arm"] == arm]
+    colour = f"C{i}"
+    for ax in axes:
+        ax.plot(c["update"], c["executed mean"], "-o", ms=3, color=colour, label=arm)
+    axes[0].fill_between(c["update"], c["executed mean"] - c["executed SE"],
+                         c["executed mean"] + c["executed SE"], color=colour, alpha=0.15)
+    axes[1].plot(c["update"], c["predicted mean"], "--", color=colour)
+axes[0].set_title("executed cost, mean over runs ± 1 SE")
+axes[1].set_title("executed (solid) and predicted (dashed)")
+for ax in axes:
+    ax.set_xlabel("PILCO update")
+axes[0].set_ylabel(f"episode cost (eq 7 summed over {configs[arms[0]].H * DT:g} s)")
+handles, labels = axes[0].get_legend_handles_labels()
+fig.legend(handles, labels, loc="lower center", ncol=len(arms), fontsize=8, frameon=False)
+fig.suptitle(f"Fig 6 drift in Σc (simulation), {n_runs} runs per learner configuration")
+fig.tight_layout(rect=(0, 0.07, 1, 1))
+save_figure(fig, figures_dir, "fig_ablation_curves")
+
+# %% [markdown]
+# ## At the end of the curve
+# Per arm: the prior's cost, the best and the last update's (means over runs); the last policy
+# against the prior (paired over runs: the difference and its SE); per run, the rise from its
+# best update to its last, paired over the common executions, in that difference's SE, and the
+# number of runs where it exceeds `rise_se` SE (a learner that keeps learning has none); the share of executed states inside the predicted ±2 std at the last
+# update, and the dynamics GP's median signal-to-noise ratio (sf / sn) there.
+
+# %%
+def rise_in_se(r):
+    """The rise of run ``r``'s curve from its best update to its last, in the SE of the paired
+    difference of their executions (common random numbers), or 0 when the last is the best."""
+    C = r.curve
+    b = r.best_update
+    if b == len(C) - 1:
+        return 0.0
+    d = C[-1] - C[b]
+    se = d.std(ddof=1) / np.sqrt(len(d))
+    return float(d.mean() / se) if se > 0 else np.inf
+
+
+def inside_2std(r, k):
+    """Share of the executed states of update ``k``'s policy inside the predicted ±2 std."""
+    X = np.array([e.x for e in r.evaluations[k]])                # (n_eval, H+1, D)
+    m, s = r.pred_mean[k - 1], r.pred_std[k - 1]
+    return float(np.mean(np.abs(X - m) <= 2 * s))
+
+
+summary_rows = []
+for arm, rs in runs.items():
+    prior = np.array([r.curve[0].mean() for r in rs])
+    last = np.array([r.curve[-1].mean() for r in rs])
+    best = np.array([r.curve.mean(axis=1).min() for r in rs])
+    d = prior - last
+    se = d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else np.nan
+    rises = np.array([rise_in_se(r) for r in rs])
+    log_hyp = np.array([r.log_hyp[-1] for r in rs])              # (runs, D+U+2, E)
+    snr = np.exp(log_hyp[:, -2] - log_hyp[:, -1])
+    summary_rows.append({
+        "arm": arm, "updates": rs[0].n_updates, "executions": rs[0].curve.shape[1],
+        "prior": prior.mean(), "best (mean of runs' best)": best.mean(), "last": last.mean(),
+        "prior - last": d.mean(), "prior - last SE": se,
+        "prior - last (SE)": d.mean() / se if se > 0 else np.nan,
+        "rise best→last, mean": float(np.mean(last - best)),
+        "largest rise best→last (SE)": rises.max(),
+        f"runs rising > {rise_se:g} SE": int(np.sum(rises > rise_se)),
+        "inside ±2 std, last": np.mean([inside_2std(r, r.n_updates) for r in rs]) if rs[0].n_updates else np.nan,
+        "GP SNR median, last": float(np.median(snr)),
+    })
+summary = pd.DataFrame(summary_rows)
+save_table(summary, figures_dir, "table_ablation_summary", floatfmt=".3g")
+summary
+
+# %% [markdown]
+# ## The dynamics GP along the run
+# Per arm and update: the median over runs and outputs of the GP's signal-to-noise ratio and of
+# its length scales relative to the first update's (the GP keeps at most `max_points` points: 300
+# is 5 episodes of 60 steps), and the share of executed states inside the predicted ±2 std.
+
+# %%
+gp_rows = []
+for arm, rs in runs.items():
+    for k in range(1, rs[0].n_updates + 1):
+        lh = np.array([r.log_hyp[k - 1] for r in rs])
+        lh1 = np.array([r.log_hyp[0] for r in rs])
+        gp_rows.append({"arm": arm, "update": k,
+                        "training points": min(configs[arm].H * k, configs[arm].max_points),
+                        "SNR median": float(np.median(np.exp(lh[:, -2] - lh[:, -1]))),
+                        "length scale / first, median": float(np.median(np.exp(lh[:, :-2] - lh1[:, :-2]))),
+                        "inside ±2 std": np.mean([inside_2std(r, k) for r in rs])})
+gp = pd.DataFrame(gp_rows)
+save_table(gp, figures_dir, "table_ablation_gp", floatfmt=".3g")
+gp.pivot(index="update", columns="arm", values="inside ±2 std")
+
+# %% [markdown]
+# ## Which learner keeps learning
+# The rule, fixed before the numbers: an arm keeps learning when no run's curve rises by more
+# than `rise_se` SE from its best update to its last and its last policy is below the prior by
+# more than 2 SE (paired over runs); of those, the one with the lowest last-update cost. The
+# text below is generated from the summary table (`docs/sigma-c.md` quotes it).
+
+# %%
+from drift.plotting import save_snippet
+
+keeps = summary[(summary[f"runs rising > {rise_se:g} SE"] == 0) & (summary["prior - last (SE)"] > 2)]
+chosen = keeps.sort_values("last").iloc[0]["arm"] if len(keeps) else None
+cols = ["arm", "prior", "best (mean of runs' best)", "last", "prior - last (SE)",
+        "rise best→last, mean", "largest rise best→last (SE)", f"runs rising > {rise_se:g} SE", "inside ±2 std, last"]
+lines = [f"{n_runs} runs per arm, {int(summary['updates'].iloc[0])} updates, "
+         f"{int(summary['executions'].iloc[0])} executions of every policy (Σc, simulation).", "",
+         summary[cols].to_markdown(index=False, floatfmt=".3g"), ""]
+if chosen is None:
+    lines.append(f"No arm keeps learning by the rule (no run rising more than {rise_se:g} SE from "
+                 "its best update to its last, the last policy more than 2 SE below the prior).")
+else:
+    lines.append(f"By the rule (no run rising more than {rise_se:g} SE from its best update to its "
+                 f"last, the last policy more than 2 SE below the prior, then the lowest last "
+                 f"cost), the learner that keeps learning is **{chosen}**; "
+                 f"{len(keeps)} of {len(summary)} arms pass the rule.")
+by = summary.set_index("arm")
+best_col, rise_col = "best (mean of runs' best)", "rise best→last, mean"
+rising = f"runs rising > {rise_se:g} SE"
+if {"reference", "noise"} <= set(by.index):
+    ref, noi = by.loc["reference"], by.loc["noise"]
+    lines += ["", f"The reference PILCO's predictions hold {ref['inside ±2 std, last']:.0%} of the "
+              f"executed states inside their ±2 std at the last update; with the learned noise "
+              f"propagated, {noi['inside ±2 std, last']:.0%}. Its last policy costs "
+              f"{noi['last']:.3g} against the reference's {ref['last']:.3g} (best updates "
+              f"{noi[best_col]:.3g} and {ref[best_col]:.3g}). The arms end above their runs' best "
+              f"update by {summary[rise_col].min():.2g} to {summary[rise_col].max():.2g} on "
+              f"average; {int(summary[rising].sum())} of {n_runs * len(summary)} runs rise by "
+              f"more than {rise_se:g} SE of their paired executions."]
+save_snippet("\n".join(lines), figures_dir, "car_ablation")
+print("\n".join(lines))
