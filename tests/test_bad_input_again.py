@@ -307,7 +307,8 @@ def test_diagnose_says_a_held_out_log_was_left_out_as_flagged(sim, tmp_path, cap
 def test_diagnose_holds_out_a_tidy_datasets_piece_as_spelled_on_the_command_line(
         sim, tmp_path, monkeypatch):
     with contextlib.redirect_stdout(io.StringIO()):
-        assert main(["logs", "convert", str(sim[0]), str(sim[1]), "--name", "dataset", "--out", str(tmp_path / "t")]) == 0
+        assert main(["logs", "convert", str(sim[0]), str(sim[1]), "--name", "dataset",
+                     "--out", str(tmp_path / "t")]) == 0
     tidy = f"{tmp_path / 't' / 'dataset.csv'}@1:"
     code, train, held = _held_out_by_diagnose(monkeypatch, sim[2], tidy, "--heldout",
                                               "dataset.csv@1:", "--out", tmp_path / "d")

@@ -196,3 +196,17 @@ def test_a_model_file_whose_values_are_valid_only_together_loads():
         bad = model_dict(m)
         bad["parameters"]["load_transfer.cog_height"] = 0.06
         model_from_dict(bad)
+
+
+def test_the_default_candidates_are_keyed_by_name(hidden_motor_lag, monkeypatch):
+    """A loop with the default candidates (None) has the key of the explicit list of library
+    effects the model lacks, so an effect added to the library later gives another key instead
+    of serving a loop computed without it."""
+    import drift.lab.store as store_mod
+
+    nominal, train, held = hidden_motor_lag
+    explicit = [n for n in store_mod.EFFECTS if n not in nominal.effect_names]
+    key = store.greedy_params(nominal, train, held, None, {"max_rounds": 1})
+    assert key == store.greedy_params(nominal, train, held, explicit, {"max_rounds": 1})
+    monkeypatch.setattr(store_mod, "EFFECTS", {**store_mod.EFFECTS, "spring_drag": SpringDrag()})
+    assert store.greedy_params(nominal, train, held, None, {"max_rounds": 1}) != key

@@ -280,8 +280,12 @@ def _writable(store: str) -> bool:
 
 def greedy_params(model, train, heldout, candidates, options: Mapping) -> dict | None:
     """The store parameters of a greedy loop (module docstring), or None when not storable."""
-    names = None if candidates is None else _candidate_names(list(candidates))
-    if candidates is not None and names is None:
+    if candidates is None:
+        # the loop's default candidates by name (every library effect the model lacks), so that
+        # an effect added to the library later makes another key, not a stale stored loop
+        candidates = [e for name, e in EFFECTS.items() if name not in model.effect_names]
+    names = _candidate_names(list(candidates))
+    if names is None:
         return None
     opts = {}
     for k, v in options.items():
