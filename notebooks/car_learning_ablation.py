@@ -206,3 +206,8 @@ if {"reference", "noise"} <= set(by.index):
               f"more than {rise_se:g} SE of their paired executions."]
 save_snippet("\n".join(lines), figures_dir, "car_ablation")
 print("\n".join(lines))
+# a bug, not a finding, if it fails: every arm's runs have their updates and executions, and the
+# rule's choice is an arm that passes it
+assert all(r.n_updates == configs[a].n_iter and r.curve.shape[1] == configs[a].n_eval
+           for a, rs in runs.items() for r in rs), "a run without its updates or executions"
+assert chosen is None or chosen in set(keeps["arm"]), "the chosen arm does not pass the rule"

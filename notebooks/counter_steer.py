@@ -73,3 +73,5 @@ else:
     text += "This car steers neither way consistently in its drift."
 save_snippet(text, figures_dir, "dart_steering")
 print(text)
+# a bug, not a finding, if it fails: each drift run turns fast for seconds (20 Hz rows)
+assert (sides["samples"] >= 100).all(), "a DART drift run with under 5 s of fast turning"

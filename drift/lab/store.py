@@ -38,7 +38,9 @@ from drift.lab.rank import MISSET, History, Ranking, combine, greedy
 from drift.vehicle import EFFECTS, Effect, get_effect
 
 #: numerics version of the stored lab rankings (bump when a change alters their numbers or text).
-NUMERICS = "3"
+#: 4: each candidate's plausible range and the stand-in flag (columns ``plausible``, ``stand_in``;
+#: a stand-in does not pass), the library's ``brake_reverse`` effect.
+NUMERICS = "4"
 #: numerics version of the stored fits (:data:`FIT`).
 FIT_NUMERICS = "1"
 
