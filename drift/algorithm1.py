@@ -25,7 +25,7 @@ import numpy as np
 from drift import records
 
 from drift.parallel import map_runs
-from drift.pilco import PilcoConfig, PilcoRun, moment_dynamics, pilco
+from drift.pilco import PilcoConfig, PilcoRun, moment_dynamics, pilco, with_learned_noise
 from drift.mm.propagate import value_and_grad
 
 
@@ -124,9 +124,12 @@ def _score_sim(world, run: PilcoRun, rng, n_eval: int = 5) -> float:
     return float(np.mean([world.rollout(run.policy, H, rng).total_cost for _ in range(n_eval)]))
 
 
-def _score_mixed(world, run: PilcoRun, rw_model, mixing, H: int) -> float:
-    """Predicted expected cost of the run's policy under its final mixed model."""
+def _score_mixed(world, run: PilcoRun, rw_model, mixing, H: int, noise: bool = False) -> float:
+    """Predicted expected cost of the run's policy under its final mixed model (with the Σc
+    model's learned noise when the re-planning propagated it, ``noise``)."""
     dyn = moment_dynamics(run.model, rw_model=rw_model, **mixing)
+    if noise:
+        dyn = with_learned_noise(dyn, run.model)
     J, _, _ = value_and_grad(run.policy, world.m0, world.S0, world.plant, dyn, world.cost, H,
                              grad=False)
     return float(J)
@@ -182,7 +185,8 @@ def algorithm1(sim_world, real_world, init_policy_fn: Callable, cfg: Alg1Config,
                   sim_run.episodes, rw_model, cfg.mixing, init_policy_fn)
                  for k in range(cfg.n_replan_instances)]
         runs = map_runs(_sim_instance, jobs7, jobs=jobs)
-        scores = [_score_mixed(sim_world, r, rw_model, cfg.mixing, cfg.replan.H) for r in runs]
+        scores = [_score_mixed(sim_world, r, rw_model, cfg.mixing, cfg.replan.H,
+                               cfg.replan.propagate_noise) for r in runs]
         best = int(np.argmin(scores))
         stages.append(Stage(line=7, world="sim", run=runs[best], candidates=tuple(runs),
                             scores=tuple(scores), rw_model=rw_model))

@@ -38,7 +38,9 @@ class PilcoConfig:
     per update, ``gp_restarts`` restarts of the evidence maximization, ``max_points`` the most
     training points the dynamics GP keeps (:func:`drift.gp.fit_subset`; ``None``: all),
     ``curb_snr`` and ``curb_ls`` the evidence's hyperparameter curb (:func:`drift.gp.fit`; the
-    defaults are train.m's)."""
+    defaults are train.m's). ``propagate_noise``: the predictions also carry the dynamics GP's
+    learned noise variance as process noise (:class:`drift.mm.propagate.WithNoise`, wrapped
+    around whatever ``make_dynamics`` builds); the reference PILCO does not, the default."""
 
     H: int = 60
     n_iter: int = 4
@@ -48,12 +50,13 @@ class PilcoConfig:
     max_points: int | None = None
     curb_snr: float = 1000.0
     curb_ls: float = 100.0
+    propagate_noise: bool = False
 
 
 #: :class:`PilcoConfig` fields added after results were stored, with their defaults: a stored
 #: result's key leaves such a field out at its default (:func:`config_key`), so those results
 #: stay theirs.
-LATER_FIELDS = {"curb_snr": 1000.0, "curb_ls": 100.0}
+LATER_FIELDS = {"curb_snr": 1000.0, "curb_ls": 100.0, "propagate_noise": False}
 
 
 def config_key(d: dict) -> dict:
@@ -127,6 +130,15 @@ def moment_dynamics(model: GPModel, rw_model: GPModel | None = None, **mixing):
     return GPDynamics.from_model(model)
 
 
+def with_learned_noise(dynamics, model: GPModel):
+    """``dynamics`` whose every predicted step also carries ``model``'s learned noise variance
+    (:class:`drift.mm.propagate.WithNoise`): the noise of the GP that was trained on the data,
+    for a mixed or forward-transfer model too (its own GP's)."""
+    from drift.mm.propagate import WithNoise
+
+    return WithNoise.from_model(dynamics, model)
+
+
 def optimize_policy(policy, dynamics, world, H: int, *, max_iter: int = 60, gamma: float = 1.0):
     """Minimize the expected cumulative cost over the policy parameters (L-BFGS-B with the exact
     gradient). Returns ``(policy, J, status)``; the best finite point is kept even when the line
@@ -165,7 +177,8 @@ def pilco(world, policy, rng: np.random.Generator, cfg: PilcoConfig, *,
 
     Each iteration: train the GP on all episodes (with ``prior_mean`` for forward transfer),
     build the moment-matching dynamics (``make_dynamics(model)``, default
-    :func:`moment_dynamics`), optimize the policy, run one episode with it.
+    :func:`moment_dynamics`; with ``cfg.propagate_noise`` the model's learned noise added,
+    :func:`with_learned_noise`), optimize the policy, run one episode with it.
     """
     make_dynamics = moment_dynamics if make_dynamics is None else make_dynamics
     episodes = list(episodes)
@@ -178,6 +191,8 @@ def pilco(world, policy, rng: np.random.Generator, cfg: PilcoConfig, *,
                             max_points=cfg.max_points, curb_snr=cfg.curb_snr,
                             curb_ls=cfg.curb_ls)
         dynamics = make_dynamics(model)
+        if cfg.propagate_noise:
+            dynamics = with_learned_noise(dynamics, model)
         policy, J, status = optimize_policy(policy, dynamics, world, cfg.H,
                                             max_iter=cfg.opt_iter, gamma=cfg.gamma)
         ep = world.rollout(policy, cfg.H, rng)

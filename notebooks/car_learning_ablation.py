@@ -46,8 +46,9 @@ import numpy as np
 import pandas as pd
 
 from drift.domains.car import DT
-from drift.plotting import save_figure, save_table, use_style
+from drift.plotting import save_figure, save_snippet, save_table, use_style
 from drift.studies import car_sim
+from drift.studies.car_metrics import rise_from_best
 
 use_style()
 configs = {arm: replace(car_sim.ABLATION_ARMS[arm], **overrides) for arm in arms}
@@ -103,14 +104,8 @@ save_figure(fig, figures_dir, "fig_ablation_curves")
 # %%
 def rise_in_se(r):
     """The rise of run ``r``'s curve from its best update to its last, in the SE of the paired
-    difference of their executions (common random numbers), or 0 when the last is the best."""
-    C = r.curve
-    b = r.best_update
-    if b == len(C) - 1:
-        return 0.0
-    d = C[-1] - C[b]
-    se = d.std(ddof=1) / np.sqrt(len(d))
-    return float(d.mean() / se) if se > 0 else np.inf
+    difference of their executions (common random numbers; :func:`car_metrics.rise_from_best`)."""
+    return rise_from_best(r.curve)[0]
 
 
 def inside_2std(r, k):
@@ -167,6 +162,106 @@ save_table(gp, figures_dir, "table_ablation_gp", floatfmt=".3g")
 gp.pivot(index="update", columns="arm", values="inside ±2 std")
 
 # %% [markdown]
+# ## Why an update makes the executed policy worse while the model predicts it better
+# Per run and update `k` of the arms in `diagnosed`: the gap between the executed and the
+# predicted cost; how far the predicted trajectory goes from the data — the training episodes
+# are one execution of each earlier policy, so the stored executions of policies `0..k-1` are
+# draws of the same distribution as the data the GP was trained on: the mean over the predicted
+# steps of the distance to the nearest of those states (each state divided by its spread in
+# them), and per state the share of predicted steps outside their 1–99 % range; whether the
+# executions fall inside the predicted ±2 std; the dynamics GP's training points and SNR; and
+# the steering of the executions (its total variation per second, and the share of steps at
+# more than 90 % of full lock: the chatter at full lock of Fig 6a). The Spearman correlations
+# over all (run, update) pairs say which of these goes with the gap.
+
+# %%
+from scipy.stats import spearmanr
+
+state_names = ("vx", "vy", "r", "vw")
+
+
+def diagnosis_rows(arm, r):
+    cfg = configs[arm]
+    rows = []
+    for k in range(1, r.n_updates + 1):
+        data = np.concatenate([np.array([e.x for e in r.evaluations[j]]).reshape(-1, len(state_names))
+                               for j in range(k)])
+        scale = data.std(axis=0)
+        scale[scale == 0] = 1.0
+        M = r.pred_mean[k - 1][:, :len(state_names)]
+        dist = np.sqrt((((M[:, None, :] - data[None, :, :]) / scale) ** 2).sum(axis=2)).min(axis=1)
+        lo, hi = np.quantile(data, [0.01, 0.99], axis=0)
+        steer = np.array([np.asarray(e.u)[:, 0] for e in r.evaluations[k]])
+        lh = r.log_hyp[k - 1]
+        row = {"arm": arm, "run": r.seed, "update": k,
+               "executed": r.curve[k].mean(), "predicted": r.predicted[k - 1],
+               "gap (executed - predicted)": r.curve[k].mean() - r.predicted[k - 1],
+               "rise from previous update": r.curve[k].mean() - r.curve[k - 1].mean(),
+               "distance to data (mean)": float(dist.mean()),
+               "inside ±2 std": inside_2std(r, k),
+               "training points": min(cfg.H * k, cfg.max_points),
+               "SNR median": float(np.median(np.exp(lh[-2] - lh[-1]))),
+               "steering variation (1/s)": float(np.abs(np.diff(steer, axis=1)).sum(axis=1).mean() / (cfg.H * DT)),
+               "steps at full lock": float(np.mean(np.abs(steer) > 0.9))}
+        for i, name in enumerate(state_names):
+            row[f"outside data, {name}"] = float(np.mean((M[:, i] < lo[i]) | (M[:, i] > hi[i])))
+        rows.append(row)
+    return rows
+
+
+diagnosed = [a for a in ("reference", "noise") if a in runs]
+diag = pd.DataFrame([row for a in diagnosed for r in runs[a] for row in diagnosis_rows(a, r)])
+save_table(diag, figures_dir, "table_ablation_diagnosis", floatfmt=".3g")
+measures = ["distance to data (mean)", "inside ±2 std", "training points", "SNR median",
+            "steering variation (1/s)", "steps at full lock"] + [f"outside data, {n}" for n in state_names]
+corr_rows = []
+for arm in diagnosed:
+    d = diag[diag.arm == arm]
+    for m in measures:
+        for target_col in ("gap (executed - predicted)", "rise from previous update"):
+            rho, p_value = spearmanr(d[m], d[target_col]) if len(d) > 2 else (np.nan, np.nan)
+            corr_rows.append({"arm": arm, "measure": m, "with": target_col, "Spearman rho": rho,
+                              "p": p_value, "pairs": len(d)})
+corr = pd.DataFrame(corr_rows)
+save_table(corr, figures_dir, "table_ablation_diagnosis_correlation", floatfmt=".3g")
+by_update = diag.groupby(["arm", "update"])[["executed", "predicted", "distance to data (mean)",
+                                               "inside ±2 std", "steering variation (1/s)",
+                                               "steps at full lock"]].mean()
+save_table(by_update.reset_index(), figures_dir, "table_ablation_diagnosis_by_update", floatfmt=".3g")
+by_update
+
+# %%
+if "reference" in diagnosed and len(diag[diag.arm == "reference"]) > 2:
+    c = corr[(corr.arm == "reference") & (corr["with"] == "gap (executed - predicted)")].set_index("measure")
+    ref = diag[diag.arm == "reference"]
+    early, late = ref[ref["update"] <= 4], ref[ref["update"] > 4]
+    strongest = c["Spearman rho"].abs().idxmax()
+    text = (f"Reference PILCO, {len(ref)} (run, update) pairs: the gap between the executed and the "
+            f"predicted cost goes with {strongest} (Spearman ρ = {c.loc[strongest, 'Spearman rho']:.2f}, "
+            f"p = {c.loc[strongest, 'p']:.2g}); with the distance of the predicted trajectory to the data "
+            f"ρ = {c.loc['distance to data (mean)', 'Spearman rho']:.2f}, with the share of executed states "
+            f"inside the predicted ±2 std ρ = {c.loc['inside ±2 std', 'Spearman rho']:.2f}, with the "
+            f"executions' steering variation ρ = {c.loc['steering variation (1/s)', 'Spearman rho']:.2f} "
+            f"and with their steps at full lock ρ = {c.loc['steps at full lock', 'Spearman rho']:.2f}. "
+            f"Updates 1–4 against 5–{int(ref['update'].max())} (the GP at its {configs['reference'].max_points} "
+            f"points from update 5): gap {early['gap (executed - predicted)'].mean():.2f} against "
+            f"{late['gap (executed - predicted)'].mean():.2f}, distance to data "
+            f"{early['distance to data (mean)'].mean():.2f} against {late['distance to data (mean)'].mean():.2f}, "
+            f"inside ±2 std {early['inside ±2 std'].mean():.0%} against {late['inside ±2 std'].mean():.0%}, "
+            f"SNR median {early['SNR median'].median():.3g} against {late['SNR median'].median():.3g}, "
+            f"steering variation {early['steering variation (1/s)'].mean():.2f} against "
+            f"{late['steering variation (1/s)'].mean():.2f} per second, steps at full lock "
+            f"{early['steps at full lock'].mean():.0%} against {late['steps at full lock'].mean():.0%}.")
+    if "noise" in diagnosed:
+        noi = diag[diag.arm == "noise"]
+        text += (f" With the learned noise propagated: gap {noi['gap (executed - predicted)'].mean():.2f} "
+                 f"on average (reference {ref['gap (executed - predicted)'].mean():.2f}), inside ±2 std "
+                 f"{noi['inside ±2 std'].mean():.0%} (reference {ref['inside ±2 std'].mean():.0%}), "
+                 f"steering variation {noi['steering variation (1/s)'].mean():.2f} per second.")
+    save_snippet(text, figures_dir, "car_ablation_diagnosis")
+    print(text)
+
+# %% [markdown]
 # ## Which learner keeps learning
 # The rule, fixed before the numbers: an arm keeps learning when no run's curve rises by more
 # than `rise_se` SE from its best update to its last and its last policy is below the prior by
@@ -174,8 +269,6 @@ gp.pivot(index="update", columns="arm", values="inside ±2 std")
 # text below is generated from the summary table (`docs/sigma-c.md` quotes it).
 
 # %%
-from drift.plotting import save_snippet
-
 keeps = summary[(summary[f"runs rising > {rise_se:g} SE"] == 0) & (summary["prior - last (SE)"] > 2)]
 chosen = keeps.sort_values("last").iloc[0]["arm"] if len(keeps) else None
 cols = ["arm", "prior", "best (mean of runs' best)", "last", "prior - last (SE)",

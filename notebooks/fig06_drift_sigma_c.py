@@ -21,29 +21,34 @@
 # shows the mean and one standard deviation of five learning runs, each policy executed five times.
 #
 # **Recorded at the end** (the claims ledger, `drift.claims`; thresholds are ours, the paper gives
-# none): (1) the learned policy's mean cost is below the optimal-control policy's by more than two
-# standard errors (of the paired per-run differences); (2) over the last second the learned
-# executions' mean $V_y$ and $\dot\psi$ are within 15 % of $\Sigma_s$'s drift equilibrium at
-# $R = 0.8$ m; (3) the three phases the paper describes hold in at least 80 % of the learned
-# executions (`drift.studies.car_metrics.drift_phases`).
+# none, fixed before the numbers were read): (1) the learned policy's mean cost is below the
+# optimal-control policy's by more than two standard errors (of the paired per-run differences),
+# at the last update, the policy PILCO's loop returns; (2) the learning curves have converged by
+# the convergence rule of every car study (`drift.studies.car_metrics.convergence_update`: the
+# first update from which the runs' mean stays within 2 SE of its value there, followed by at
+# least 3 flat updates); (3) no run's curve rises by more than 2 SE (paired over its executions)
+# from its best update to its last; (4) over the last second the learned executions' mean $V_y$
+# and $\dot\psi$ are within 15 % of $\Sigma_s$'s drift equilibrium at $R = 0.8$ m; (5) the
+# three phases the paper describes hold in at least 80 % of the learned executions
+# (`drift.studies.car_metrics.drift_phases`).
 #
 # **What is ours.** $\Sigma_s$ is $\Sigma_c$ without its stochasticity (servo lag included).
 # $\Sigma_c$'s stochasticity is process noise alone: the paper asks for "a more realistic
 # simulator with stochastic dynamics", and the per-episode parameter perturbation we had added is
 # off here (`perturbation_scale = 0`; its sensitivity study is `notebooks/sigma_c_sensitivity.py`,
-# `docs/sigma-c.md`). The number of updates: each run makes `n_iter` updates so that the
-# learning curve shows what happens after the one we keep; the claims use the policy after
-# `n_updates` updates, where the curves of the exploratory runs flattened (`docs/sigma-c.md`).
-# PILCO's loop keeps the last policy of those; the best update is reported beside it as a
-# diagnostic only. Everything here is simulation.
+# `docs/sigma-c.md`). The learner is the car studies' (`drift.studies.car_sim.CarStudyConfig`,
+# chosen by the learning ablation, `notebooks/car_learning_ablation.py`): PILCO with the dynamics
+# GP's learned noise propagated in its predictions, 10 L-BFGS iterations per update, 12 updates
+# per run, every update's policy executed `n_eval` = 20 times (common random numbers). The
+# figures and the claims use the last policy, as PILCO's loop returns it; the best update is
+# reported beside it as a diagnostic only. Everything here is simulation.
 
 # %% tags=["parameters"]
 figures_dir = "../figures"
 n_runs = 5
-n_eval = 5
+n_eval = 20
 H = 60
-n_iter = 8
-n_updates = 4
+n_iter = 12
 opt_iter = 10
 max_points = 300
 n_basis = 30
@@ -64,7 +69,8 @@ from drift.claims import Ledger
 from drift.plotting import save_figure, save_snippet, save_table, use_style
 from drift.studies import car_sim
 from drift.studies.car_figures import DARK, draw_learning_curves, draw_mean_std, draw_rollout_pair
-from drift.studies.car_metrics import counter_steer_summary, counter_steer_table, drift_phase_table
+from drift.studies.car_metrics import (FLAT_UPDATES, convergence_update, counter_steer_summary,
+                                       counter_steer_table, drift_phase_table, rise_from_best)
 
 use_style()
 ledger = Ledger("fig06_drift_sigma_c", figures_dir, full=check_claims)
@@ -79,8 +85,8 @@ print(f"target drift of Σs at R = {target.radius:.2f} m, throttle {target.throt
 t0 = time.perf_counter()
 computed = car_sim.learning_runs(range(n_runs), cfg, "ocp", jobs=jobs, progress="Fig 6 learning runs")
 print(f"{n_runs} learning runs (or their stored results): {time.perf_counter() - t0:.1f} s")
-kept = min(n_updates, n_iter)
-runs = [r.at(kept) for r in computed]
+kept = n_iter                      # the last policy, PILCO's output
+runs = computed
 
 # %% [markdown]
 # ## The prior before any learning
@@ -115,7 +121,7 @@ curve.groupby("update")[["executed mean", "predicted"]].mean()
 # %% [markdown]
 # ## Costs
 # Total cost over the 3 s episode (eq 7 summed over the steps; 60 is the worst possible) of the
-# optimal-control policy and of the policy kept (after `n_updates` updates), each executed
+# optimal-control policy and of the last policy (after `n_iter` updates), each executed
 # `n_eval` times in Σc; the best update of each run is a diagnostic.
 
 # %%
@@ -123,8 +129,8 @@ rows = []
 for run, full in zip(runs, computed):
     rows.append({"run": run.seed, "OC policy mean": run.initial_costs.mean(),
                  "OC policy std": run.initial_costs.std(),
-                 "learned mean": run.learned_costs.mean(), "learned std": run.learned_costs.std(),
-                 f"after {full.n_updates} updates": full.learned_costs.mean(),
+                 f"learned mean (update {full.n_updates})": run.learned_costs.mean(),
+                 "learned std": run.learned_costs.std(),
                  "best update (diagnostic)": full.best_update,
                  "best update's mean": full.curve[full.best_update].mean(),
                  # the training episodes: the random/prior episode before any update, then one per
@@ -220,7 +226,28 @@ print(ledger.claim("fig06.learned_below_prior", "Fig 6", "the improvement the po
                    "is able to make over the initial policy", margin, ">", 2.0,
                    kind="paper", what="(OC mean − learned mean) / standard error of the paired differences",
                    unit="SE", figure="fig06b_drift_sigma_c.png",
-                   note=f"{len(runs)} runs × {n_eval} executions, policy after {kept} updates, Σc"))
+                   note=f"{len(runs)} runs × {n_eval} executions, the last policy (update {kept}), Σc; "
+                        f"difference {diff.mean():.2f} ± {se:.2f}"))
+# the convergence rule of every car study, and the rise of each run from its best update
+conv = convergence_update(np.array([r.curve.mean(axis=1) for r in computed]))
+print(f"convergence update {conv.update} ({conv.flat_updates} flat updates after it, largest later "
+      f"change {conv.largest_step_se:.2f} SE); runs' mean cost per update: {np.round(conv.mean, 2)}")
+print(ledger.claim("fig06.converged", "Fig 6", "after several policy improvement steps are made",
+                   conv.flat_updates, ">=", FLAT_UPDATES, kind="model",
+                   what="updates after the convergence update (car_metrics.convergence_update)",
+                   figure="fig06c_learning_curves.png",
+                   note=f"convergence update {conv.update} of {kept}; runs' mean cost there "
+                        f"{conv.mean[conv.update]:.2f}, at the last update {conv.mean[-1]:.2f}"))
+rises = [rise_from_best(r.curve) for r in computed]
+worst = int(np.argmax([x for x, _ in rises]))
+print(ledger.claim("fig06.no_rise_from_best", "Fig 6", "after several policy improvement steps are made",
+                   max(x for x, _ in rises), "<=", 2.0, kind="model",
+                   what="largest rise of a run from its best update to its last (SE of the paired "
+                        "differences over its executions)", unit="SE",
+                   figure="table_fig06_learning_curve.md",
+                   note="per run (rise in SE, best update): " + ", ".join(
+                       f"run {r.seed} {x:.1f} at {b}" for r, (x, b) in zip(computed, rises))
+                        + f"; worst run {computed[worst].seed}"))
 k_last = int(round(1.0 / 0.05))
 last = np.array([e.x[-k_last:, :3].mean(axis=0) for e in learned_eps]).mean(axis=0)
 for name, i, ref in (("vy", 1, target.vy), ("r", 2, target.r)):
@@ -248,15 +275,18 @@ print(ledger.claim("fig06.three_phases", "Fig 6", "turning into the drift, brief
 cs = counter_steer_table(groups, turn_sign)
 lp, oc = cs[cs.group == "learned policy"], cs[cs.group == "optimal-control policy"]
 ph = phases[phases.group == "learned policy"]
-text = (f"The paper's three phases do not all appear (`table_fig06_phases.md`): every learned "
-        f"execution turns into the drift ({ph.turn_in.mean():.0%}), none shows the brief "
-        f"counter-steer between the turn-in and the constant steering "
-        f"({ph.counter_steer.mean():.0%}), and {int(ph.constant.sum())} of {len(ph)} settle on a "
+count = lambda share: "none" if share == 0 else ("every one" if share == 1 else f"{share:.0%}")
+text = (f"The paper's three phases {'hold' if phase_all >= 0.8 else 'do not all appear'} "
+        f"(`table_fig06_phases.md`, {phase_all:.0%} of the learned executions show all three): "
+        f"{count(ph.turn_in.mean())} of the learned executions turn into the drift, "
+        f"{count(ph.counter_steer.mean())} show the brief counter-steer between the turn-in and "
+        f"the constant steering, and {int(ph.constant.sum())} of {len(ph)} settle on a "
         f"near-constant steering angle. {int((lp.seconds > 0).sum())} of {len(lp)} learned "
-        f"executions do counter-steer (`table_fig06_counter_steer.md`), but late (first at "
-        f"{lp.first.median():.2f} s, median) and as chatter ({lp.intervals.mean():.1f} intervals "
-        f"of {lp.longest.mean():.2f} s at most, on average); the optimal-control policy "
-        f"counter-steers in {int((oc.seconds > 0).sum())} of {len(oc)}: Σs's own optimal solution "
-        f"enters the drift by steering into the turn alone.")
+        f"executions counter-steer at some time (`table_fig06_counter_steer.md`; first at "
+        f"{lp.first.median():.2f} s, median, in {lp.intervals.mean():.1f} intervals of "
+        f"{lp.longest.mean():.2f} s at most, on average); the optimal-control policy "
+        f"counter-steers in {int((oc.seconds > 0).sum())} of {len(oc)}"
+        + (": Σs's own optimal solution enters the drift by steering into the turn alone."
+           if (oc.seconds > 0).sum() == 0 else "."))
 save_snippet(text, figures_dir, "sigma_c_fig06")
 print(text)

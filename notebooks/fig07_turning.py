@@ -31,15 +31,19 @@
 # `solved_cost` (0.118: the three velocities within 0.5 m/s of the target). Σc is process noise
 # alone (`docs/sigma-c.md`). **Recorded at the end** (the claims ledger): the prior solves at
 # least `min_prior_solved` of the runs and random initialization at most `max_random_solved` —
-# the issue's reading of "in almost every case", 18 and 5 of 20 — both after `n_iter` updates,
-# where the learning curves below are flat. All of this is simulation.
+# the issue's reading of "in almost every case", 18 and 5 of 20 — both at the last of `n_iter` =
+# 12 updates (the policy PILCO returns), and each group's curves converged by the rule of every
+# car study (`drift.studies.car_metrics.convergence_update`: at least 3 flat updates at the end).
+# The learner is the car studies' (`drift.studies.car_sim.CarStudyConfig`: the dynamics GP's
+# learned noise propagated, 10 L-BFGS iterations per update), each policy executed `n_eval` = 20
+# times. All of this is simulation.
 
 # %% tags=["parameters"]
 figures_dir = "../figures"
 n_runs = 20
-n_eval = 5
+n_eval = 20
 H = 60
-n_iter = 6
+n_iter = 12
 opt_iter = 10
 max_points = 200
 n_basis = 30
@@ -62,6 +66,7 @@ from drift.claims import Ledger
 from drift.plotting import save_figure, save_snippet, save_table, use_style
 from drift.studies import car_sim
 from drift.studies.car_figures import PRIOR, RANDOM, draw_learning_curves, draw_turning
+from drift.studies.car_metrics import FLAT_UPDATES, convergence_update
 
 use_style()
 ledger = Ledger("fig07_turning", figures_dir, full=check_claims)
@@ -152,6 +157,16 @@ print(ledger.claim("fig07.random_fails", "Fig 7", "without prior information, PI
                    kind="paper", what=f"runs of {n_runs} solved from random initialization",
                    figure="fig07_turning.png",
                    note=f"{n_eval} executions per policy, {n_iter} updates, Σc process noise"))
+for init, group in (("prior", prior), ("random", random)):
+    conv = convergence_update(np.array([r.curve.mean(axis=1) for r in group]))
+    print(f"{init}: convergence update {conv.update}, {conv.flat_updates} flat updates after it")
+    print(ledger.claim(f"fig07.converged_{init}", "Fig 7", "showing converged policy",
+                       conv.flat_updates, ">=", FLAT_UPDATES, kind="model",
+                       what="updates after the convergence update (car_metrics.convergence_update)",
+                       figure="fig07_learning_curves.png",
+                       note=f"{init} runs: convergence update {conv.update} of {n_iter}, runs' mean "
+                            f"total cost there {conv.mean[conv.update]:.2f}, at the last update "
+                            f"{conv.mean[-1]:.2f}"))
 
 # The numbers docs/sigma-c.md quotes (a generated snippet), from the values above
 solved_random = set(table[(table.init == "random") & table.solved].run)
@@ -160,8 +175,10 @@ first_solved = (curve[(curve.init == "random") & (curve["final-window cost"] < s
 median_prior = float(table[table.init == "ocp"]["total cost (learned)"].median())
 median_random = float(table[table.init == "random"]["total cost (learned)"].median())
 noisy = prior_before[prior_before.world.str.startswith("Σc (process noise")].iloc[0]
-text = (f"The prior solves the turn in {n_prior} of {n_runs} runs. Random initializations solve it "
-        f"in {n_random} of {n_runs}, more often than \"almost every case\" allows"
+text = (f"After {n_iter} updates the prior solves the turn in {n_prior} of {n_runs} runs. Random initializations solve it "
+        f"in {n_random} of {n_runs}"
+        + (", more often than \"almost every case\" allows" if n_random > max_random_solved
+           else ", within what \"almost every case\" allows")
         + (f", first at update {int(first_solved.min())}–{int(first_solved.max())} (of {n_iter})"
            if len(first_solved) else "")
         + f", at a median total cost of {median_random:.1f} against the prior's {median_prior:.1f} "

@@ -25,14 +25,19 @@
 # steering than the simulated car". Fig 9: from rest the car "quickly enters a controlled drifting
 # motion with a 0.8 m radius". The paper's point is sample efficiency. (Fig 1, annotated with
 # every run here, is drawn by `fig01_framework.py` from `table_fig08_costs`.)
-# **Recorded at the end** (the claims ledger, `drift.claims`): the final policy is cheaper than the
-# Σc policy on Σrw, paired by execution, beyond 2 standard errors; in the paper's 0.7–1.5 s window
-# the learned policy counter-steers longer than the Σc policy by more than one control step beyond
-# 2 standard errors; the radius of Fig 9, drawn from the run of median final cost, is within 20 %
-# of the target; every random-action episode runs into a wall, and no run of PILCO from scratch
-# reaches, within its Σrw budget, the cost the Σc policy has on Σrw before any Σrw learning
-# (the same seed's). Σc is process noise alone, 10 L-BFGS iterations per update
-# (`docs/sigma-c.md`).
+# **Recorded at the end** (the claims ledger, `drift.claims`; thresholds fixed before the numbers
+# were read): the final policy is cheaper than the Σc policy on Σrw, paired by execution, beyond 2
+# standard errors, over all runs and in every run; Algorithm 1's final policy is cheaper than
+# forward transfer alone's and PILCO from scratch's policies after as many Σrw episodes (paired,
+# beyond 2 SE); no final-policy evaluation episode leaves the arena; in the paper's 0.7–1.5 s
+# window the learned policy counter-steers longer than the Σc policy by more than one control step
+# beyond 2 standard errors; the Fig 9 episode, from the run of median final cost, drives to the
+# end and its radius is within 20 % of the target; every random-action episode runs into a wall,
+# no run of PILCO from scratch reaches, within its Σrw budget, the cost the Σc policy has on Σrw
+# before any Σrw learning (the same seed's), and none holds the drift. Σc is process noise alone;
+# every PILCO line is the car studies' learner (the dynamics GP's learned noise propagated, 10
+# L-BFGS iterations per update; `docs/sigma-c.md`); every policy is executed `n_eval` = 20 times
+# on Σrw for the verdicts (the same draws for every policy of a seed), `seeds` = 5 runs.
 #
 # **Line 4 as §IV prescribes:** `n_sim_instances` PILCO runs in Σc, all from the optimal-control
 # prior, each with its own seed (its own Σc parameter draws, exploration episode and optimizer
@@ -43,7 +48,7 @@
 
 # %% tags=["parameters"]
 figures_dir = "../figures"
-seeds = [0, 1, 2]
+seeds = [0, 1, 2, 3, 4]
 H = 60
 sim_iter = 3
 real_iter = 2
@@ -54,9 +59,9 @@ n_basis = 30
 n_sim_instances = 3
 n_replan_instances = 2
 max_outer = 2
-forward_iter = 4
+forward_iter = 5
 scratch_iter = 5
-n_eval = 5
+n_eval = 20
 radius_tolerance = 0.2   # Fig 9's "a 0.8 m radius" and §V-B's "approximately 0.8 m": within 20 %
 calibration = "default"
 write_dataset = True
@@ -106,6 +111,26 @@ costs = pd.DataFrame([{"run": r.seed, "Σc policy on Σrw": np.mean([e.total_cos
                       for r in alg1])
 save_table(costs, figures_dir, "table_fig08_costs")
 costs
+
+# %% [markdown]
+# ## The re-planning, run by run
+# Each re-planning (line 7): the mixed model's predicted cost of every instance (instance 0
+# starts from π_c, the others from random policies; the lowest wins), the winner, the policy step
+# ‖π_new − π_c‖ against the stop threshold ε, and the Σrw cost of the policy before the
+# re-planning and after the run (the learning curve's first and last policies).
+
+# %%
+replan_rows = []
+for r in alg1:
+    for i, (scores, step) in enumerate(zip(r.info["mixed_scores"], r.info["policy_steps"])):
+        replan_rows.append({"run": r.seed, "re-planning": i + 1,
+                            "mixed-model scores (instance 0 from π_c)": ", ".join(f"{v:.1f}" for v in scores),
+                            "winner": int(np.argmin(scores)), "step ‖π_new − π_c‖": step, "ε": r.info["eps"],
+                            "stopped": step < r.info["eps"],
+                            "Σrw cost, first policy": r.curve[0].mean(), "Σrw cost, last policy": r.curve[-1].mean()})
+replans = pd.DataFrame(replan_rows)
+save_table(replans, figures_dir, "table_fig08_replanning", floatfmt=".3g")
+replans
 
 # %% [markdown]
 # ## Learning curves on Σrw
@@ -253,6 +278,52 @@ print(ledger.claim("fig08.beats_sim_policy", "Fig 8", "The light colored lines s
                    unit="SE", figure="fig08b_alg1_sigma_rw.png",
                    note=f"paired difference {gain:.2f} ± {gain_se:.2f} (SE) over {len(sim_costs)} "
                         f"executions of {len(alg1)} runs; better in {n_better} runs; Σrw is a simulator"))
+# Fig 8 shows every run improved: per run, the paired difference over its executions (the same
+# pairing) beyond 2 SE; the claim holds when every run's does.
+per_run = [paired_difference([e.total_cost for e in r.sim_eval], [e.total_cost for e in r.final_eval])
+           for r in alg1]
+n_beyond = sum(d - 2 * se > 0 for d, se in per_run)
+print(ledger.claim("fig08.beats_sim_policy_every_run", "Fig 8", "The dark lines show the improvement "
+                   "the policy search algorithm is able to make over the initial policy",
+                   n_beyond, "==", len(alg1), kind="paper",
+                   what="runs whose final policy is cheaper than their Σc policy on Σrw beyond 2 SE",
+                   figure="table_fig08_costs.md",
+                   note="per run (Σc − final ± SE): " + ", ".join(
+                       f"run {r.seed} {d:.1f} ± {se:.1f}" for r, (d, se) in zip(alg1, per_run))
+                        + "; Σrw is a simulator"))
+# "with very few real-world samples": Algorithm 1's final policy against the other two methods'
+# policies after as many Σrw episodes (Algorithm 1's final policy was trained on all but the last
+# of its Σrw episodes; a method of one episode per update has, after k updates, trained on k
+# episodes), on the same draws (car_rw's learning curve: the same Σrw stream for every policy of
+# every method of a seed), paired by seed and execution
+def at_equal_episodes(other):
+    pairs = []
+    for a, o in zip(alg1, other, strict=True):
+        assert a.seed == o.seed
+        k = min(len(a.episodes) - 1, len(o.curve) - 1)
+        pairs += list(zip(o.curve[k], a.curve[-1]))
+    return paired_difference(*zip(*pairs))
+
+
+for name, other in (("forward", forward), ("scratch", scratch)):
+    d, se = at_equal_episodes(other)
+    label = "forward transfer alone" if name == "forward" else "PILCO from scratch"
+    quote = ("By sending observed data from the real world back to the complex simulation, better "
+             "policies are found in the real world with fewer samples" if name == "forward" else
+             "while minimizing the number of samples needed from the physical robot")
+    print(ledger.claim(f"sample_efficiency.alg1_beats_{name}", "§V-B", quote,
+                       d / se if se > 0 else float("nan"), ">", 2.0, kind="paper",
+                       what=f"({label} − Algorithm 1) cost on Σrw after as many Σrw episodes / SE "
+                            "of the paired differences", unit="SE", figure="fig08c_learning_curves.png",
+                       note=f"paired difference {d:.2f} ± {se:.2f} over {len(alg1)} seeds × {n_eval} "
+                            f"executions; Σrw is a simulator"))
+n_left_final = sum(len(e.x) - 1 < H for r in alg1 for e in r.final_eval)
+print(ledger.claim("fig08.final_stays_in_arena", "Fig 8", "The vehicle starts from rest and "
+                   "quickly enters a controlled drifting motion", n_left_final, "==", 0, kind="paper",
+                   what="final-policy evaluation episodes that leave the arena",
+                   figure="fig08b_alg1_sigma_rw.png",
+                   note=f"{n_left_final} of {sum(len(r.final_eval) for r in alg1)} episodes of "
+                        f"{len(alg1)} runs; Σrw is a simulator"))
 # "a longer period of counter-steering (see δ in Figure 8 from 0.7-1.5 seconds)": counter-steering
 # seconds inside that window, per execution, final policy against the Σc policy (by run and index, as above).
 # Longer means longer by more than noise and by at least one control step (0.05 s; a shorter
@@ -276,7 +347,13 @@ print(ledger.claim("fig09.radius", "Fig 9", "a controlled drifting motion with a
                    abs(radius / target.radius - 1), "<=", radius_tolerance,
                    kind="paper", what="|radius of the circle fitted to the last 1 s / 0.8 m − 1| of the median run",
                    figure="fig09_snapshots.png",
-                   note=f"radius {radius:.3f} m, run {best.seed} (median final cost)"))
+                   note=f"radius {radius:.3f} m, run {best.seed} (median final cost)"
+                        + (f"; it left the arena at {ended:.2f} s" if ended else "")))
+print(ledger.claim("fig09.holds_to_end", "Fig 9", "a controlled drifting motion with a 0.8 m radius",
+                   (len(ep9.x) - 1) * 0.05, ">=", H * 0.05, kind="paper",
+                   what="seconds the median run's Fig 9 episode drives before it ends (the episode's length)",
+                   unit="s", figure="fig09_snapshots.png",
+                   note=f"run {best.seed}; an episode ends early when the car leaves the arena"))
 # §V-B: "Executing random actions (the typical initialization for PILCO) always resulted in the car
 # quickly running into a wall": every random-action episode (PILCO from scratch's first) leaves the
 # arena. "the simulated data are necessary to solve the problem": no run of PILCO from scratch
@@ -297,6 +374,25 @@ print(ledger.claim("sample_efficiency.scratch_unsolved", "§V-B", "For this prob
                    figure="table_sample_efficiency.md",
                    note="Σrw seconds to reach it: " + ", ".join(f"seed {k} {v:.2f}" for k, v in reach.items())))
 
+# §V-B: "the problem was unable to be solved without prior information": PILCO from scratch's
+# final policy (5 Σrw updates, at least Algorithm 1's Σrw data) does not hold the drift: no seed's
+# evaluation episodes all stay in the arena with the circle fitted to their last second within
+# radius_tolerance of the target
+def holds_drift(ep):
+    full = len(ep.x) - 1 >= H
+    return full and abs(car_rw.fit_circle(ep.traj, last_s=1.0)[0] / target.radius - 1) <= radius_tolerance
+
+
+held = {r.seed: float(np.mean([holds_drift(e) for e in r.final_eval])) for r in scratch}
+n_held = sum(v == 1.0 for v in held.values())
+print(ledger.claim("sample_efficiency.scratch_no_drift", "§V-B", "the drifting domain was unable "
+                   "to be solved without prior", n_held, "==", 0, kind="paper",
+                   what="PILCO-from-scratch runs whose every final-policy execution holds the drift "
+                        "(stays in the arena, fitted radius within 20 % of 0.8 m)",
+                   figure="table_sample_efficiency.md",
+                   note="share of executions holding it, per seed: " + ", ".join(
+                       f"seed {k} {v:.0%}" for k, v in held.items()) + "; Σrw is a simulator"))
+
 # The numbers docs/sigma-c.md quotes (a generated snippet), from the values above
 final_of = lambda rs: {r.seed: float(np.mean([e.total_cost for e in r.final_eval])) for r in rs}
 alg1_final, scratch_final = final_of(alg1), final_of(scratch)
@@ -308,5 +404,11 @@ text = (f"Algorithm 1's final policy costs less than the Σc policy on Σrw in {
         f"(`table_sample_efficiency.md`). Counter-steering in the paper's 0.7–1.5 s window: "
         f"{np.mean(cs_in['sim_eval']):.2f} s with the Σc policy, {np.mean(cs_in['final_eval']):.2f} s "
         f"after Algorithm 1, against about 0.8 s on the paper's car.")
+stops = replans[replans["stopped"]]
+text += (f" The ε stop ended {len(stops)} of {len(alg1)} runs, {int((stops['re-planning'] == 1).sum())} "
+         f"after their first re-planning; the winner was the instance started from π_c in "
+         f"{int((replans['winner'] == 0).sum())} of {len(replans)} re-plannings "
+         f"(`table_fig08_replanning.md`), and {int((stops['Σrw cost, last policy'] > stops['Σrw cost, first policy']).sum())} "
+         f"of the stopped runs ended above their first policy's Σrw cost.")
 save_snippet(text, figures_dir, "sigma_c_fig08")
 print(text)

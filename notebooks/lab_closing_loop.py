@@ -60,6 +60,8 @@ n_sim_instances = 3
 n_replan_instances = 2
 max_outer = 2
 n_eval = 5
+propagate_noise = False       # the reference PILCO's predictions (these runs predate the car learner)
+forward_iter = 4              # part of a run's key, unused by Algorithm 1 (the earlier default)
 threshold_cost = 35.0
 jobs = 2
 check_claims = True           # False: a smoke run, its claims rows are marked "smoke"
@@ -161,8 +163,10 @@ rmse_table
 # ## 3. Algorithm 1 with Σc and with Σc⁺
 # Σc⁺ is the lab's model with Σc's process noise and per-episode parameter perturbation
 # (`drift.studies.lab_loop.lab_sigma_c`), written to a model file (`drift.lab.model_io`) that
-# `RealWorldConfig(sim_model=...)` loads; the runs are cached under that file's content. The Σc runs
-# are Fig 8's.
+# `RealWorldConfig(sim_model=...)` loads; the runs are cached under that file's content. Both arms
+# run the reference PILCO's learner (`propagate_noise = False`, 5 executions per policy), as Fig 8
+# did before the car learning ablation chose the learned noise propagated for the figures: the
+# comparison is of Σc against Σc⁺ with the same learner, not of learners.
 
 # %%
 if model_out:
@@ -178,7 +182,8 @@ base_cfg = car_rw.RealWorldConfig(H=H, sim_iter=sim_iter, real_iter=real_iter, r
                                   opt_iter=opt_iter, max_points=max_points, n_basis=n_basis,
                                   n_sim_instances=n_sim_instances,
                                   n_replan_instances=n_replan_instances, max_outer=max_outer,
-                                  n_eval=n_eval, calibration=calibration)
+                                  n_eval=n_eval, calibration=calibration,
+                                  propagate_noise=propagate_noise, forward_iter=forward_iter)
 plus_cfg = dataclasses.replace(base_cfg, sim_model=str(model_file))
 t0 = time.perf_counter()
 before = car_rw.runs("algorithm1", seeds, base_cfg, jobs=jobs, progress="Algorithm 1 with Σc")

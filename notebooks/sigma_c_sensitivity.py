@@ -19,10 +19,12 @@
 # (`drift.vehicle.SIGMA_C_PROCESS_NOISE`, perturbation scale 0). This notebook measures what the
 # choice changes: the Fig 6 and Fig 7 learning runs repeated with the per-episode perturbation
 # (`drift.vehicle.SIGMA_C_PERTURBATION`, ±5 % tyre peak friction among others) at 0.5 and 1 times
-# its size, with the same process noise, the same sizes and the same verdicts as those notebooks
-# (Fig 7 with `n_turn_runs` runs of each initialization instead of 20, for compute; its thresholds
-# as shares of the runs).
-# The scale-0 column is the figures' own runs (stored results, not recomputed). A second table
+# its size, with the same process noise, and the sizes and verdicts those notebooks had before
+# the car learning ablation chose their learner: the reference PILCO's (`propagate_noise =
+# False`), Fig 6 judged after 4 updates and Fig 7 after 6, 5 executions per policy (Fig 7 with
+# `n_turn_runs` runs of each initialization instead of 20, for compute; its thresholds as shares
+# of the runs). It measures Σc's perturbation, not the learner.
+# The scale-0 column is those earlier runs of the figures (stored results, not recomputed). A second table
 # measures the optimiser's budget per update. `docs/sigma-c.md` explains both choices.
 # Simulation only.
 
@@ -48,6 +50,7 @@ random_share = 0.25
 ablation_opt_iter = [10, 30]
 ablation_noise_opt_iter = [10]
 ablation_runs = 2
+propagate_noise = False      # the reference PILCO's learner, as the figures had it when this was measured
 jobs = 2
 check_claims = True
 
@@ -68,10 +71,10 @@ for scale in scales:
     drift_cfg = car_sim.CarStudyConfig(task="drift", H=H, opt_iter=opt_iter,
                                        n_iter=drift_iter if scale == figures_scale else drift_kept,
                                        max_points=drift_points, n_basis=n_basis, n_eval=n_eval,
-                                       perturbation_scale=scale)
+                                       perturbation_scale=scale, propagate_noise=propagate_noise)
     turn_cfg = car_sim.CarStudyConfig(task="turn", H=H, n_iter=turn_iter, opt_iter=opt_iter,
                                       max_points=turn_points, n_basis=n_basis, n_eval=n_eval,
-                                      perturbation_scale=scale)
+                                      perturbation_scale=scale, propagate_noise=propagate_noise)
     drift = [r.at(min(drift_kept, drift_iter)) for r in
              car_sim.learning_runs(range(n_drift_runs), drift_cfg, "ocp", jobs=jobs,
                                    progress=f"drift, scale {scale}")]

@@ -53,6 +53,8 @@ stride_drift = 10
 drift_weight = 12
 n_starts = 2
 max_nfev = 12
+near_share = 0.25
+near_rows_needed = 200
 check_claims = True           # False: a smoke run, its claims rows are marked "smoke"
 
 # %%
@@ -65,7 +67,7 @@ import matplotlib.pyplot as plt
 from drift.lab import signatures
 from drift.realworld.calibrate import (STEADY_TOLERANCE, calibrate_sigma_rw, default_split,
                                        load_logs)
-from drift.plotting import save_figure, save_table, use_style
+from drift.plotting import save_figure, save_snippet, save_table, use_style
 from drift.simcar import sigma_rw
 
 use_style()
@@ -211,6 +213,56 @@ for rel in [p for p in train_paths + validation_paths if "/81_drifting" in p]:
 pd.DataFrame(spread).round(3)
 
 # %% [markdown]
+# ## Where the logs are, against the car studies' drift target
+# Σrw stands in for the car in Figs 1, 8 and 9 at the drift target of the car studies (Σs's drift
+# equilibrium at R = 0.8 m, `drift.studies.car_sim.drift_target`). It was calibrated on the DART
+# logs; the question is whether they go where the target is. Per log (training and held-out):
+# the speed, the sideslip and the turn radius V/|r| of its rows, and the rows near the target —
+# speed, sideslip and radius all within `near_share` of the target's (a drift, not a fast turn). To measure Σrw's k-step error at
+# the target the logs need `near_rows_needed` such rows (10 s at 20 Hz), fixed before counting.
+
+# %%
+from drift.studies import car_sim
+
+target = car_sim.drift_target(car_sim.CarStudyConfig())
+V_t = float(np.hypot(target.vx, target.vy))
+R_t = V_t / abs(target.r)
+beta_t = float(np.arctan2(abs(target.vy), target.vx))
+where = []
+for rel, d in logs.items():
+    V = np.hypot(d.vx, d.vy).to_numpy()
+    r = d.r.to_numpy()
+    turning = np.abs(r) > 0.5
+    R = np.where(turning, V / np.maximum(np.abs(r), 1e-9), np.inf)
+    beta = np.abs(np.arctan2(d.vy, d.vx)).to_numpy()
+    near = ((np.abs(V / V_t - 1) <= near_share) & (np.abs(R / R_t - 1) <= near_share)
+            & (np.abs(beta / beta_t - 1) <= near_share))
+    at_speed = np.abs(V / V_t - 1) <= near_share
+    where.append({"file": short(rel), "rows": len(d), "speed max (m/s)": float(np.nanmax(V)),
+                  "speed 95 % (m/s)": float(np.nanquantile(V, 0.95)),
+                  "sideslip 95 % (deg)": float(np.nanquantile(np.degrees(np.abs(np.arctan2(d.vy, d.vx))), 0.95)),
+                  "radius median while turning (m)": float(np.nanmedian(R[turning])) if turning.any() else np.nan,
+                  "sideslip max at the target's speed (deg)": float(np.degrees(beta[at_speed].max())) if at_speed.any() else np.nan,
+                  "rows near the target": int(near.sum())})
+where = pd.DataFrame(where)
+save_table(where, figures_dir, "table_sigma_rw_target_coverage", floatfmt=".3g")
+n_near = int(where["rows near the target"].sum())
+slip_at_speed = float(np.nanmax(where["sideslip max at the target's speed (deg)"]))
+text = (f"The car studies' drift target: speed {V_t:.2f} m/s, sideslip "
+        f"{np.degrees(np.arctan2(abs(target.vy), target.vx)):.0f}°, radius {R_t:.2f} m. The DART logs Σrw "
+        f"was calibrated on reach {where['speed max (m/s)'].max():.2f} m/s at most (95 % of their rows "
+        f"below {where['speed 95 % (m/s)'].max():.2f} m/s in every log); {n_near} of "
+        f"{int(where['rows'].sum())} rows have speed, sideslip and radius all within {near_share:.0%} of "
+        f"the target's (`table_sigma_rw_target_coverage.md`; at the target's speed the logs' sideslip "
+        f"reaches {slip_at_speed:.0f}° at most), "
+        + ("too few to measure Σrw's k-step error there: Figs 1, 8 and 9 run Σrw outside the region "
+           "its calibration covers, where nothing shows that it stands in for a car."
+           if n_near < near_rows_needed else "enough to measure Σrw's k-step error there."))
+save_snippet(text, figures_dir, "sigma_rw_target")
+print(text)
+where
+
+# %% [markdown]
 # ## Claims, recorded
 #
 # In the claims ledger (`figures/claims/sigma_rw_calibration.csv`), each verdict computed from
@@ -253,4 +305,9 @@ ledger.claim("sigma_rw.steady_drift", item,
              STEADY_TOLERANCE,
              kind="lab", what="largest |simulated / logged − 1| of the steady-drift means, both drift runs",
              note=f"worst: {worst.file}, {worst.quantity}", figure="table_sigma_rw_steady_drift.md")
+ledger.claim("sigma_rw.covers_target", item, words, n_near, ">=", near_rows_needed,
+             kind="lab", what=f"log rows with speed, sideslip and radius within {near_share:.0%} of the car "
+                              "studies' drift target (Σrw's error there measurable)",
+             note=f"target {V_t:.2f} m/s at {R_t:.2f} m; logs reach {where['speed max (m/s)'].max():.2f} m/s",
+             figure="table_sigma_rw_target_coverage.md")
 ledger.table()

@@ -759,6 +759,21 @@ ERROR_UNIT = ("`heldout_error` is the normalized k-step prediction error E, dime
               "the training BIC (negative: better after paying for the parameters).")
 
 
+def display_path(path) -> str:
+    """A path as a report shows it: relative to the project checkout when inside it (a report
+    committed with the project names no machine's directories), ``~/...`` under the user's home,
+    else as it is."""
+    from drift.paths import REPO_ROOT
+
+    p = Path(path).resolve()
+    for base, prefix in ((Path(REPO_ROOT).resolve(), ""), (Path.home().resolve(), "~/")):
+        try:
+            return prefix + p.relative_to(base).as_posix()
+        except ValueError:
+            continue
+    return str(p)
+
+
 def store_text(store: str | None) -> str:
     """The report's sentence on where the rankings are kept (:func:`drift.cache.cache_dir`)."""
     from drift.cache import cache_dir
@@ -766,7 +781,7 @@ def store_text(store: str | None) -> str:
     where = None if store is None else cache_dir(store)
     if where is None:
         return "Result store: off (every ranking computed, nothing kept)."
-    return (f"Result store: `{where}` (--result-store {store}; every round's ranking is kept "
+    return (f"Result store: `{display_path(where)}` (--result-store {store}; every round's ranking is kept "
             f"there, so the same inputs give it back at once; $DRIFT_CACHE moves it).")
 
 

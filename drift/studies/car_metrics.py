@@ -164,3 +164,68 @@ def steering_sides(steering, yaw_rate, *, r_min: float = 1.5, threshold: float =
     return {"samples": n, "into": float(np.mean(side > threshold)),
             "counter": float(np.mean(side < -threshold)),
             "near zero": float(np.mean(np.abs(side) <= threshold))}
+
+
+#: updates a learning curve must stay flat after its convergence update for the runs to count as
+#: converged (:func:`convergence_update`), fixed before any verdict was read from it.
+FLAT_UPDATES = 3
+
+
+@dataclass(frozen=True)
+class Convergence:
+    """Where a group of learning curves is flat (:func:`convergence_update`): ``update`` the
+    first update from which the runs' mean stays within ``2 SE`` of its value there up to the
+    last update; ``flat_updates`` how many updates follow it; ``converged`` when that is at least
+    :data:`FLAT_UPDATES`; ``mean`` the runs' mean cost at each update and ``largest_step_se``
+    the largest later change from ``update``, in SE of the paired per-run differences."""
+
+    update: int
+    flat_updates: int
+    converged: bool
+    mean: np.ndarray
+    largest_step_se: float
+
+
+def convergence_update(costs, *, flat_updates: int = FLAT_UPDATES) -> Convergence:
+    """The convergence rule of every car learning study (``docs/sigma-c.md``), stated before the
+    verdicts: ``costs (runs, updates + 1)`` the mean executed cost of each run's policy after
+    each update (index 0: the start policy). The convergence update is the first update ``k >=
+    1`` such that for every later update ``j`` the runs' mean changes by at most two standard
+    errors of the paired differences ``costs[:, j] - costs[:, k]``; the last update always
+    qualifies (nothing follows it), so a group whose curves still move ends there, with
+    ``converged`` False. With one run (a smoke run) the standard error is undefined and the
+    last update is returned, not converged."""
+    c = np.asarray(costs, dtype=float)
+    if c.ndim != 2 or c.shape[1] < 2:
+        raise ValueError(f"costs must be (runs, updates + 1) with at least one update, got shape {c.shape}")
+    if not np.isfinite(c).all():
+        raise ValueError("costs hold a non-finite value: a learning run without finite evaluated costs")
+    K = c.shape[1] - 1
+    mean = c.mean(axis=0)
+    if c.shape[0] < 2:
+        return Convergence(K, 0, False, mean, np.nan)
+    for k in range(1, K + 1):
+        d = c[:, k + 1:] - c[:, [k]]
+        se = d.std(axis=0, ddof=1) / np.sqrt(len(c))
+        steps = np.abs(d.mean(axis=0)) / np.where(se > 0, se, np.inf)
+        steps = np.where((se == 0) & (d.mean(axis=0) != 0), np.inf, steps)
+        if np.all(steps <= 2.0):
+            return Convergence(k, K - k, K - k >= flat_updates, mean,
+                               float(steps.max()) if steps.size else 0.0)
+    raise AssertionError("unreachable: the last update always qualifies")
+
+
+def rise_from_best(curve) -> tuple[float, int]:
+    """How far a run's curve rose from its best update to its last, in standard errors of the
+    paired differences over its executions (common random numbers): ``curve (updates + 1,
+    n_eval)`` total costs. Returns ``(rise in SE, best update)`` (0 when the last is the best;
+    the best update is taken among updates ``>= 1``)."""
+    c = np.asarray(curve, dtype=float)
+    if c.ndim != 2 or c.shape[0] < 2 or c.shape[1] < 2:
+        raise ValueError(f"curve must be (updates + 1, n_eval) with an update and two executions, got {c.shape}")
+    best = 1 + int(np.argmin(c[1:].mean(axis=1)))
+    d = c[-1] - c[best]
+    se = d.std(ddof=1) / np.sqrt(len(d))
+    if d.mean() == 0:
+        return 0.0, best
+    return (float(d.mean() / se) if se > 0 else float(np.inf)), best

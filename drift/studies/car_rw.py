@@ -21,7 +21,7 @@ protocol, whose raw logs go through the lab's adapter like the real car's would
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -51,7 +51,9 @@ class RealWorldConfig:
     used as Σc instead of :func:`drift.vehicle.sigma_c` (None: Σc). ``sim_start``: where the
     line-4 instances start (:class:`drift.algorithm1.Alg1Config`); by default all from the
     optimal-control prior, each with its own seed — a random RBF policy would first have to find
-    the drift in Σc."""
+    the drift in Σc. ``propagate_noise``: every PILCO line's predictions carry its GP's learned
+    noise (:attr:`drift.pilco.PilcoConfig.propagate_noise`), the car studies' learner
+    (``docs/sigma-c.md``, the learning ablation); False is the reference PILCO's."""
 
     H: int = 60
     sim_iter: int = 3
@@ -68,16 +70,17 @@ class RealWorldConfig:
     B: float = 400.0
     x0: float = 0.02
     knownness: str = "mean_input"
-    n_eval: int = 5
+    n_eval: int = 20
     radius: float = 0.8
     throttle: float = 1.0
     arena: tuple = (2.5, 2.5)
     sensor: str = "low"
     calibration: str | None = None
-    forward_iter: int = 4
+    forward_iter: int = 5
     scratch_iter: int = 5
     sim_model: str | None = None
     sim_start: str = "all"
+    propagate_noise: bool = True
 
     def car_config(self) -> CarStudyConfig:
         return CarStudyConfig(task="drift", H=self.H, opt_iter=self.opt_iter,
@@ -86,13 +89,14 @@ class RealWorldConfig:
 
     def pilco(self, n_iter: int) -> PilcoConfig:
         return PilcoConfig(H=self.H, n_iter=n_iter, opt_iter=self.opt_iter, gp_restarts=1,
-                           max_points=self.max_points)
+                           max_points=self.max_points, propagate_noise=self.propagate_noise)
 
 
 def _key(seed: int, cfg: RealWorldConfig) -> dict:
     """Cache parameters of a run: the configuration with the calibration file replaced by the
     sha256 of its content (a path differs between machines, the content is what matters), and
-    so is the ``sim_model`` file; ``sim_model=None`` is left out of the key."""
+    so is the ``sim_model`` file; ``sim_model=None`` and ``propagate_noise=False`` (options added
+    after results were stored, at the value those results had) are left out of the key."""
     import hashlib
     from pathlib import Path
 
@@ -102,6 +106,8 @@ def _key(seed: int, cfg: RealWorldConfig) -> dict:
             d[name] = hashlib.sha256(Path(d[name]).read_bytes()).hexdigest()
     if d["sim_model"] is None:
         del d["sim_model"]
+    if not d["propagate_noise"]:
+        del d["propagate_noise"]
     return {"seed": int(seed), "cfg": d}
 
 
@@ -308,6 +314,7 @@ def _from_params(run):
 
     def compute(p: dict) -> RealWorldRun:
         d = dict(p["cfg"], arena=tuple(p["cfg"]["arena"]))
+        d.setdefault("propagate_noise", False)        # left out of the key when False (_key)
         for name in ("calibration", "sim_model"):
             if d.get(name) is not None:
                 d[name] = _file_with_sha256(d[name])
@@ -327,13 +334,14 @@ NUMERICS = "3"
 CANARY_CONFIG = RealWorldConfig(H=20, sim_iter=1, real_iter=1, replan_iter=1, opt_iter=3,
                                 max_points=60, n_basis=10, n_sim_instances=1,
                                 n_replan_instances=1, max_outer=1, forward_iter=1,
-                                scratch_iter=1, n_eval=2)
+                                scratch_iter=1, n_eval=2, propagate_noise=False)
 
 
 def _study(name: str, run) -> Study:
     return Study(name, NUMERICS, RealWorldRun.to_data, RealWorldRun.from_data,
                  compute=_from_params(run), store="results", depends=DEPENDS,
-                 canaries=(_key(0, CANARY_CONFIG),))
+                 canaries=(_key(0, CANARY_CONFIG),
+                           _key(0, replace(CANARY_CONFIG, propagate_noise=True))))
 
 
 ALG1_RUN = _study("car_alg1", _alg1)

@@ -39,29 +39,39 @@ class CarStudyConfig:
     ``throttle``; ``perturbation_scale`` multiplies the standard deviations of Σc's
     per-episode parameter perturbation (:data:`drift.vehicle.SIGMA_C_PERTURBATION`): 0, the
     default, is the paper's "stochastic dynamics" as process noise alone; 0.5 and 1 are the
-    sensitivity study's (``docs/sigma-c.md``). The defaults of ``n_iter`` and ``opt_iter``
-    come from the learning curves (``docs/sigma-c.md``): with 10 L-BFGS iterations an update
-    moves the policy less far from the data than with 30, and the curves are flat by the
-    fourth update. ``propagate_noise``: PILCO's predictions also carry the dynamics GP's learned
-    noise (:class:`drift.mm.propagate.WithNoise`; the reference does not, and neither do the
-    figures: an option of the learning study). ``curb_snr`` and ``curb_ls``: the dynamics GP's
-    hyperparameter curb (:func:`drift.gp.fit`; train.m's values by default)."""
+    sensitivity study's (``docs/sigma-c.md``). The defaults are the car studies' learner, chosen
+    by the learning ablation (``docs/sigma-c.md``, ``notebooks/car_learning_ablation.py``):
+    ``propagate_noise`` — PILCO's predictions carry the dynamics GP's learned noise
+    (:class:`drift.mm.propagate.WithNoise`; the reference PILCO does not, ``False``), which
+    brings the executions inside the predicted ±2 std band and ends the late blow-ups; 10 L-BFGS
+    iterations per update; ``n_iter`` = 12 updates, so that a run is judged at convergence
+    (:func:`drift.studies.car_metrics.convergence_update`); ``n_eval`` = 20 executions of every
+    policy (common random numbers). ``curb_snr`` and ``curb_ls``: the dynamics GP's
+    hyperparameter curb (:func:`drift.gp.fit`; train.m's values by default). ``drive``: ``"4wd"``
+    (Σs/Σc as the DART car, the default) or ``"rear"`` — Σs and Σc with the library's
+    ``rear_drive`` effect (the front wheels roll freely, as the classic power-on drift's car):
+    the target drift, the optimal control and the learning all on that car."""
 
     task: str = "drift"
     H: int = 60
-    n_iter: int = 4
+    n_iter: int = 12
     opt_iter: int = 10
     gp_restarts: int = 1
     max_points: int = 300
     n_basis: int = 30
-    n_eval: int = 5
+    n_eval: int = 20
     radius: float = 0.8
     throttle: float = 1.0
     sigma: float = 1.0
     perturbation_scale: float = 0.0
-    propagate_noise: bool = False
+    propagate_noise: bool = True
     curb_snr: float = 1000.0
     curb_ls: float = 100.0
+    drive: str = "4wd"
+
+    def __post_init__(self):
+        if self.drive not in DRIVES:
+            raise ValueError(f"drive must be one of {DRIVES}, got {self.drive!r}")
 
     def pilco_config(self) -> PilcoConfig:
         return PilcoConfig(H=self.H, n_iter=self.n_iter, opt_iter=self.opt_iter,
@@ -69,10 +79,22 @@ class CarStudyConfig:
                            curb_snr=self.curb_snr, curb_ls=self.curb_ls)
 
 
+#: the drive trains a car study can have (:attr:`CarStudyConfig.drive`).
+DRIVES = ("4wd", "rear")
+
+
+def sigma_c_of(cfg: CarStudyConfig, **scales):
+    """:func:`drift.vehicle.sigma_c` (``scales`` its keywords) with the study's drive train."""
+    world = sigma_c(**scales)
+    if cfg.drive == "rear":
+        world = replace(world, model=world.model.with_effect("rear_drive"))
+    return world
+
+
 def drift_target(cfg: CarStudyConfig) -> DriftTarget:
     """The steady drift of Σs (Σc's nominal model) at ``cfg.radius`` with ``cfg.throttle``
     (targets of eq 7)."""
-    return DriftTarget.from_model(sigma_c().deterministic().model, cfg.radius, cfg.throttle)
+    return DriftTarget.from_model(sigma_c_of(cfg).deterministic().model, cfg.radius, cfg.throttle)
 
 
 def make_task(cfg: CarStudyConfig):
@@ -87,15 +109,15 @@ def sigma_c_world(cfg: CarStudyConfig, process_noise_scale: float = 1.0) -> CarW
     """Σc as the PILCO world of the configured task, its per-episode parameter perturbation
     scaled by ``cfg.perturbation_scale`` and its process noise by ``process_noise_scale``
     (:func:`drift.vehicle.sigma_c`)."""
-    world = sigma_c(perturbation_scale=cfg.perturbation_scale,
-                    process_noise_scale=process_noise_scale)
+    world = sigma_c_of(cfg, perturbation_scale=cfg.perturbation_scale,
+                       process_noise_scale=process_noise_scale)
     return CarWorld(world, make_task(cfg), name="sigma_c")
 
 
 def sigma_s_world(cfg: CarStudyConfig) -> CarWorld:
     """Σs, Σc without its stochasticity (:func:`drift.vehicle.sigma_s_world`), as the world of
     the configured task: the model the optimal control is solved on."""
-    return CarWorld(sigma_c().deterministic(), make_task(cfg), name="sigma_s")
+    return CarWorld(sigma_c_of(cfg).deterministic(), make_task(cfg), name="sigma_s")
 
 
 #: typical spread of each PILCO state entry, for random policies (m/s, m/s, rad/s, m/s, m/s, m/s).
@@ -125,7 +147,8 @@ def ocp_solution(cfg: CarStudyConfig):
     from drift import ocp
 
     if cfg.task == "drift":
-        problem = ocp.drift_task(radius=cfg.radius, horizon=cfg.H * DT, throttle=cfg.throttle)
+        problem = ocp.drift_task(sigma_c_of(cfg).deterministic().model, radius=cfg.radius,
+                                 horizon=cfg.H * DT, throttle=cfg.throttle)
         return ocp.solve(problem, ocp.LGR.held(cfg.H, 4))
     return ocp.solve_min_time_held(ocp.turning_task(), DT)
 
@@ -383,12 +406,12 @@ class LearningRun:
 
 
 def _learning_run_from_params(p: dict) -> LearningRun:
-    return _learning_run(int(p["seed"]), CarStudyConfig(**p["cfg"]), p["init"])
+    return _learning_run(int(p["seed"]), CarStudyConfig(**{**_LATER_OPTIONS, **p["cfg"]}), p["init"])
 
 
 #: options added after results were stored, with their defaults: at its default such an option is
 #: left out of the store's key, so those results stay theirs.
-_LATER_OPTIONS = {"propagate_noise": False, "curb_snr": 1000.0, "curb_ls": 100.0}
+_LATER_OPTIONS = {"propagate_noise": False, "curb_snr": 1000.0, "curb_ls": 100.0, "drive": "4wd"}
 
 
 def _cfg_key(cfg: CarStudyConfig) -> dict:
@@ -411,9 +434,10 @@ NUMERICS = "3"
 LEARNING_RUN = Study(
     "car_learning_run", NUMERICS, LearningRun.to_data, LearningRun.from_data,
     compute=_learning_run_from_params, store="results", depends=DEPENDS,
-    canaries=({"seed": 0, "init": "ocp",
-               "cfg": _cfg_key(CarStudyConfig(H=20, n_iter=1, opt_iter=3, max_points=60,
-                                              n_basis=10, n_eval=1))},))
+    canaries=tuple({"seed": 0, "init": "ocp",
+                    "cfg": _cfg_key(CarStudyConfig(H=20, n_iter=1, opt_iter=3, max_points=60,
+                                                   n_basis=10, n_eval=1, propagate_noise=noise))}
+                   for noise in (False, True)))
 
 
 def learning_run(seed: int, cfg: CarStudyConfig, init: str = "ocp") -> LearningRun:
@@ -487,7 +511,7 @@ ABLATION_UPDATES = 12
 ABLATION_EVAL = 20
 _ABLATION_BASE = CarStudyConfig(n_iter=ABLATION_UPDATES, n_eval=ABLATION_EVAL)
 ABLATION_ARMS = {
-    "reference": _ABLATION_BASE,
+    "reference": replace(_ABLATION_BASE, propagate_noise=False),
     "noise": replace(_ABLATION_BASE, propagate_noise=True),
     "noise, tight curb": replace(_ABLATION_BASE, propagate_noise=True, curb_snr=100.0,
                                  curb_ls=10.0),

@@ -33,12 +33,14 @@ def annotation(table) -> str:
     get = lambda r, c: r[col[c]]
     better = sum(float(get(r, "final policy on Σrw")) < float(get(r, "Σc policy on Σrw")) for r in runs)
     stopped = sum(str(get(r, "stopped by ε")) == "True" for r in runs)
-    each = "; ".join(f"run {get(r, 'run')}: {get(r, 'Σrw episodes')} Σrw episodes "
+    items = [f"run {get(r, 'run')}: {get(r, 'Σrw episodes')} Σrw episodes "
                      f"({float(get(r, 'Σrw seconds')):.1f} s), {get(r, 're-plannings')} re-planning(s), "
                      f"cost {float(get(r, 'Σc policy on Σrw')):.1f} → {float(get(r, 'final policy on Σrw')):.1f}"
-                     for r in runs)
-    return (f"{len(runs)} runs of Algorithm 1 on the car (table_fig08_costs), total Σrw cost with the Σc "
-            f"policy → with the final one (means of evaluated episodes):\n{each}.\n"
+             for r in runs]
+    each = "\n".join("; ".join(items[i:i + 3]) for i in range(0, len(items), 3))
+    return (f"{len(runs)} runs of Algorithm 1 with Σrw, a simulator calibrated to real logs, as the car "
+            f"(table_fig08_costs), total Σrw cost with the Σc policy → with the final one (means of "
+            f"evaluated episodes):\n{each}.\n"
             f"The final policy is cheaper in {better} of {len(runs)} runs; {stopped} of {len(runs)} "
             f"stopped by ‖π_new − π‖ < ε.")
 
@@ -51,7 +53,7 @@ def draw_framework(table=None, rw_world: str = "simulator calibrated to real log
     fit inside its frame: a box's patch, or the gap between two boxes for a transfer's label
     (:func:`overflowing` checks them)."""
     width = 3 * BOX_W + 2 * GAP
-    fig, ax = plt.subplots(figsize=(12, 3.5))
+    fig, ax = plt.subplots(figsize=(12, 3.5 if table is None else 4.3))
     ax.set_xlim(-0.1, width + 0.1)
     ax.set_ylim(0, 3.5)
     ax.axis("off")
@@ -86,7 +88,7 @@ def draw_framework(table=None, rw_world: str = "simulator calibrated to real log
     arrow(right_c + GAP - 0.12, right_c + 0.12, Y0 + 0.35,
           "reverse transfer:\nΣrw data mixed by\np_rw, eqs 1–5\n(MixedDynamics)", above=False)
     if table is not None:
-        ax.text(width / 2, -0.05, annotation(table), ha="center", va="bottom", fontsize=7.5,
+        ax.text(width / 2, 0.2, annotation(table), ha="center", va="top", fontsize=7.5,
                 style="italic", linespacing=1.4)
     ax.set_title("Fig 1: the framework (paper §IV, Algorithm 1) and the modules that implement it",
                  fontsize=9)

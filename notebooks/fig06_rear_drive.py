@@ -1,0 +1,178 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Fig 6 on a rear-driven car: does PILCO learn the counter-steered drift?
+#
+# **Paper claim (§V-B, Fig 6).** "The car is able to quickly initiate a drifting motion by turning
+# into the drift, briefly counter steering, and then settling on a near constant steering angle."
+# The DART car and Σs are 4WD, and their drift holds with the steering into the turn (the DART
+# drift logs, `notebooks/counter_steer.py`; Σs's equilibria, `table_equilibria`); the classic
+# counter-steered, open-loop unstable drift is a rear-driven car's. This notebook runs the Fig 6
+# study on such a car: Σs and Σc with the library's `rear_drive` effect (the front wheels roll
+# freely, `drift.vehicle.effects.RearDrive`), its drift target from its own equilibrium at R =
+# `radius` with throttle `throttle` (the rear-drive drift branch of `table_equilibria`; at full
+# throttle it has none at 0.8 m), the optimal control solved on its Σs, the RBF prior fitted to
+# that solution and PILCO in its Σc with the car studies' learner (`CarStudyConfig`: the learned
+# noise propagated, 10 L-BFGS iterations per update, 12 updates, 20 executions of every policy).
+#
+# **Recorded at the end** (the claims ledger; the thresholds and definitions are Fig 6's, fixed
+# before these runs): the learned policy below the prior by more than 2 SE (paired over runs), at
+# the last update; the curves converged by the car studies' rule; the three phases in at least
+# 80 % of the learned executions (`drift.studies.car_metrics.drift_phases`). Also reported: does
+# the RBF prior, replayed in Σs, do what the optimal-control solution does (`table_fig06_rear_prior`),
+# and which way the learned policy steers once the drift holds. Simulation only.
+
+# %% tags=["parameters"]
+figures_dir = "../figures"
+n_runs = 5
+n_eval = 20
+H = 60
+n_iter = 12
+opt_iter = 10
+max_points = 300
+n_basis = 30
+radius = 0.8
+throttle = 0.6
+prior_episodes = 10
+jobs = 2
+check_claims = True
+
+# %%
+import numpy as np
+import pandas as pd
+
+from drift.claims import Ledger, paired_difference
+from drift.plotting import save_figure, save_snippet, save_table, use_style
+from drift.studies import car_sim
+from drift.studies.car_figures import DARK, draw_learning_curves, draw_mean_std, draw_rollout_pair
+from drift.studies.car_metrics import (FLAT_UPDATES, convergence_update, counter_steer_summary,
+                                       drift_phase_table)
+
+use_style()
+ledger = Ledger("fig06_rear_drive", figures_dir, full=check_claims)
+cfg = car_sim.CarStudyConfig(task="drift", H=H, n_iter=n_iter, opt_iter=opt_iter,
+                             max_points=max_points, n_basis=n_basis, n_eval=n_eval,
+                             radius=radius, throttle=throttle, drive="rear")
+target = car_sim.drift_target(cfg)
+print(f"rear-drive Σs drift at R = {target.radius:.2f} m, throttle {target.throttle}: "
+      f"vx = {target.vx:.3f} m/s, vy = {target.vy:.3f} m/s, r = {target.r:.3f} rad/s, "
+      f"steering {target.steering:+.3f} (the yaw rate's sign {np.sign(target.r):+.0f}: "
+      f"{'counter-steered' if np.sign(target.steering) != np.sign(target.r) else 'into the turn'})")
+computed = car_sim.learning_runs(range(n_runs), cfg, "ocp", jobs=jobs, progress="rear-drive learning runs")
+
+# %% [markdown]
+# ## The prior before any learning
+# The optimal-control solution's own cost, then the RBF prior executed in Σs, in Σc without its
+# noise and in Σc: does the prior do what the solution does?
+
+# %%
+prior_before = car_sim.prior_table(cfg, prior_episodes)
+save_table(prior_before, figures_dir, "table_fig06_rear_prior", floatfmt=".3g")
+prior_before
+
+# %% [markdown]
+# ## Learning curves, and the runs' policies
+
+# %%
+fig = draw_learning_curves({"rear-drive drift from the OC prior": (computed, DARK)}, kept=n_iter,
+                           title="Fig 6 on a rear-driven Σc, drift task (simulation)",
+                           ylabel="total cost of a 3 s episode (eq 7; 60 = worst)")
+save_figure(fig, figures_dir, "fig06_rear_learning_curves")
+curve = pd.DataFrame([{"run": r.seed, "update": k, "executed mean": r.curve[k].mean(),
+                       "predicted": r.predicted[k - 1] if k else np.nan}
+                      for r in computed for k in range(r.n_updates + 1)])
+save_table(curve, figures_dir, "table_fig06_rear_learning_curve", floatfmt=".3g")
+order = np.argsort([r.learned_costs.mean() for r in computed])
+rep = computed[int(order[len(order) // 2])]
+fig = draw_rollout_pair(rep.initial[0], rep.learned[0], target,
+                        labels=("optimal-control policy (rear-drive Σs) in Σc", "learned policy in Σc"),
+                        title=f"rear-driven Σc, run {rep.seed} (median learned cost)")
+save_figure(fig, figures_dir, "fig06_rear_drift")
+initial_eps = [e for r in computed for e in r.initial]
+learned_eps = [e for r in computed for e in r.learned]
+fig = draw_mean_std(initial_eps, learned_eps, target,
+                    labels=("optimal-control policy in Σc", f"learned policy in Σc ({n_iter} updates)"),
+                    title=f"rear-driven Σc, {len(computed)} runs × {n_eval} executions")
+save_figure(fig, figures_dir, "fig06_rear_mean_std")
+curve.groupby("update")[["executed mean", "predicted"]].mean()
+
+# %% [markdown]
+# ## The three phases, counter-steering, and the steering once the drift holds
+# Fig 6's definitions (`drift.studies.car_metrics`), and the share of the last second's steps
+# steering against the turn (beyond 5 % of full lock).
+
+# %%
+turn_sign = np.sign(target.r)
+groups = {"optimal-control policy": initial_eps, "learned policy": learned_eps}
+phases = drift_phase_table(groups, turn_sign)
+phase_summary = phases.groupby("group", sort=False)[["turn_in", "counter_steer", "constant", "all"]].mean()
+save_table(phase_summary.reset_index(), figures_dir, "table_fig06_rear_phases", floatfmt=".2f")
+cs = counter_steer_summary(groups, turn_sign)
+save_table(cs, figures_dir, "table_fig06_rear_counter_steer", floatfmt=".3g")
+k_last = int(round(1.0 / 0.05))
+late_counter = {g: float(np.mean([np.mean(-turn_sign * np.asarray(e.u)[-k_last:, 0] > 0.05) for e in eps]))
+                for g, eps in groups.items()}
+print("share of the last second's steps counter-steering:", {g: round(v, 3) for g, v in late_counter.items()})
+phase_summary
+
+# %% [markdown]
+# ## The claims, numerically
+
+# %%
+oc = np.array([r.initial_costs.mean() for r in computed])
+learned = np.array([r.learned_costs.mean() for r in computed])
+assert np.isfinite(oc).all() and np.isfinite(learned).all(), "a run without finite evaluated costs (a bug)"
+if len(computed) > 1:
+    gain, gain_se = paired_difference(oc, learned)
+else:
+    gain, gain_se = float(oc.mean() - learned.mean()), float("nan")
+print(ledger.claim("fig06_rear.learned_below_prior", "Fig 6 (rear-driven Σc)",
+                   "the improvement the policy search algorithm is able to make over the initial policy",
+                   gain / gain_se if gain_se > 0 else float("nan"), ">", 2.0, kind="paper",
+                   what="(OC mean − learned mean) / SE of the paired differences over runs", unit="SE",
+                   figure="fig06_rear_mean_std.png",
+                   note=f"{len(computed)} runs × {n_eval} executions, the last policy (update {n_iter}); "
+                        f"OC {oc.mean():.2f}, learned {learned.mean():.2f}, difference {gain:.2f} ± {gain_se:.2f}"))
+conv = convergence_update(np.array([r.curve.mean(axis=1) for r in computed]))
+print(ledger.claim("fig06_rear.converged", "Fig 6 (rear-driven Σc)", "after several policy improvement steps are made",
+                   conv.flat_updates, ">=", FLAT_UPDATES, kind="model",
+                   what="updates after the convergence update (car_metrics.convergence_update)",
+                   figure="fig06_rear_learning_curves.png",
+                   note=f"convergence update {conv.update} of {n_iter}; runs' mean {conv.mean[conv.update]:.2f} "
+                        f"there, {conv.mean[-1]:.2f} at the last update"))
+lp = phases[phases.group == "learned policy"]
+print(ledger.claim("fig06_rear.three_phases", "Fig 6 (rear-driven Σc)", "turning into the drift, briefly "
+                   "counter steering, and then settling on a near constant steering angle",
+                   float(lp["all"].mean()), ">=", 0.8, kind="paper",
+                   what="share of learned executions showing the three phases (Fig 6's definitions)",
+                   figure="table_fig06_rear_phases.md",
+                   note="per phase: " + ", ".join(f"{p} {lp[p].mean():.0%}" for p in
+                                                  ("turn_in", "counter_steer", "constant"))
+                        + f"; last second counter-steering {late_counter['learned policy']:.0%} of the steps"))
+
+sigma_s_row = prior_before[prior_before.world == "Σs"].iloc[0]
+ocp_row = prior_before[prior_before.world.str.startswith("optimal control")].iloc[0]
+text = (f"On the rear-driven car (drift target at R = {target.radius:.2f} m, throttle {target.throttle:g}: "
+        f"vx {target.vx:.2f} m/s, vy {target.vy:.2f} m/s, r {target.r:.2f} rad/s, the steady steering "
+        f"{target.steering:+.2f} of full lock "
+        f"{'against' if np.sign(target.steering) != np.sign(target.r) else 'into'} the turn), the "
+        f"optimal-control solution costs {ocp_row['cost mean']:.1f} and its RBF prior replayed in Σs "
+        f"{sigma_s_row['cost mean']:.1f} (`table_fig06_rear_prior.md`). After {n_iter} updates, "
+        f"{len(computed)} runs: prior {oc.mean():.1f}, learned {learned.mean():.1f} (difference "
+        f"{gain:.1f} ± {gain_se:.1f} SE); the three phases in {lp['all'].mean():.0%} of the learned "
+        f"executions (turn-in {lp.turn_in.mean():.0%}, brief counter-steer {lp.counter_steer.mean():.0%}, "
+        f"constant steering {lp.constant.mean():.0%}); in the last second "
+        f"{late_counter['learned policy']:.0%} of the learned policy's steps counter-steer "
+        f"(`table_fig06_rear_phases.md`, `table_fig06_rear_counter_steer.md`).")
+save_snippet(text, figures_dir, "fig06_rear_drive")
+print(text)

@@ -1,0 +1,130 @@
+"""The car studies' learner and its convergence rule: the learned noise propagated through every
+PILCO line, the rule that says where a group of learning curves is flat, the rise of a run from
+its best update, the rear-driven car study, and the keys of the stored results."""
+
+import numpy as np
+import pytest
+
+from drift.studies import car_rw, car_sim
+from drift.studies.car_metrics import FLAT_UPDATES, convergence_update, rise_from_best
+
+
+def _wiggle(level, runs=5, eps=0.2):
+    """Curves at ``level`` with a run offset and a wiggle of ``eps`` whose sign alternates over
+    the updates and the runs: no update's mean moves beyond noise from another's."""
+    r = np.arange(runs)[:, None]
+    k = np.arange(len(level))[None, :]
+    return np.asarray(level)[None, :] + 0.5 * r + eps * (-1.0) ** (r + k)
+
+
+def test_a_flat_group_converges_where_it_stops_moving():
+    costs = _wiggle([30.0, 20.0, 12.0, 10.0, 10.0, 10.0, 10.0, 10.0])
+    c = convergence_update(costs)
+    assert c.update == 3 and c.flat_updates == 4 and c.converged
+    assert c.largest_step_se <= 2.0
+    np.testing.assert_allclose(c.mean, costs.mean(axis=0))
+
+
+def test_a_group_still_falling_ends_at_its_last_update_not_converged():
+    costs = np.array([[30.0 - 2 * k + 0.1 * s for k in range(8)] for s in range(5)])
+    costs += np.random.default_rng(1).normal(0.0, 0.05, costs.shape)
+    c = convergence_update(costs)
+    assert c.update >= 6 and not c.converged
+
+
+def test_a_late_blow_up_moves_the_convergence_update_past_it():
+    c = convergence_update(_wiggle([20.0, 8.0, 8.0, 8.0, 8.0, 8.0, 20.0, 20.0, 20.0, 20.0]))
+    assert c.update == 6 and c.flat_updates == 3 and c.converged
+
+
+def test_one_run_cannot_converge_and_bad_input_is_named():
+    c = convergence_update(np.array([[3.0, 2.0, 1.0]]))
+    assert c.update == 2 and not c.converged
+    with pytest.raises(ValueError, match="shape"):
+        convergence_update(np.ones(4))
+    with pytest.raises(ValueError, match="non-finite"):
+        convergence_update(np.array([[1.0, np.nan], [1.0, 2.0]]))
+
+
+def test_the_rise_from_the_best_update_is_paired_over_the_executions():
+    rng = np.random.default_rng(3)
+    noise = rng.normal(0.0, 1.0, 20)
+    curve = np.array([30.0, 10.0, 8.0, 12.0])[:, None] + noise[None, :] + rng.normal(0.0, 0.1, (4, 20))
+    rise, best = rise_from_best(curve)
+    assert best == 2 and rise > 20            # common noise cancels: 4 units in ~0.03 SE units
+    flat, best_flat = rise_from_best(np.vstack([curve[:3], curve[2]]))
+    assert flat == 0.0
+    with pytest.raises(ValueError, match="curve"):
+        rise_from_best(np.ones((1, 5)))
+
+
+def test_the_learned_noise_is_added_to_every_predicted_step():
+    from drift.mm.propagate import WithNoise
+    from drift.pilco import with_learned_noise
+
+    class Fake:
+        input_dim = 3
+
+        def moments(self, m, s):
+            return m[:2], np.zeros((2, 2)), None, None
+
+    class Model:
+        log_hyp = np.array([[0.0, 0.0], [0.0, 0.0], [np.log(0.1), np.log(0.2)]])
+
+    dyn = with_learned_noise(Fake(), Model())
+    assert isinstance(dyn, WithNoise) and dyn.input_dim == 3
+    _, S, _, _ = dyn.moments(np.zeros(3), np.eye(3))
+    np.testing.assert_allclose(np.diag(S), [0.01, 0.04])
+
+
+def test_the_car_studies_default_to_the_chosen_learner_and_old_keys_stay_theirs():
+    cfg = car_sim.CarStudyConfig()
+    assert cfg.propagate_noise and cfg.n_iter == 12 and cfg.n_eval == 20 and cfg.opt_iter == 10
+    key = car_sim._cfg_key(cfg)
+    assert key["propagate_noise"] is True and "drive" not in key
+    old = car_sim._cfg_key(car_sim.CarStudyConfig(propagate_noise=False))
+    assert "propagate_noise" not in old and "curb_snr" not in old
+    assert car_sim._cfg_key(car_sim.CarStudyConfig(drive="rear"))["drive"] == "rear"
+    rw = car_rw.RealWorldConfig()
+    assert rw.propagate_noise and rw.pilco(3).propagate_noise and rw.n_eval == 20
+    assert "propagate_noise" not in car_rw._key(0, car_rw.RealWorldConfig(propagate_noise=False))["cfg"]
+    assert car_rw._key(0, rw)["cfg"]["propagate_noise"] is True
+    assert car_sim.ABLATION_ARMS["reference"].propagate_noise is False
+    assert car_sim.ABLATION_ARMS["noise"] == car_sim.CarStudyConfig(n_iter=12, n_eval=20)
+
+
+def test_a_stored_key_without_the_later_options_recomputes_as_it_was_made(monkeypatch):
+    seen = {}
+    monkeypatch.setattr(car_sim, "_learning_run", lambda seed, cfg, init: seen.setdefault("cfg", cfg))
+    key = car_sim._cfg_key(car_sim.CarStudyConfig(propagate_noise=False))
+    car_sim._learning_run_from_params({"seed": 0, "init": "ocp", "cfg": key})
+    assert seen["cfg"].propagate_noise is False and seen["cfg"].drive == "4wd"
+
+
+def test_a_pilco_config_key_leaves_the_noise_option_out_at_the_reference_value():
+    from dataclasses import asdict
+
+    from drift.pilco import PilcoConfig, config_key
+
+    assert "propagate_noise" not in config_key(asdict(PilcoConfig()))
+    assert config_key(asdict(PilcoConfig(propagate_noise=True)))["propagate_noise"] is True
+
+
+def test_the_rear_driven_study_has_its_own_counter_steered_target():
+    with pytest.raises(ValueError, match="drive"):
+        car_sim.CarStudyConfig(drive="front")
+    cfg = car_sim.CarStudyConfig(drive="rear", throttle=0.6)
+    target = car_sim.drift_target(cfg)
+    assert np.sign(target.steering) != np.sign(target.r)          # the classic counter-steered drift
+    four = car_sim.drift_target(car_sim.CarStudyConfig())
+    assert np.sign(four.steering) == np.sign(four.r)              # Σs's 4WD drift steers into the turn
+    assert "rear_drive" in car_sim.sigma_c_world(cfg).world.model.effect_names
+    assert "rear_drive" not in car_sim.sigma_c_world(car_sim.CarStudyConfig()).world.model.effect_names
+
+
+def test_a_report_names_a_store_inside_the_project_by_its_relative_path(tmp_path):
+    from drift.lab.cli import display_path
+    from drift.paths import REPO_ROOT
+
+    assert display_path(REPO_ROOT / "data" / "results") == "data/results"
+    assert display_path(tmp_path) == str(tmp_path.resolve())
