@@ -69,8 +69,8 @@ from drift.claims import Ledger
 from drift.plotting import save_figure, save_snippet, save_table, use_style
 from drift.studies import car_sim
 from drift.studies.car_figures import DARK, draw_learning_curves, draw_mean_std, draw_rollout_pair
-from drift.studies.car_metrics import (FLAT_UPDATES, convergence_update, counter_steer_summary,
-                                       counter_steer_table, drift_phase_table, rise_from_best)
+from drift.studies.car_metrics import (convergence_claim, counter_steer_summary, counter_steer_table,
+                                       drift_phase_table, learning_curve_table, rise_from_best)
 
 use_style()
 ledger = Ledger("fig06_drift_sigma_c", figures_dir, full=check_claims)
@@ -111,10 +111,7 @@ fig = draw_learning_curves({"drift from the OC prior": (computed, DARK)}, kept=k
                            title="Fig 6: PILCO in Σc, drift task (simulation)",
                            ylabel="total cost of a 3 s episode (eq 7; 60 = worst)")
 save_figure(fig, figures_dir, "fig06c_learning_curves")
-curve = pd.DataFrame([{"run": r.seed, "update": k, "executed mean": r.curve[k].mean(),
-                       "executed std": r.curve[k].std(),
-                       "predicted": r.predicted[k - 1] if k else np.nan}
-                      for r in computed for k in range(r.n_updates + 1)])
+curve = learning_curve_table(computed)
 save_table(curve, figures_dir, "table_fig06_learning_curve")
 curve.groupby("update")[["executed mean", "predicted"]].mean()
 
@@ -229,15 +226,7 @@ print(ledger.claim("fig06.learned_below_prior", "Fig 6", "the improvement the po
                    note=f"{len(runs)} runs × {n_eval} executions, the last policy (update {kept}), Σc; "
                         f"difference {diff.mean():.2f} ± {se:.2f}"))
 # the convergence rule of every car study, and the rise of each run from its best update
-conv = convergence_update(np.array([r.curve.mean(axis=1) for r in computed]))
-print(f"convergence update {conv.update} ({conv.flat_updates} flat updates after it, largest later "
-      f"change {conv.largest_step_se:.2f} SE); runs' mean cost per update: {np.round(conv.mean, 2)}")
-print(ledger.claim("fig06.converged", "Fig 6", "after several policy improvement steps are made",
-                   conv.flat_updates, ">=", FLAT_UPDATES, kind="model",
-                   what="updates after the convergence update (car_metrics.convergence_update)",
-                   figure="fig06c_learning_curves.png",
-                   note=f"convergence update {conv.update} of {kept}; runs' mean cost there "
-                        f"{conv.mean[conv.update]:.2f}, at the last update {conv.mean[-1]:.2f}"))
+print(convergence_claim(ledger, "fig06.converged", "Fig 6", computed, figure="fig06c_learning_curves.png"))
 rises = [rise_from_best(r.curve) for r in computed]
 worst = int(np.argmax([x for x, _ in rises]))
 print(ledger.claim("fig06.no_rise_from_best", "Fig 6", "after several policy improvement steps are made",

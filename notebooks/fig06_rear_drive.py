@@ -55,8 +55,8 @@ from drift.claims import Ledger, paired_difference
 from drift.plotting import save_figure, save_snippet, save_table, use_style
 from drift.studies import car_sim
 from drift.studies.car_figures import DARK, draw_learning_curves, draw_mean_std, draw_rollout_pair
-from drift.studies.car_metrics import (FLAT_UPDATES, convergence_update, counter_steer_summary,
-                                       drift_phase_table)
+from drift.studies.car_metrics import (convergence_claim, counter_steer_summary, drift_phase_table,
+                                       learning_curve_table)
 
 use_style()
 ledger = Ledger("fig06_rear_drive", figures_dir, full=check_claims)
@@ -88,9 +88,7 @@ fig = draw_learning_curves({"rear-drive drift from the OC prior": (computed, DAR
                            title="Fig 6 on a rear-driven Σc, drift task (simulation)",
                            ylabel="total cost of a 3 s episode (eq 7; 60 = worst)")
 save_figure(fig, figures_dir, "fig06_rear_learning_curves")
-curve = pd.DataFrame([{"run": r.seed, "update": k, "executed mean": r.curve[k].mean(),
-                       "predicted": r.predicted[k - 1] if k else np.nan}
-                      for r in computed for k in range(r.n_updates + 1)])
+curve = learning_curve_table(computed)
 save_table(curve, figures_dir, "table_fig06_rear_learning_curve", floatfmt=".3g")
 order = np.argsort([r.learned_costs.mean() for r in computed])
 rep = computed[int(order[len(order) // 2])]
@@ -143,13 +141,8 @@ print(ledger.claim("fig06_rear.learned_below_prior", "Fig 6 (rear-driven Σc)",
                    figure="fig06_rear_mean_std.png",
                    note=f"{len(computed)} runs × {n_eval} executions, the last policy (update {n_iter}); "
                         f"OC {oc.mean():.2f}, learned {learned.mean():.2f}, difference {gain:.2f} ± {gain_se:.2f}"))
-conv = convergence_update(np.array([r.curve.mean(axis=1) for r in computed]))
-print(ledger.claim("fig06_rear.converged", "Fig 6 (rear-driven Σc)", "after several policy improvement steps are made",
-                   conv.flat_updates, ">=", FLAT_UPDATES, kind="model",
-                   what="updates after the convergence update (car_metrics.convergence_update)",
-                   figure="fig06_rear_learning_curves.png",
-                   note=f"convergence update {conv.update} of {n_iter}; runs' mean {conv.mean[conv.update]:.2f} "
-                        f"there, {conv.mean[-1]:.2f} at the last update"))
+print(convergence_claim(ledger, "fig06_rear.converged", "Fig 6 (rear-driven Σc)", computed,
+                        figure="fig06_rear_learning_curves.png"))
 lp = phases[phases.group == "learned policy"]
 print(ledger.claim("fig06_rear.three_phases", "Fig 6 (rear-driven Σc)", "turning into the drift, briefly "
                    "counter steering, and then settling on a near constant steering angle",

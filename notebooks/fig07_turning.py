@@ -66,7 +66,7 @@ from drift.claims import Ledger
 from drift.plotting import save_figure, save_snippet, save_table, use_style
 from drift.studies import car_sim
 from drift.studies.car_figures import PRIOR, RANDOM, draw_learning_curves, draw_turning
-from drift.studies.car_metrics import FLAT_UPDATES, convergence_update
+from drift.studies.car_metrics import convergence_claim
 
 use_style()
 ledger = Ledger("fig07_turning", figures_dir, full=check_claims)
@@ -158,15 +158,8 @@ print(ledger.claim("fig07.random_fails", "Fig 7", "without prior information, PI
                    figure="fig07_turning.png",
                    note=f"{n_eval} executions per policy, {n_iter} updates, Σc process noise"))
 for init, group in (("prior", prior), ("random", random)):
-    conv = convergence_update(np.array([r.curve.mean(axis=1) for r in group]))
-    print(f"{init}: convergence update {conv.update}, {conv.flat_updates} flat updates after it")
-    print(ledger.claim(f"fig07.converged_{init}", "Fig 7", "showing converged policy",
-                       conv.flat_updates, ">=", FLAT_UPDATES, kind="model",
-                       what="updates after the convergence update (car_metrics.convergence_update)",
-                       figure="fig07_learning_curves.png",
-                       note=f"{init} runs: convergence update {conv.update} of {n_iter}, runs' mean "
-                            f"total cost there {conv.mean[conv.update]:.2f}, at the last update "
-                            f"{conv.mean[-1]:.2f}"))
+    print(convergence_claim(ledger, f"fig07.converged_{init}", "Fig 7", group, label=f"{init} runs",
+                            quote="showing converged policy", figure="fig07_learning_curves.png"))
 
 # The numbers docs/sigma-c.md quotes (a generated snippet), from the values above
 solved_random = set(table[(table.init == "random") & table.solved].run)

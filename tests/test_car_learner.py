@@ -128,3 +128,23 @@ def test_a_report_names_a_store_inside_the_project_by_its_relative_path(tmp_path
 
     assert display_path(REPO_ROOT / "data" / "results") == "data/results"
     assert display_path(tmp_path) == str(tmp_path.resolve())
+
+
+def test_the_convergence_claim_and_the_curve_table_read_the_runs(tmp_path):
+    from types import SimpleNamespace
+
+    from drift.claims import Ledger
+    from drift.studies.car_metrics import convergence_claim, learning_curve_table
+
+    base = _wiggle([20.0, 9.0, 8.0, 8.0, 8.0, 8.0])
+    runs = [SimpleNamespace(seed=s, n_updates=5, predicted=np.full(5, 7.0),
+                            curve=np.repeat(base[s][:, None], 3, axis=1) + np.array([-0.1, 0.0, 0.1]))
+            for s in range(5)]
+    table = learning_curve_table(runs)
+    assert len(table) == 30 and np.isnan(table.loc[0, "predicted"]) and table.loc[1, "predicted"] == 7.0
+    np.testing.assert_allclose(table[table.run == 2]["executed mean"], base[2])
+    c = convergence_claim(Ledger("tiny", tmp_path), "tiny.converged", "Fig 6", runs, figure="f.png")
+    assert c.kind == "model" and c.verdict == "reproduced" and "convergence update 2 of 5" in c.note
+    falling = [SimpleNamespace(**{**vars(r), "curve": r.curve - 2.0 * np.arange(6)[:, None]}) for r in runs]
+    assert convergence_claim(Ledger("tiny", tmp_path), "tiny.converged", "Fig 6", falling,
+                             figure="f.png").verdict != "reproduced"

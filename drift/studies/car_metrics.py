@@ -229,3 +229,34 @@ def rise_from_best(curve) -> tuple[float, int]:
     if d.mean() == 0:
         return 0.0, best
     return (float(d.mean() / se) if se > 0 else float(np.inf)), best
+
+
+def learning_curve_table(runs):
+    """Per run and update of ``runs`` (:class:`drift.studies.car_sim.LearningRun`): the executed
+    cost's mean and std over the update's executions and the cost the model predicted for that
+    policy (NaN for the start policy)."""
+    import pandas as pd
+
+    return pd.DataFrame([{"run": r.seed, "update": k, "executed mean": r.curve[k].mean(),
+                          "executed std": r.curve[k].std(),
+                          "predicted": r.predicted[k - 1] if k else np.nan}
+                         for r in runs for k in range(r.n_updates + 1)])
+
+
+#: the paper's words a convergence claim quotes (Fig 6's text on the policy it shows)
+CONVERGENCE_QUOTE = "after several policy improvement steps are made"
+
+
+def convergence_claim(ledger, claim_id: str, item: str, runs, *, figure: str, label: str = "",
+                      quote: str = CONVERGENCE_QUOTE):
+    """Record in ``ledger`` (:class:`drift.claims.Ledger`) that the curves of ``runs`` converged by
+    :func:`convergence_update` (kind ``model``: at least :data:`FLAT_UPDATES` flat updates after
+    the convergence update); returns the claim."""
+    conv = convergence_update(np.array([r.curve.mean(axis=1) for r in runs]))
+    last = runs[0].n_updates
+    return ledger.claim(claim_id, item, quote, conv.flat_updates, ">=", FLAT_UPDATES, kind="model",
+                        what="updates after the convergence update (car_metrics.convergence_update)",
+                        figure=figure,
+                        note=(f"{label}: " if label else "") + f"convergence update {conv.update} of "
+                             f"{last}; runs' mean total cost there {conv.mean[conv.update]:.2f}, at the "
+                             f"last update {conv.mean[-1]:.2f}")
