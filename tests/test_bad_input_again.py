@@ -286,10 +286,10 @@ def test_diagnose_holds_out_the_file_given_not_every_file_of_its_name(sim, tmp_p
 
 
 def test_diagnose_says_a_held_out_log_was_left_out_as_flagged(sim, tmp_path, capsys, monkeypatch):
-    from drift.lab import cli
+    from drift.lab import logset
     from drift.logs import FLAGS
 
-    load = cli.load_datasets
+    load = logset.load_datasets
 
     def flagged(*args, **kwargs):           # every row of the third log: the dead-man switch
         logs = load(*args, **kwargs)
@@ -297,7 +297,7 @@ def test_diagnose_says_a_held_out_log_was_left_out_as_flagged(sim, tmp_path, cap
         logs[2] = (name, table.assign(flag_mask=FLAGS["deadman"]))
         return logs
 
-    monkeypatch.setattr(cli, "load_datasets", flagged)
+    monkeypatch.setattr(logset, "load_datasets", flagged)      # what the command reads with
     assert _diagnose(*sim, "--heldout", sim[2].name, "--include-flagged", "", *QUICK,
                      "--out", tmp_path / "d") == 2
     line = _one_error_line(capsys, f"--heldout {sim[2].name}", "left out as flagged")
@@ -516,7 +516,7 @@ def test_arguments_are_checked_before_any_computation(sim, tmp_path, capsys, mon
     def no_loading(*args, **kwargs):
         raise AssertionError("the logs were read before the arguments were checked")
 
-    monkeypatch.setattr("drift.lab.cli.load_datasets", no_loading)
+    monkeypatch.setattr("drift.lab.logset.load_datasets", no_loading)
     assert _diagnose(*sim[:2], *QUICK, *argv, "--out", tmp_path / "d") == 2
     _one_error_line(capsys, problem)
 

@@ -83,6 +83,20 @@ MISSET = "refit:"
 BASE_FACTOR = 2.0
 
 
+def stand_ins(table: pd.DataFrame, drop_threshold: float = ADOPTION["drop_threshold"]
+              ) -> pd.DataFrame:
+    """The rows of a ranking's ``table`` that are stand-ins (module docstring, step 5b): a
+    candidate that passes the adoption rule (drop at least ``drop_threshold``, its interval
+    above 0, dBIC below 0) with fitted values outside their plausible ranges."""
+    if "plausible" not in table.columns:
+        return table.iloc[:0]
+    return table[~table["effect"].isin([REFERENCE, NONE_OF_THE_ABOVE])
+                 & ~table["plausible"].astype(bool)
+                 & (table["error_drop"] >= drop_threshold)
+                 & (table["drop_lower95"] > ADOPTION["drop_lower_above"])
+                 & (table["delta_bic"] < ADOPTION["delta_bic_below"])]
+
+
 def implausible(res: FitResult, reference: FitResult, model: Model) -> list[str]:
     """Why the fitted values of a candidate ``res`` are not physical (module docstring, step 5b),
     one reason per parameter; empty when they are. ``reference``: the re-fit without the
@@ -636,15 +650,12 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
         verdict = (f"no candidate explains the error significantly (rule: drop >= "
                    f"{drop_threshold:.0%} with interval above 0 and dBIC < 0; best {best}: "
                    f"drop {1 - errors[best] / e_ref:.1%})")
-    stand_ins = table[table["effect"].isin(cand_names) & ~table["plausible"]
-                      & (table["error_drop"] >= drop_threshold)
-                      & (table["drop_lower95"] > ADOPTION["drop_lower_above"])
-                      & (table["delta_bic"] < ADOPTION["delta_bic_below"])]
-    if not stand_ins.empty:
+    refused = stand_ins(table[table["effect"].isin(cand_names)], drop_threshold)
+    if not refused.empty:
         verdict += ("; not adopted, fitted values outside the plausible range (a stand-in for an "
                     "effect the model lacks): " + "; ".join(
                         f"{r.effect} (drop {r.error_drop:.1%}: {r.stand_in})"
-                        for r in stand_ins.itertuples()))
+                        for r in refused.itertuples()))
     if incomplete:
         verdict += (f"; a residual model removes {1 - errors[NONE_OF_THE_ABOVE] / remaining:.1%} "
                     "of the remaining held-out error: the effect library is incomplete")
