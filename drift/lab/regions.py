@@ -318,7 +318,9 @@ def segments_figure(measured: pd.DataFrame, predictions: Mapping[str, pd.DataFra
                     segments: pd.DataFrame, *, margin_s: float = 1.0,
                     states: Sequence[str] = STATES, max_segments: int = 4):
     """The states around each worst segment (shaded): measured and each named prediction
-    (``{name: prediction table}``), ``margin_s`` seconds either side. Returns the figure."""
+    (``{name: prediction table}``), ``margin_s`` seconds either side; each titled by its log
+    when ``segments`` has a column ``log`` (the report's names), else by its episode. Returns
+    the figure."""
     import matplotlib.pyplot as plt
 
     from drift.plotting import use_style
@@ -348,12 +350,15 @@ def segments_figure(measured: pd.DataFrame, predictions: Mapping[str, pd.DataFra
                 ax.plot(t[rows], p[s].to_numpy(dtype=float)[rows], color=f"C{c}", lw=0.9, label=name)
             if j == 0:
                 ax.set_ylabel(f"{s} ({STATE_UNITS.get(s, '')})")
-        axes[0, j].set_title(f"ep {seg.episode}, {seg.t_start:.1f}-{seg.t_end:.1f} s\n{seg.region}",
+        where = (f"{seg.log}\n" if "log" in segs.columns and isinstance(seg.log, str)
+                 else f"ep {seg.episode}, ")
+        axes[0, j].set_title(f"{where}{seg.t_start:.1f}-{seg.t_end:.1f} s\n{seg.region}",
                              fontsize=7)
         axes[-1, j].set_xlabel("t (s)")
     axes[0, 0].legend(loc="best", fontsize=6)
-    fig.text(0.5, 0.0, "Each title: the episode, the segment's time and its most unusual operating "
-             "variable, with the segment's median and its percentile over all rows (p84: above 84 % "
-             "of them).", ha="center", va="bottom", fontsize=6.5)
+    named = "log" if "log" in segs.columns else "episode"
+    fig.text(0.5, 0.0, f"Each title: the {named}, the segment's time and its most unusual "
+             "operating variable, with the segment's median and its percentile over all rows "
+             "(p84: above 84 % of them).", ha="center", va="bottom", fontsize=6.5)
     fig.tight_layout(rect=(0, 0.03, 1, 0.95))         # room for the note and a suptitle
     return fig

@@ -65,8 +65,9 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
     figures : False: write the tables and the Markdown only (drawing is most of the run time).
     states : the measured states compared (default all four; leave out one the logs do not
         measure, e.g. ``omega`` without a wheel encoder).
-    episode_names : episode -> the log it comes from (as the user named it), shown beside the
-        episode number in the worst-segment table (an episode is a stretch of a log).
+    episode_names : episode -> the log it comes from (as the user named it): the worst-segment
+        table and figure name a segment by its log (column ``log``) instead of its episode
+        number (an episode is a stretch of a log).
 
     Returns the Markdown summary (also written as ``out_dir/comparison.md``).
     """
@@ -165,15 +166,16 @@ def comparison_report(measured: pd.DataFrame, predictions_by_model: Mapping[str,
             except LabDataError as exc:
                 lines += [f"Worst segments: {exc}.", ""]
             else:
+                if episode_names:       # a segment named by its log, as the report names it
+                    worst = worst.assign(log=worst["episode"].map(dict(episode_names)))
                 written.extend(save_table(worst, out, f"lab_worst_{slug}"))
                 show = {m: p[region_horizon] for m, p in models.items() if region_horizon in p}
                 fig_out(f"lab_worst_{slug}", regions.segments_figure, measured, show, worst,
                         states=states)
-                cols = ["episode", "t_start", "t_end", "score",
+                # the episode number is the data's own (a log cut at left-out rows holds
+                # several): beside a log's name it would read as another log's
+                cols = ["log" if episode_names else "episode", "t_start", "t_end", "score",
                         *[f"rmse_{s}" for s in states], "region"]
-                if episode_names:
-                    worst = worst.assign(log=worst["episode"].map(dict(episode_names)))
-                    cols.insert(1, "log")
                 lines += [f"Worst {worst_window * DT:g} s segments (score: RMS error in units of "
                           "each state's std):", "", _md(worst[cols], ".3g"), ""]
         if "free" in preds:
