@@ -29,8 +29,8 @@
 # persistence and the nominal model on held-out drift data in every state — or an honest account
 # of why these logs cannot support it.
 #
-# The lab is the command-line tool, `drift diagnose`, run on the raw log files as a user gives
-# them; its baseline is the DART authors' own published model (`drift.lab.dart_authors`).
+# The lab is `drift diagnose` (here the library call behind the command, `drift.lab.diagnose`),
+# run on the raw log files as a user gives them; its baseline is the DART authors' own published model (`drift.lab.dart_authors`).
 #
 # Recorded at the end in the claims ledger: the nominal model
 # beats persistence on held-out free driving at 5, 10 and 20 steps in every state; on the drift
@@ -176,8 +176,9 @@ res.summary()
 # %% [markdown]
 # ## Which effect is missing: `drift diagnose`, as a user runs it
 #
-# A user who wants the model to drift trains on drift too. The lab here is the command line
-# tool, run on the raw log files as a user gives them (`drift diagnose LOG... --greedy`):
+# A user who wants the model to drift trains on drift too. The lab here is the library call
+# behind the command line tool (`drift.lab.diagnose.diagnose`, then `write_output_directory`:
+# what `drift diagnose LOG... --greedy` does), on the raw log files as a user gives them:
 # the nominal model above saved as a model file (`--model`); training logs: the nominal
 # model's plus the first `drift_train_rows` rows of the first drift run (the piece
 # `LOG@0:10`, the entry into the drift and its first seconds); held out for the ranking
@@ -192,15 +193,13 @@ res.summary()
 # missing" candidates `refit:<effect>` of the model's own effects.
 
 # %%
-import contextlib
-import io
 import os
 from pathlib import Path
 
-from drift.__main__ import main as drift_command
 from drift.data import fetch
-from drift.lab.model_io import load_model, save_model
 from drift.lab.compare import DT
+from drift.lab.diagnose import Options, diagnose, write_output_directory
+from drift.lab.model_io import load_model, save_model
 
 work = Path(diagnosis_dir or Path(figures_dir).parent / "out" / "lab_dart_diagnosis")
 work.parent.mkdir(parents=True, exist_ok=True)
@@ -210,22 +209,21 @@ save_model(nominal_file, nominal, description="Σs fitted on the DART grip logs 
 files = {p: os.path.relpath(fetch(p)) for p in train_paths + held_free_paths + held_drift_paths}
 piece = drift_train_rows * DT
 lab_train = train + [logs[held_drift_paths[0]].iloc[:drift_train_rows]]     # what diagnose trains on
-argv = ["diagnose", *[files[p] for p in train_paths],
-        f"{files[held_drift_paths[0]]}@0:{piece:g}", f"{files[held_drift_paths[0]]}@{piece:g}:",
-        files[held_free_paths[0]],
-        "--heldout", f"{files[held_drift_paths[0]]}@{piece:g}:", "--heldout", files[held_free_paths[0]],
-        "--model", os.path.relpath(nominal_file), "--fit", ",".join(rank_params),
-        "--effects", ",".join(candidates), "--greedy", "--max-rounds", str(max_rounds),
-        "--horizon", str(horizon), "--starts", str(n_starts), "--max-nfev", str(max_nfev),
-        "--stride", str(stride), "--boot", str(n_boot), "--no-figures",
-        "--result-store", result_store, "--out", os.path.relpath(work), "--force"]
-print("drift " + " ".join(a if "/" not in a else Path(a).name for a in argv))
+drift_run, held_free_run = files[held_drift_paths[0]], files[held_free_paths[0]]
+datasets = [*[files[p] for p in train_paths], f"{drift_run}@0:{piece:g}", f"{drift_run}@{piece:g}:",
+            held_free_run]
+heldout = [f"{drift_run}@{piece:g}:", held_free_run]
+options = Options(candidates=candidates, fit_params=rank_params, greedy=True,
+                  max_rounds=max_rounds, horizon=horizon, n_starts=n_starts, max_nfev=max_nfev,
+                  stride=stride, n_boot=n_boot, store=result_store)
+# the same as `drift diagnose DATASETS --heldout ... --model lab_dart_nominal_model.json --fit
+# ... --effects ... --greedy ... --no-figures --out WORK --force`, as a library call
 t1 = time.perf_counter()
-with contextlib.redirect_stdout(io.StringIO()) as said:
-    rc = drift_command(argv)
-print(said.getvalue()[-1500:])
-assert rc == 0, f"drift diagnose failed (exit {rc})"
-print(f"drift diagnose: {time.perf_counter() - t1:.0f} s")
+result = diagnose(datasets, os.path.relpath(nominal_file), heldout, options)
+write_output_directory(result, work, figures=False, force=True)
+print(f"drift diagnose on {len(result.logs.train)} training and {len(result.logs.held)} "
+      f"held-out logs: {time.perf_counter() - t1:.0f} s")
+print(f"verdict: {result.verdict}\n{result.stop}")
 ranking_all = pd.read_csv(work / "ranking.csv")
 report = (work / "report.md").read_text(encoding="utf-8")
 rounds_n = int(ranking_all["round"].max())
