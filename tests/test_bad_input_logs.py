@@ -339,3 +339,21 @@ def test_fuzz_byte_corruptions_exit_0_or_2_and_never_touch_the_raw_file(short_by
             assert len(lines) == 1 and lines[0].startswith(f"error: {raw}"), err.getvalue()
             assert "np.float64" not in lines[0], lines[0]
             assert not out.exists()
+
+
+def test_a_lone_carriage_return_in_the_header_is_not_a_traceback(tmp_path, short_bytes):
+    """Found by the fuzz test: a header line with a carriage return inside it (csv.reader refuses
+    it as a field) reads as pandas reads it, one line ending there."""
+    head, rest = short_bytes.split(b"\n", 1)
+    cut = head.index(b",") + 1
+    raw = tmp_path / "raw.csv"
+    raw.write_bytes(head[:cut] + b"\r" + head[cut:] + b"\n" + rest)
+    before = _sha(raw)
+    import contextlib
+    import io
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        code = _convert(raw, "--out", tmp_path / "out")
+    assert _sha(raw) == before
+    assert code == 2 and err.getvalue().startswith(f"error: {raw}"), err.getvalue()

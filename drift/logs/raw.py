@@ -88,7 +88,10 @@ def _repeated_names(data: bytes) -> list[str]:
     would rename the second ``name.1`` and the first would be read silently)."""
     import csv
 
-    first = data.split(b"\n", 1)[0].rstrip(b"\r").decode("utf-8", errors="replace")
+    # the first line as pandas reads it: a lone carriage return ends a line too (csv.reader
+    # refuses one inside a field)
+    first = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n").split(b"\n", 1)[0]
+    first = first.decode("utf-8", errors="replace")
     names = next(csv.reader([first]), [])
     return list(dict.fromkeys(n for n in names if names.count(n) > 1))
 
