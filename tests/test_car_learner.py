@@ -148,3 +148,24 @@ def test_the_convergence_claim_and_the_curve_table_read_the_runs(tmp_path):
     falling = [SimpleNamespace(**{**vars(r), "curve": r.curve - 2.0 * np.arange(6)[:, None]}) for r in runs]
     assert convergence_claim(Ledger("tiny", tmp_path), "tiny.converged", "Fig 6", falling,
                              figure="f.png").verdict != "reproduced"
+
+
+def test_the_readme_and_the_docs_state_the_learner_as_the_code_has_it():
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = car_sim.CarStudyConfig()
+    readme = (root / "README.md").read_text(encoding="utf-8")
+    m = re.search(r"([0-9]+) updates judged at the last by a stated\s+convergence rule, every policy "
+                  r"executed ([0-9]+) times", readme)
+    assert m and (int(m.group(1)), int(m.group(2))) == (cfg.n_iter, cfg.n_eval)
+    docs = (root / "docs" / "sigma-c.md").read_text(encoding="utf-8")
+    m = re.search(r"update, 30 policy centres, the train.m hyperparameter curb\), ([0-9]+) updates, ([0-9]+) "
+                  r"executions of every\s+policy", docs)
+    assert m and (int(m.group(1)), int(m.group(2))) == (cfg.n_iter, cfg.n_eval) and cfg.n_basis == 30
+    m = re.search(r"at\s+least ([0-9]+) updates follow it", docs)
+    assert m and int(m.group(1)) == FLAT_UPDATES
+    rear = (root / "notebooks" / "fig06_rear_drive.py").read_text(encoding="utf-8")
+    m = re.search(r"at R = 0.8 m and throttle ([0-9.]+) \(at\s+full throttle it has none there\), ([0-9]+) runs", docs)
+    assert m and f"throttle = {m.group(2 - 1)}" in rear and f"n_runs = {m.group(2)}" in rear

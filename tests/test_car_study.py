@@ -137,10 +137,11 @@ def test_options_added_later_are_left_out_of_the_key_at_their_defaults():
     not in the key, away from it it is (so a run with it is another result)."""
     from drift.studies.car_sim import _LATER_OPTIONS, CarStudyConfig, _cfg_key
 
-    base = _cfg_key(CarStudyConfig())
+    base = _cfg_key(CarStudyConfig(**_LATER_OPTIONS))      # every later option at its stored value
     assert not set(_LATER_OPTIONS) & set(base)
-    for name, value in (("propagate_noise", True), ("curb_snr", 100.0), ("curb_ls", 10.0)):
-        key = _cfg_key(CarStudyConfig(**{name: value}))
+    for name, value in (("propagate_noise", True), ("curb_snr", 100.0), ("curb_ls", 10.0),
+                        ("drive", "rear")):
+        key = _cfg_key(CarStudyConfig(**{**_LATER_OPTIONS, name: value}))
         assert key[name] == value and {k: v for k, v in key.items() if k != name} == base
 
 
