@@ -37,6 +37,15 @@ def in_ci() -> bool:
     return os.environ.get("CI", "").strip().lower() not in ("", "0", "false")
 
 
+# The property tests (hypothesis) explore new inputs on every local run; under CI they draw the same
+# examples every time (derandomize), so that a submission's verdict does not depend on chance.
+from hypothesis import settings as _hypothesis_settings  # noqa: E402
+
+_hypothesis_settings.register_profile("ci", derandomize=True, database=None)
+if in_ci():
+    _hypothesis_settings.load_profile("ci")
+
+
 @pytest.fixture(scope="session")
 def reference_dir() -> Path:
     """The reference directory (``../shared/reference``); skip without it, fail without it in CI."""
