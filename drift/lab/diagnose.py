@@ -427,8 +427,9 @@ def store_text(store: str | None) -> str:
 
 def first_screen(rankings) -> str:
     """The report's table of the rounds, for its first screen: per round the model ranked from,
-    the adopted effect, the held-out error before and after it, and the candidates that would
-    have passed but are stand-ins (values outside their plausible range)."""
+    the adopted effect, the held-out error before and after it, and every candidate whose fitted
+    values are outside their plausible range (the ones among them that passed the adoption rule
+    are the report's "Stand-ins, not adopted" line, :func:`drift.lab.rank.stand_ins`)."""
     import pandas as pd
 
     from drift.lab.rank import REFERENCE
