@@ -164,6 +164,8 @@ def test_the_readme_and_the_docs_state_the_learner_as_the_code_has_it():
     m = re.search(r"update, 30 policy centres, the train.m hyperparameter curb\), ([0-9]+) updates, ([0-9]+) "
                   r"executions of every\s+policy", docs)
     assert m and (int(m.group(1)), int(m.group(2))) == (cfg.n_iter, cfg.n_eval) and cfg.n_basis == 30
+    m = re.search(r"each update's policy executed ([0-9]+) times", docs)
+    assert m and int(m.group(1)) == cfg.n_eval
     m = re.search(r"at\s+least ([0-9]+) updates follow it", docs)
     assert m and int(m.group(1)) == FLAT_UPDATES
     rear = (root / "notebooks" / "fig06_rear_drive.py").read_text(encoding="utf-8")
