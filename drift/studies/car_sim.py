@@ -76,7 +76,8 @@ class CarStudyConfig:
     def pilco_config(self) -> PilcoConfig:
         return PilcoConfig(H=self.H, n_iter=self.n_iter, opt_iter=self.opt_iter,
                            gp_restarts=self.gp_restarts, max_points=self.max_points,
-                           curb_snr=self.curb_snr, curb_ls=self.curb_ls)
+                           curb_snr=self.curb_snr, curb_ls=self.curb_ls,
+                           propagate_noise=self.propagate_noise)
 
 
 #: the drive trains a car study can have (:attr:`CarStudyConfig.drive`).
@@ -456,7 +457,7 @@ def evaluate(world: CarWorld, policy, cfg: CarStudyConfig, seed: int) -> tuple:
 
 def _learning_run(seed: int, cfg: CarStudyConfig, init: str) -> LearningRun:
     from drift.mm.propagate import value_and_grad
-    from drift.pilco import moment_dynamics
+    from drift.pilco import moment_dynamics, with_learned_noise
 
     world = sigma_c_world(cfg)
     rng = np.random.default_rng([seed, 6 if cfg.task == "drift" else 7])
@@ -464,14 +465,14 @@ def _learning_run(seed: int, cfg: CarStudyConfig, init: str) -> LearningRun:
         policy0 = ocp_policy(cfg, np.random.default_rng(0))
     else:
         policy0 = random_rbf_policy(world.task, cfg.n_basis, rng)
-    if cfg.propagate_noise:
-        from drift.mm.propagate import WithNoise
+    pcfg = cfg.pilco_config()
 
-        dynamics_of = lambda model: WithNoise.from_model(moment_dynamics(model), model)
-    else:
-        dynamics_of = moment_dynamics
+    def dynamics_of(model):         # what the run's updates optimized against (pilco())
+        dyn = moment_dynamics(model)
+        return with_learned_noise(dyn, model) if pcfg.propagate_noise else dyn
+
     first = world.rollout(policy0, cfg.H, rng)
-    run = pilco(world, policy0, rng, cfg.pilco_config(), episodes=[first], make_dynamics=dynamics_of)
+    run = pilco(world, policy0, rng, pcfg, episodes=[first])
     policies = (policy0,) + tuple(it.policy for it in run.iterations)
     predictions = [value_and_grad(it.policy, world.m0, world.S0, world.plant,
                                   dynamics_of(it.model), world.cost, cfg.H, grad=False)[2]
