@@ -40,7 +40,9 @@ class PilcoConfig:
     ``curb_snr`` and ``curb_ls`` the evidence's hyperparameter curb (:func:`drift.gp.fit`; the
     defaults are train.m's). ``propagate_noise``: the predictions also carry the dynamics GP's
     learned noise variance as process noise (:class:`drift.mm.propagate.WithNoise`, wrapped
-    around whatever ``make_dynamics`` builds); the reference PILCO does not, the default."""
+    around whatever ``make_dynamics`` builds); the reference PILCO does not, the default.
+    ``episodes_per_update``: episodes executed with each updated policy, all added to the data
+    (the reference PILCO: 1)."""
 
     H: int = 60
     n_iter: int = 4
@@ -51,12 +53,20 @@ class PilcoConfig:
     curb_snr: float = 1000.0
     curb_ls: float = 100.0
     propagate_noise: bool = False
+    episodes_per_update: int = 1
+
+    def __post_init__(self):
+        if not (isinstance(self.episodes_per_update, (int, np.integer))
+                and self.episodes_per_update >= 1):
+            raise ValueError("episodes_per_update must be an integer >= 1, got "
+                             f"{self.episodes_per_update!r}")
 
 
 #: :class:`PilcoConfig` fields added after results were stored, with their defaults: a stored
 #: result's key leaves such a field out at its default (:func:`config_key`), so those results
 #: stay theirs.
-LATER_FIELDS = {"curb_snr": 1000.0, "curb_ls": 100.0, "propagate_noise": False}
+LATER_FIELDS = {"curb_snr": 1000.0, "curb_ls": 100.0, "propagate_noise": False,
+                "episodes_per_update": 1}
 
 
 def config_key(d: dict) -> dict:
@@ -74,6 +84,8 @@ class Iteration:
     model: GPModel
     episode: object
     optimizer_status: str
+    #: the further episodes of the same policy (``PilcoConfig.episodes_per_update`` - 1)
+    more_episodes: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -178,7 +190,8 @@ def pilco(world, policy, rng: np.random.Generator, cfg: PilcoConfig, *,
     Each iteration: train the GP on all episodes (with ``prior_mean`` for forward transfer),
     build the moment-matching dynamics (``make_dynamics(model)``, default
     :func:`moment_dynamics`; with ``cfg.propagate_noise`` the model's learned noise added,
-    :func:`with_learned_noise`), optimize the policy, run one episode with it.
+    :func:`with_learned_noise`), optimize the policy, run ``cfg.episodes_per_update`` episodes
+    with it (one, as the reference PILCO).
     """
     make_dynamics = moment_dynamics if make_dynamics is None else make_dynamics
     episodes = list(episodes)
@@ -196,9 +209,12 @@ def pilco(world, policy, rng: np.random.Generator, cfg: PilcoConfig, *,
         policy, J, status = optimize_policy(policy, dynamics, world, cfg.H,
                                             max_iter=cfg.opt_iter, gamma=cfg.gamma)
         ep = world.rollout(policy, cfg.H, rng)
+        more = tuple(world.rollout(policy, cfg.H, rng)
+                     for _ in range(cfg.episodes_per_update - 1))
         episodes.append(ep)
+        episodes.extend(more)
         iterations.append(Iteration(policy=policy, predicted_J=J, model=model, episode=ep,
-                                    optimizer_status=status))
+                                    optimizer_status=status, more_episodes=more))
     if model is None:
         model = learn_model(episodes, rng, prior_mean=prior_mean, restarts=cfg.gp_restarts,
                             max_points=cfg.max_points, curb_snr=cfg.curb_snr,

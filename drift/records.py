@@ -163,11 +163,16 @@ def episodes_from(trees) -> tuple:
 
 def pilco_run_data(run) -> dict:
     """A :class:`drift.pilco.PilcoRun` as data (its iterations' models and episodes included)."""
+    def iteration(it):
+        d = {"policy": policy_data(it.policy), "predicted_J": float(it.predicted_J),
+             "model": gp_data(it.model), "episode": episode_data(it.episode),
+             "optimizer_status": str(it.optimizer_status)}
+        if it.more_episodes:            # left out when empty: older records stay as they were
+            d["more_episodes"] = episodes_data(it.more_episodes)
+        return d
+
     return {"episodes": episodes_data(run.episodes),
-            "iterations": [{"policy": policy_data(it.policy), "predicted_J": float(it.predicted_J),
-                            "model": gp_data(it.model), "episode": episode_data(it.episode),
-                            "optimizer_status": str(it.optimizer_status)}
-                           for it in run.iterations],
+            "iterations": [iteration(it) for it in run.iterations],
             "policy": policy_data(run.policy), "model": gp_data(run.model)}
 
 
@@ -176,7 +181,8 @@ def pilco_run_from(tree: dict):
 
     iterations = tuple(Iteration(policy=policy_from(it["policy"]), predicted_J=it["predicted_J"],
                                  model=gp_from(it["model"]), episode=episode_from(it["episode"]),
-                                 optimizer_status=it["optimizer_status"])
+                                 optimizer_status=it["optimizer_status"],
+                                 more_episodes=episodes_from(it.get("more_episodes", ())))
                        for it in tree["iterations"])
     return PilcoRun(episodes=episodes_from(tree["episodes"]), iterations=iterations,
                     policy=policy_from(tree["policy"]), model=gp_from(tree["model"]))

@@ -50,7 +50,9 @@ class CarStudyConfig:
     hyperparameter curb (:func:`drift.gp.fit`; train.m's values by default). ``drive``: ``"4wd"``
     (Σs/Σc as the DART car, the default) or ``"rear"`` — Σs and Σc with the library's
     ``rear_drive`` effect (the front wheels roll freely, as the classic power-on drift's car):
-    the target drift, the optimal control and the learning all on that car."""
+    the target drift, the optimal control and the learning all on that car.
+    ``episodes_per_update``: executions of each updated policy added to the data (1, as the
+    paper; :attr:`drift.pilco.PilcoConfig.episodes_per_update`)."""
 
     task: str = "drift"
     H: int = 60
@@ -68,6 +70,7 @@ class CarStudyConfig:
     curb_snr: float = 1000.0
     curb_ls: float = 100.0
     drive: str = "4wd"
+    episodes_per_update: int = 1
 
     def __post_init__(self):
         if self.drive not in DRIVES:
@@ -77,7 +80,8 @@ class CarStudyConfig:
         return PilcoConfig(H=self.H, n_iter=self.n_iter, opt_iter=self.opt_iter,
                            gp_restarts=self.gp_restarts, max_points=self.max_points,
                            curb_snr=self.curb_snr, curb_ls=self.curb_ls,
-                           propagate_noise=self.propagate_noise)
+                           propagate_noise=self.propagate_noise,
+                           episodes_per_update=self.episodes_per_update)
 
 
 #: the drive trains a car study can have (:attr:`CarStudyConfig.drive`).
@@ -412,7 +416,8 @@ def _learning_run_from_params(p: dict) -> LearningRun:
 
 #: options added after results were stored, with their defaults: at its default such an option is
 #: left out of the store's key, so those results stay theirs.
-_LATER_OPTIONS = {"propagate_noise": False, "curb_snr": 1000.0, "curb_ls": 100.0, "drive": "4wd"}
+_LATER_OPTIONS = {"propagate_noise": False, "curb_snr": 1000.0, "curb_ls": 100.0, "drive": "4wd",
+                  "episodes_per_update": 1}
 
 
 def _cfg_key(cfg: CarStudyConfig) -> dict:
@@ -505,8 +510,10 @@ def learning_runs(seeds, cfg: CarStudyConfig, init: str = "ocp", *, jobs: int | 
 
 #: the learner configurations compared on the Fig 6 drift (``docs/sigma-c.md``, the ablation
 #: notebook ``car_learning_ablation``): the reference PILCO as the figures ran it, then the
-#: learned noise propagated, alone and with a tighter hyperparameter curb, fewer policy centres
-#: or a larger optimiser budget per update. Every arm has ``ABLATION_UPDATES`` updates and ``ABLATION_EVAL`` executions of each
+#: learned noise propagated, alone and with a tighter hyperparameter curb, fewer policy centres,
+#: a larger optimiser budget per update, two executions of each updated policy in the data, a
+#: wider cost (its executions scored with the figures' width, :func:`rescored_curve`) or twice
+#: the dynamics GP's training points. Every arm has ``ABLATION_UPDATES`` updates and ``ABLATION_EVAL`` executions of each
 #: policy (common random numbers), so that a curve is judged at convergence on enough executions.
 ABLATION_UPDATES = 12
 ABLATION_EVAL = 20
@@ -518,4 +525,8 @@ ABLATION_ARMS = {
                                  curb_ls=10.0),
     "noise, 10 centres": replace(_ABLATION_BASE, propagate_noise=True, n_basis=10),
     "noise, 30 L-BFGS its": replace(_ABLATION_BASE, propagate_noise=True, opt_iter=30),
+    "noise, 2 episodes per update": replace(_ABLATION_BASE, propagate_noise=True,
+                                            episodes_per_update=2),
+    "noise, cost width 2": replace(_ABLATION_BASE, propagate_noise=True, sigma=2.0),
+    "noise, 600 GP points": replace(_ABLATION_BASE, propagate_noise=True, max_points=600),
 }
