@@ -215,3 +215,26 @@ def test_bad_input_raises_clear_errors():
         simulate(model, CRUISE, U, dt=0.0)
     with pytest.raises(ValueError, match="engine must be"):
         simulate(model, CRUISE, U, engine="fortran")
+
+
+def test_the_stability_check_is_remembered_per_model_and_still_refuses_a_changed_one(monkeypatch):
+    import importlib
+
+    simulate_module = importlib.import_module("drift.vehicle.simulate")   # not the function
+    calls = []
+    real = simulate_module.rk4_amplification
+    monkeypatch.setattr(simulate_module, "rk4_amplification",
+                        lambda m, h: calls.append(h) or real(m, h))
+    monkeypatch.setattr(simulate_module, "_STABLE", {})
+    model = sigma_s()
+    U = np.tile([0.0, 1.0], (5, 1))
+    first = simulate(model, REST, U)
+    second = simulate(model, REST, U)
+    assert len(calls) == 1                               # the second run reused the verdict
+    np.testing.assert_array_equal(first.states, second.states)
+    # the same equations with one value changed are checked again, and an unstable one refused
+    with pytest.raises(ValueError, match="unstable for this model"):
+        simulate(model.with_parameters({"wheel_inertia": 2e-5}), REST, U)
+    assert len(calls) > 1
+    simulate(model, REST, U, substeps=40)                # another inner step: checked again
+    assert 0.05 / 40 in calls

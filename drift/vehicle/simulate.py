@@ -172,12 +172,32 @@ def rk4_amplification(model: Model, h: float) -> tuple[float, complex]:
     return worst, fastest
 
 
+#: models whose inner step passed :func:`check_inner_step`, keyed by :func:`_stable_key` (a
+#: world that draws the same model for every episode checks it once); the values hold the
+#: effect objects, so that an ``id`` in a key is not reused while the key is kept
+_STABLE: dict = {}
+_STABLE_MAX = 256
+
+
+def _stable_key(model: Model, dt: float, substeps: int):
+    return (tuple(sorted(model.parameters().items())),
+            tuple((e.name, id(e.effect)) for e in model.effects), float(dt), int(substeps))
+
+
 def check_inner_step(model: Model, dt: float, substeps: int) -> None:
-    """Raise ``ValueError`` if RK4 with ``h = dt / substeps`` is unstable for ``model``."""
+    """Raise ``ValueError`` if RK4 with ``h = dt / substeps`` is unstable for ``model``
+    (a pure function of the model's equations and values: a model that passed is not checked
+    again)."""
+    key = _stable_key(model, dt, substeps)
+    if key in _STABLE:
+        return
     # 1 + 1e-12: a decaying mode's amplification exceeds 1 only when RK4 is unstable for it
     # (slow modes sit just below 1 and must not trip the check through rounding)
     amp, fastest = rk4_amplification(model, dt / substeps)
     if amp <= 1.0 + 1e-12:
+        if len(_STABLE) >= _STABLE_MAX:
+            _STABLE.pop(next(iter(_STABLE)))
+        _STABLE[key] = tuple(e.effect for e in model.effects)
         return
     needed = substeps
     while rk4_amplification(model, dt / needed)[0] > 1.0 + 1e-12 and needed < 100000:
