@@ -23,7 +23,11 @@
 # the optimal-control prior with each configuration of `drift.studies.car_sim.ABLATION_ARMS`:
 # the reference PILCO as the figures ran it, the dynamics GP's learned noise propagated in the
 # predictions (`drift.mm.propagate.WithNoise`), and that with one more change each (a tighter
-# hyperparameter curb, fewer policy centres, a larger optimiser budget per update).
+# hyperparameter curb, fewer policy centres, a larger optimiser budget per update, two
+# executions of each updated policy added to the data, a cost twice as wide, twice the dynamics
+# GP's training points). An arm learned on another cost width is judged on the figures' cost:
+# its executions are scored again with the base width (`car_sim.rescored_curve`), and its
+# predictions, made with its own cost, are left out of the comparison.
 # Every arm: `n_runs` learning runs of `ABLATION_UPDATES` updates, every update's policy executed
 # `ABLATION_EVAL` times with common random numbers. Judged on the whole curve, at its end, not at
 # a chosen update: the rise from each run's best update to its last (paired over the common
@@ -32,7 +36,8 @@
 
 # %% tags=["parameters"]
 figures_dir = "../figures"
-arms = ["reference", "noise", "noise, tight curb", "noise, 10 centres", "noise, 30 L-BFGS its"]
+arms = ["reference", "noise", "noise, tight curb", "noise, 10 centres", "noise, 30 L-BFGS its",
+        "noise, 2 episodes per update", "noise, cost width 2", "noise, 600 GP points"]
 n_runs = 5
 overrides = {}
 rise_se = 2.0
@@ -55,6 +60,19 @@ configs = {arm: replace(car_sim.ABLATION_ARMS[arm], **overrides) for arm in arms
 runs = {arm: car_sim.learning_runs(range(n_runs), cfg, "ocp", jobs=jobs, progress=arm)
         for arm, cfg in configs.items()}
 assert all(len(r) == n_runs for r in runs.values()), "one learning run per seed and arm"
+base_sigma = replace(car_sim._ABLATION_BASE, **overrides).sigma       # the figures' cost width
+
+
+def curve_of(arm, r):
+    """Run ``r``'s executed costs ``(updates + 1, executions)`` with the figures' cost width."""
+    cfg = configs[arm]
+    return r.curve if cfg.sigma == base_sigma else car_sim.rescored_curve(r, cfg, base_sigma)
+
+
+def predicted_of(arm, r):
+    """The costs the model predicted for the updates' policies (NaN where the arm's cost is not
+    the figures')."""
+    return r.predicted if configs[arm].sigma == base_sigma else np.full(r.n_updates, np.nan)
 
 # %% [markdown]
 # ## The learning curves
@@ -64,12 +82,12 @@ assert all(len(r) == n_runs for r in runs.values()), "one learning run per seed 
 # %%
 curve_rows = []
 for arm, rs in runs.items():
-    C = np.array([r.curve.mean(axis=1) for r in rs])              # (runs, updates + 1)
-    P = np.array([np.r_[np.nan, r.predicted] for r in rs])
+    C = np.array([curve_of(arm, r).mean(axis=1) for r in rs])     # (runs, updates + 1)
+    P = np.array([np.r_[np.nan, predicted_of(arm, r)] for r in rs])
     for k in range(C.shape[1]):
         curve_rows.append({"arm": arm, "update": k, "executed mean": C[:, k].mean(),
                            "executed SE": C[:, k].std(ddof=1) / np.sqrt(len(C)) if len(C) > 1 else np.nan,
-                           "predicted mean": np.nanmean(P[:, k]) if k else np.nan})
+                           "predicted mean": np.nanmean(P[:, k]) if k and np.isfinite(P[:, k]).any() else np.nan})
 curves = pd.DataFrame(curve_rows)
 save_table(curves, figures_dir, "table_ablation_curves", floatfmt=".3g")
 
@@ -102,10 +120,10 @@ save_figure(fig, figures_dir, "fig_ablation_curves")
 # update, and the dynamics GP's median signal-to-noise ratio (sf / sn) there.
 
 # %%
-def rise_in_se(r):
+def rise_in_se(arm, r):
     """The rise of run ``r``'s curve from its best update to its last, in the SE of the paired
     difference of their executions (common random numbers; :func:`car_metrics.rise_from_best`)."""
-    return rise_from_best(r.curve)[0]
+    return rise_from_best(curve_of(arm, r))[0]
 
 
 def inside_2std(r, k):
@@ -117,12 +135,12 @@ def inside_2std(r, k):
 
 summary_rows = []
 for arm, rs in runs.items():
-    prior = np.array([r.curve[0].mean() for r in rs])
-    last = np.array([r.curve[-1].mean() for r in rs])
-    best = np.array([r.curve.mean(axis=1).min() for r in rs])
+    prior = np.array([curve_of(arm, r)[0].mean() for r in rs])
+    last = np.array([curve_of(arm, r)[-1].mean() for r in rs])
+    best = np.array([curve_of(arm, r).mean(axis=1).min() for r in rs])
     d = prior - last
     se = d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else np.nan
-    rises = np.array([rise_in_se(r) for r in rs])
+    rises = np.array([rise_in_se(arm, r) for r in rs])
     log_hyp = np.array([r.log_hyp[-1] for r in rs])              # (runs, D+U+2, E)
     snr = np.exp(log_hyp[:, -2] - log_hyp[:, -1])
     summary_rows.append({
@@ -147,13 +165,19 @@ summary
 # is 5 episodes of 60 steps), and the share of executed states inside the predicted ±2 std.
 
 # %%
+def training_points(cfg, k):
+    """The dynamics GP's training points at update ``k``: the first episode and
+    ``episodes_per_update`` after each earlier update, at most ``max_points``."""
+    return min(cfg.H * (1 + cfg.episodes_per_update * (k - 1)), cfg.max_points)
+
+
 gp_rows = []
 for arm, rs in runs.items():
     for k in range(1, rs[0].n_updates + 1):
         lh = np.array([r.log_hyp[k - 1] for r in rs])
         lh1 = np.array([r.log_hyp[0] for r in rs])
         gp_rows.append({"arm": arm, "update": k,
-                        "training points": min(configs[arm].H * k, configs[arm].max_points),
+                        "training points": training_points(configs[arm], k),
                         "SNR median": float(np.median(np.exp(lh[:, -2] - lh[:, -1]))),
                         "length scale / first, median": float(np.median(np.exp(lh[:, :-2] - lh1[:, :-2]))),
                         "inside ±2 std": np.mean([inside_2std(r, k) for r in rs])})
@@ -199,7 +223,7 @@ def diagnosis_rows(arm, r):
                "rise from previous update": r.curve[k].mean() - r.curve[k - 1].mean(),
                "distance to data (mean)": float(dist.mean()),
                "inside ±2 std": inside_2std(r, k),
-               "training points": min(cfg.H * k, cfg.max_points),
+               "training points": training_points(cfg, k),
                "SNR median": float(np.median(np.exp(lh[-2] - lh[-1]))),
                "steering variation (1/s)": float(np.abs(np.diff(steer, axis=1)).sum(axis=1).mean() / (cfg.H * DT)),
                "steps at full lock": float(np.mean(np.abs(steer) > 0.9))}

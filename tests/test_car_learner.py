@@ -171,3 +171,42 @@ def test_the_readme_and_the_docs_state_the_learner_as_the_code_has_it():
     rear = (root / "notebooks" / "fig06_rear_drive.py").read_text(encoding="utf-8")
     m = re.search(r"at R = 0.8 m and throttle ([0-9.]+) \(at\s+full throttle it has none there\), ([0-9]+) runs", docs)
     assert m and f"throttle = {m.group(2 - 1)}" in rear and f"n_runs = {m.group(2)}" in rear
+
+
+def test_more_episodes_per_update_add_executions_of_the_same_policy_and_keys_stay_theirs():
+    from dataclasses import asdict
+
+    from drift.pilco import PilcoConfig, config_key, pilco
+
+    assert "episodes_per_update" not in car_sim._cfg_key(car_sim.CarStudyConfig())
+    assert car_sim._cfg_key(car_sim.CarStudyConfig(episodes_per_update=2))["episodes_per_update"] == 2
+    assert "episodes_per_update" not in config_key(asdict(PilcoConfig()))
+    with pytest.raises(ValueError, match="episodes_per_update"):
+        PilcoConfig(episodes_per_update=0)
+    cfg = car_sim.CarStudyConfig(H=10, n_iter=2, opt_iter=1, max_points=40, n_basis=5, n_eval=1,
+                                 episodes_per_update=3)
+    world = car_sim.sigma_c_world(cfg)
+    rng = np.random.default_rng(0)
+    policy = car_sim.random_rbf_policy(world.task, cfg.n_basis, rng)
+    run = pilco(world, policy, rng, cfg.pilco_config())
+    assert len(run.episodes) == 1 + 2 * 3
+    assert all(len(it.more_episodes) == 2 for it in run.iterations)
+    assert run.episodes[1] is run.iterations[0].episode
+    assert run.episodes[2:4] == run.iterations[0].more_episodes
+
+
+def test_a_wider_cost_is_judged_on_the_figures_width_from_the_executions_own_states():
+    cfg = car_sim.CarStudyConfig(H=10, n_iter=1, opt_iter=1, max_points=20, n_basis=5, n_eval=2)
+    world = car_sim.sigma_c_world(cfg)
+    rng = np.random.default_rng(1)
+    policy = car_sim.random_rbf_policy(world.task, cfg.n_basis, rng)
+    eps = car_sim.evaluate(world, policy, cfg, 0)
+    run = car_sim.LearningRun(task="drift", init="random", seed=0, costs=np.zeros(1),
+                              predicted=np.zeros(0), policies=(policy,), evaluations=(eps,),
+                              pred_mean=np.zeros((0, 11, 4)), pred_std=np.zeros((0, 11, 4)),
+                              log_hyp=np.zeros((0, 7, 4)))
+    np.testing.assert_array_equal(car_sim.rescored_curve(run, cfg, cfg.sigma), run.curve)
+    wide = car_sim.rescored_curve(run, cfg, 2.0)
+    assert wide.shape == (1, 2) and np.all(wide < run.curve)    # a wider cost forgives more
+    with pytest.raises(ValueError, match="drift task"):
+        car_sim.rescored_curve(run, car_sim.CarStudyConfig(task="turn"), 1.0)

@@ -110,6 +110,18 @@ def make_task(cfg: CarStudyConfig):
     raise ValueError(f"task must be 'drift' or 'turn', got {cfg.task!r}")
 
 
+def rescored_curve(run, cfg: CarStudyConfig, sigma: float) -> np.ndarray:
+    """``run.curve`` (:class:`LearningRun`, learned with ``cfg``) with every execution's cost
+    recomputed with the drift cost's width ``sigma`` instead of ``cfg.sigma`` (the states are
+    the executions' own): a learner trained on a wider or narrower cost judged on the figures'.
+    """
+    if cfg.task != "drift":
+        raise ValueError(f"only the drift task has a cost width, got task {cfg.task!r}")
+    task = DriftTask(drift_target(cfg), sigma=sigma)
+    return np.array([[float(task.stage_cost(e.x[1:]).sum()) for e in eps]
+                     for eps in run.evaluations])
+
+
 def sigma_c_world(cfg: CarStudyConfig, process_noise_scale: float = 1.0) -> CarWorld:
     """Σc as the PILCO world of the configured task, its per-episode parameter perturbation
     scaled by ``cfg.perturbation_scale`` and its process noise by ``process_noise_scale``
@@ -460,8 +472,10 @@ def evaluate(world: CarWorld, policy, cfg: CarStudyConfig, seed: int) -> tuple:
     return tuple(world.rollout(policy, cfg.H, rng) for _ in range(cfg.n_eval))
 
 
-def _learning_run(seed: int, cfg: CarStudyConfig, init: str) -> LearningRun:
-    from drift.mm.propagate import value_and_grad
+def _pilco_of_run(seed: int, cfg: CarStudyConfig, init: str):
+    """The PILCO loop of a learning run: ``(world, first episode, PilcoRun, policies,
+    dynamics_of)``, ``policies`` the start policy and each update's, ``dynamics_of(model)`` the
+    prediction the updates optimized against (as :func:`drift.pilco.pilco` builds it)."""
     from drift.pilco import moment_dynamics, with_learned_noise
 
     world = sigma_c_world(cfg)
@@ -472,13 +486,20 @@ def _learning_run(seed: int, cfg: CarStudyConfig, init: str) -> LearningRun:
         policy0 = random_rbf_policy(world.task, cfg.n_basis, rng)
     pcfg = cfg.pilco_config()
 
-    def dynamics_of(model):         # what the run's updates optimized against (pilco())
+    def dynamics_of(model):
         dyn = moment_dynamics(model)
         return with_learned_noise(dyn, model) if pcfg.propagate_noise else dyn
 
     first = world.rollout(policy0, cfg.H, rng)
     run = pilco(world, policy0, rng, pcfg, episodes=[first])
     policies = (policy0,) + tuple(it.policy for it in run.iterations)
+    return world, first, run, policies, dynamics_of
+
+
+def _learning_run(seed: int, cfg: CarStudyConfig, init: str) -> LearningRun:
+    from drift.mm.propagate import value_and_grad
+
+    world, first, run, policies, dynamics_of = _pilco_of_run(seed, cfg, init)
     predictions = [value_and_grad(it.policy, world.m0, world.S0, world.plant,
                                   dynamics_of(it.model), world.cost, cfg.H, grad=False)[2]
                    for it in run.iterations]
@@ -493,6 +514,70 @@ def _learning_run(seed: int, cfg: CarStudyConfig, init: str) -> LearningRun:
                        evaluations=tuple(evaluate(world, p, cfg, seed) for p in policies),
                        pred_mean=pred_mean, pred_std=pred_std,
                        log_hyp=np.array([it.model.log_hyp for it in run.iterations]))
+
+
+@dataclass(frozen=True)
+class UpdateDiagnosis:
+    """What each update's model predicted for the policies before it, in one learning run:
+    ``predicted[k - 1, j]`` the cost that the dynamics model of update ``k`` (1..n_updates)
+    predicts for policy ``j`` (0..k, 0 the start policy, ``k`` the update's own; NaN for
+    ``j > k``). The run is the stored :func:`learning_run` of the same seed, init and
+    configuration recomputed (``policies_match``: its policies equal the stored run's, bit for
+    bit; False also when the store does not have it), so its executions (``LearningRun.curve``)
+    say what each policy really costs."""
+
+    seed: int
+    predicted: np.ndarray
+    policies_match: bool
+
+    def to_data(self) -> dict:
+        return {"seed": int(self.seed), "predicted": self.predicted,
+                "policies_match": bool(self.policies_match)}
+
+    @classmethod
+    def from_data(cls, d: dict) -> "UpdateDiagnosis":
+        return cls(seed=d["seed"], predicted=np.asarray(d["predicted"], dtype=float),
+                   policies_match=bool(d["policies_match"]))
+
+
+def _update_diagnosis(seed: int, cfg: CarStudyConfig, init: str) -> UpdateDiagnosis:
+    from drift.mm.propagate import value_and_grad
+
+    world, _, run, policies, dynamics_of = _pilco_of_run(seed, cfg, init)
+    n = len(run.iterations)
+    predicted = np.full((n, n + 1), np.nan)
+    for k, it in enumerate(run.iterations, start=1):
+        dyn = dynamics_of(it.model)
+        for j in range(k + 1):
+            predicted[k - 1, j] = value_and_grad(policies[j], world.m0, world.S0, world.plant,
+                                                 dyn, world.cost, cfg.H, grad=False)[0]
+    # the stored run of the same parameters, if the store has it (looked up, never computed)
+    from drift.cache import cache_dir
+
+    params = {"seed": int(seed), "init": init, "cfg": _cfg_key(cfg)}
+    d = cache_dir("results")
+    stored = (learning_run(seed, cfg, init)
+              if d is not None and (d / f"{LEARNING_RUN.name}-{LEARNING_RUN.key(params)}.json").is_file()
+              else None)
+    match = stored is not None and all(np.array_equal(a.params, b.params)
+                                       for a, b in zip(policies, stored.policies))
+    return UpdateDiagnosis(seed=seed, predicted=predicted, policies_match=match)
+
+
+#: the per-update predictions of the earlier policies (:class:`UpdateDiagnosis`), stored
+UPDATE_DIAGNOSIS = Study(
+    "car_update_diagnosis", NUMERICS, UpdateDiagnosis.to_data, UpdateDiagnosis.from_data,
+    compute=lambda p: _update_diagnosis(int(p["seed"]),
+                                        CarStudyConfig(**{**_LATER_OPTIONS, **p["cfg"]}), p["init"]),
+    store="results", depends=DEPENDS, volatile=("policies_match",),
+    canaries=({"seed": 0, "init": "ocp",
+               "cfg": _cfg_key(CarStudyConfig(H=20, n_iter=2, opt_iter=3, max_points=60,
+                                              n_basis=10, n_eval=1))},))
+
+
+def update_diagnosis(seed: int, cfg: CarStudyConfig, init: str = "ocp") -> UpdateDiagnosis:
+    """:class:`UpdateDiagnosis` of the learning run of ``seed``, ``cfg``, ``init`` (stored)."""
+    return UPDATE_DIAGNOSIS.get({"seed": int(seed), "init": init, "cfg": _cfg_key(cfg)})
 
 
 def _job(args):
