@@ -32,8 +32,10 @@ Arguments of :meth:`Ledger.claim`, in order:
   check of this project's own model or formula: a closed-form value, a property of Σs or Σc)
   or :data:`LAB` (a promise of the lab); the report counts them apart, the paper's first. A
   claim that one policy or model beats another states the paired difference and its standard
-  error (:func:`paired_difference`) and passes only beyond noise; its threshold comes from the
-  paper's words, written beside the call, never set after seeing the number;
+  error (:func:`paired_difference`) and passes only beyond noise (a ratio of two models'
+  prediction errors: the end of its paired block-bootstrap interval against 1,
+  :func:`drift.lab.bootstrap.claim_bound`); its threshold comes from the paper's words, written
+  beside the call, never set after seeing the number;
 - keywords: ``what`` (what ``measured`` is, in a few words: "median total cost of the prior's
   runs"), ``unit`` (of ``measured`` and ``threshold``), ``figure`` (the figure or table it
   is seen in, a file name in ``figures_dir``: ``"fig07_turning.png"``), ``note`` (one line of

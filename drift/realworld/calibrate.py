@@ -302,6 +302,24 @@ def calibrate_sigma_rw(train: Mapping[str, pd.DataFrame], validation: Mapping[st
                        validation=val, steady=steady, provenance=provenance)
 
 
+def validation_predictions(model: Model, logs: Mapping[str, pd.DataFrame],
+                           horizons: Sequence = HORIZONS) -> dict[str, tuple[pd.DataFrame, dict]]:
+    """The predictions :func:`validation_table` scores, row by row: registry path ->
+    ``(log, {"model": predictions, "persistence": predictions})``, the log with a fresh
+    0..N-1 index and each predictions ``{horizon: DataFrame}`` (the contract of
+    :mod:`drift.lab.compare`), ``model`` as :func:`floor_model` makes it for the log's floor."""
+    logs = _check_logs(logs, "logs")
+    reg = load_registry()
+    ks = tuple(h for h in horizons if h != "free")
+    out = {}
+    for rel, df in logs.items():
+        df = df.reset_index(drop=True)
+        m = floor_model(model, reg[rel].surface)
+        pred = predict(m, df, ks, free="free" in horizons, substeps=stable_substeps(m))
+        out[rel] = (df, {"model": pred, "persistence": persistence(df, horizons)})
+    return out
+
+
 def validation_table(model: Model, logs: Mapping[str, pd.DataFrame],
                      horizons: Sequence = HORIZONS) -> pd.DataFrame:
     """RMSE per file, horizon and state of Σrw (:func:`floor_model`) and of persistence.
@@ -309,15 +327,10 @@ def validation_table(model: Model, logs: Mapping[str, pd.DataFrame],
     Returns columns ``file, surface, horizon, horizon_s, state, unit, rmse, rmse_persistence,
     ratio`` (``rmse / rmse_persistence``; below 1: better than "no change"), ``n``.
     """
-    logs = _check_logs(logs, "logs")
     reg = load_registry()
-    ks = tuple(h for h in horizons if h != "free")
     out = []
-    for rel, df in logs.items():
-        df = df.reset_index(drop=True)
-        m = floor_model(model, reg[rel].surface)
-        pred = predict(m, df, ks, free="free" in horizons, substeps=stable_substeps(m))
-        table = compare(df, {"sigma_rw": pred, "persistence": persistence(df, horizons)})
+    for rel, (df, preds) in validation_predictions(model, logs, horizons).items():
+        table = compare(df, {"sigma_rw": preds["model"], "persistence": preds["persistence"]})
         wide = table.pivot_table(index=["horizon", "state"], columns="model", values="rmse",
                                  sort=False).reset_index()
         n = table[table.model == "sigma_rw"].set_index(["horizon", "state"])["n"]
