@@ -29,7 +29,8 @@
 #
 # **Recorded at the end** (the claims ledger, `drift.claims`): the lab adopts each of the four
 # effects Σrw adds to Σc, and none other; the adopted model predicts the
-# held-out Σrw logs better than Σc's nominal model (k-step error), and the Σc⁺ policy's cost on Σrw
+# held-out Σrw logs better than Σc's nominal model (k-step error, beyond noise: the 95 % interval of
+# the error ratio, a paired block bootstrap over the rows, below 1), and the Σc⁺ policy's cost on Σrw
 # — before any Σrw learning — is below the Σc policy's (paired by execution, beyond 2 SE). The remaining numbers
 # (seconds to reach the cost, with and without the identification session) are reported as
 # measured.
@@ -46,6 +47,7 @@ fit_params = ["tire_b_front", "tire_b_rear", "tire_d_front", "tire_d_rear", "tir
               "tire_d_long", "motor_force"]
 horizon = 10
 n_boot = 200
+claim_boot = 2000             # bootstrap replicates of the held-out error ratio's interval
 max_rounds = 4
 candidates = None
 seeds = [0, 1, 2]
@@ -256,6 +258,13 @@ print(f"Σrw seconds to reach cost {threshold_cost:g}: Σc {reach['Σc (nominal)
 # ## Claims, recorded
 # In the claims ledger (`figures/claims/lab_closing_loop.csv`), each verdict computed from the
 # measured value and the threshold; `check_claims` is False for smoke runs (rows marked `smoke`).
+#
+# "Predicts the held-out logs better" compares one number per model: its held-out `horizon`-step
+# RMSE per state divided by that state's measured std, averaged over vx, vy, r, ω. The ratio Σc⁺ /
+# Σc nominal of those numbers gets a 95 % interval from a paired block bootstrap
+# (`drift.lab.bootstrap`: both models' errors on the same rows, resampled together in contiguous
+# blocks of `max(2k, 20)` rows, none spanning two logs; the stds held fixed). **The rule, from the
+# claim's words** ("better than"): it holds when the interval's upper end is below 1.
 
 # %%
 from drift.claims import Ledger
@@ -288,10 +297,21 @@ ledger.claim("lab_loop.adopts_only_missing", item,
              "the lab finds which physical effect the model lacks and adds it",
              len([e for e in history.adopted if e not in missing]), "==", 0, kind="lab",
              what="adopted effects that Σrw does not have", figure="table_lab_closing_loop_rounds.md")
+from drift.lab.bootstrap import block_rows, bootstrap_predictions, claim_bound
+
+boot = bootstrap_predictions(held, {name: preds[name][horizon] for name in ("Σc⁺ (lab)", "Σc nominal")},
+                             rng=np.random.default_rng(0), n_boot=claim_boot, block=block_rows(horizon))
+better = boot.normalized_ratio("Σc⁺ (lab)", "Σc nominal",
+                               {s: float(held[s].std()) for s in ("vx", "vy", "r", "omega")})
+bound, note = claim_bound(better, "<")
+print(better.round(4).to_string(index=False))
 ledger.claim("lab_loop.heldout_better", item,
              "the adopted model predicts the held-out Σrw logs better than Σc's nominal model",
-             normalized["Σc⁺ (lab)"], "<", normalized["Σc nominal"],
-             kind="lab", what=f"held-out {horizon}-step RMSE of Σc⁺, normalized per state (against Σc nominal)",
+             bound, "<", 1.0,
+             kind="lab", what=f"upper end of the 95 % interval of the ratio Σc⁺ / Σc nominal of the held-out "
+                              f"{horizon}-step RMSE normalized per state (mean over vx, vy, r, ω of RMSE / std)",
+             note=note + f"; normalized errors {normalized['Σc⁺ (lab)']:.4f} (Σc⁺), "
+                         f"{normalized['Σc nominal']:.4f} (Σc nominal)",
              figure="table_lab_closing_loop_heldout_rmse.md")
 # "below the Σc policy's": paired, execution by execution (same seed, same evaluation draws), and
 # beyond noise (two evaluations of one policy differ by a few cost units): the mean paired

@@ -32,10 +32,11 @@
 # The lab is `drift diagnose` (here the library call behind the command, `drift.lab.diagnose`),
 # run on the raw log files as a user gives them; its baseline is the DART authors' own published model (`drift.lab.dart_authors`).
 #
-# Recorded at the end in the claims ledger: the nominal model
+# Recorded at the end in the claims ledger, each comparison beyond noise (the 95 % interval of
+# its RMSE ratio, a paired block bootstrap over the rows, on the right side of 1): the nominal model
 # beats persistence on held-out free driving at 5, 10 and 20 steps in every state; on the drift
-# runs it is worse than persistence in vx and vy at 10 steps (the issue's measured finding,
-# reproduced); and the Σrw calibration of
+# runs it is worse than persistence in vx and vy at 10 steps (the issue's measured finding);
+# and the Σrw calibration of
 # `notebooks/sigma_rw_calibration.py` (the same fit with a drift-floor stage — a simulator
 # calibrated to these logs, not the car) beats both persistence and the nominal model at 10
 # steps in every state on the held-out drift run; the lab's final model (found by `drift
@@ -49,7 +50,8 @@
 # and Table `table_lab_dart_error_by_effect` (the held-out drift error stage by stage), Table `table_lab_dart_drift_rmse`,
 # Table `table_lab_dart_ranking` (every round of the diagnosis), Table
 # `table_lab_dart_heldout_drift`, the diagnosis report `lab_dart_diagnose_report.md` and the
-# summary `snippets/lab_dart.md` quoted by `docs/lab.md`.
+# summary `snippets/lab_dart.md` quoted by `docs/lab.md`, and Table `table_lab_dart_claim_intervals`
+# (the interval of every ratio a claim compares).
 
 # %% tags=["parameters"]
 figures_dir = "../figures"
@@ -67,6 +69,7 @@ max_nfev = 8
 n_starts = 2
 n_boot = 100
 max_rounds = 2
+claim_boot = 2000               # bootstrap replicates of each claim's RMSE-ratio interval
 calibration = "../data/calibration/sigma_rw.json"
 diagnosis_dir = ""              # where drift diagnose writes; "": <figures_dir>/../out/lab_dart_diagnosis
 result_store = "results"
@@ -281,9 +284,10 @@ authors_fitted = stored_fit_dart_authors(lab_train, store=result_store, k=horizo
 print("the DART authors' structure re-fitted on the lab's training logs:",
       {n: round(authors_fitted[n], 4) for n in authors_fitted["_fit"]["names"]},
       f"cost {authors_fitted['_fit']['cost_start']:.1f} -> {authors_fitted['_fit']['cost']:.1f}")
-cmp_authors = compare(test, {authors: predict_dart_authors(test, H),
-                             authors_refit: predict_dart_authors(test, H, authors_fitted),
-                             "persistence": preds_test["persistence"]}, states=("vx", "vy", "r"))
+preds_authors = {authors: predict_dart_authors(test, H),
+                 authors_refit: predict_dart_authors(test, H, authors_fitted)}
+cmp_authors = compare(test, {**preds_authors, "persistence": preds_test["persistence"]},
+                      states=("vx", "vy", "r"))
 cmp_test = pd.concat([cmp_test, cmp_authors[cmp_authors.model.isin([authors, authors_refit])]],
                      ignore_index=True)
 wide_test = wide_table(cmp_test)
@@ -443,8 +447,22 @@ print(snippet)
 #
 # Recorded in the claims ledger (`drift.claims`); `check_claims` is False only for the smoke run
 # of the test suite (its rows are then marked smoke size).
+#
+# **Beyond noise.** Each claim compares two models' RMSE on the same rows: a ratio. Its 95 %
+# interval comes from a **paired block bootstrap** (`drift.lab.bootstrap`): both models' errors
+# on the same rows, resampled together in contiguous blocks of `max(2k, 20)` rows for a k-step
+# horizon (1 s at 10 steps; neighbouring errors are strongly correlated, and no block spans two
+# logs), `claim_boot` replicates. **The rule, from each claim's words:** "better than" (beats)
+# holds when the interval's upper end is below 1, "worse than" when its lower end is above 1;
+# "in every state" (and "at 5, 10 and 20 steps", "persistence *and* the nominal model", "the DART
+# authors' model, their values and re-fitted") when each of those comparisons holds — so the
+# number recorded is the worst comparison's end: the largest upper end for "better", the smallest
+# lower end for "worse". The ratio itself and the worst comparison's interval are in the claim's
+# note, every interval in `table_lab_dart_claim_intervals`.
 
 # %%
+from drift.lab.bootstrap import block_rows, bootstrap_predictions, claim_bound
+
 S = ["vx", "vy", "r", "omega"]
 k = wide_drift[wide_drift.horizon == horizon].set_index("model")
 worse = [s for s in S if k.loc["nominal", s] > k.loc["persistence", s]]
@@ -455,7 +473,40 @@ for name in (lab_name, floor_name, "Σrw calibration"):
     beats = {s: bool(kt.loc[name, s] < kt.loc["persistence", s] and kt.loc[name, s] < kt.loc["nominal", s])
              for s in S}
     print(f"{name} beats persistence and nominal on the held-out drift run at {horizon} steps: {beats}")
-lab_beats = all(kt.loc[lab_name, s] < min(kt.loc["persistence", s], kt.loc["nominal", s]) for s in S)
+
+# the intervals: each bootstrap pairs the models of one table (the rows they all predict)
+claim_rng = np.random.default_rng(0)
+
+
+def intervals(data, preds, h, model, references, states=S):
+    boot = bootstrap_predictions(data, {n: p[h] for n, p in preds.items()}, rng=claim_rng,
+                                 states=states, n_boot=claim_boot, block=block_rows(h))
+    return boot.ratios(model, references).assign(horizon=h)
+
+
+claim_rows = {
+    "lab_dart.nominal_beats_persistence_free": pd.concat(
+        [intervals(held_free, preds_free, h, "nominal", ["persistence"]) for h in (5, 10, 20)],
+        ignore_index=True),
+    "lab_dart.nominal_fails_drift": intervals(held_drift, preds_drift, horizon, "nominal", ["persistence"]),
+}
+test_models = {n: preds_test[n] for n in ("nominal", "persistence", lab_name, "Σrw calibration")}
+claim_rows["lab_dart.sigma_rw_beats_both"] = intervals(test, test_models, horizon, "Σrw calibration",
+                                                       ["persistence", "nominal"])
+claim_rows["lab_dart.lab_beats_both"] = intervals(test, test_models, horizon, lab_name,
+                                                  ["persistence", "nominal"])
+claim_rows["lab_dart.lab_beats_dart_authors"] = intervals(
+    test, {lab_name: preds_test[lab_name], **preds_authors}, horizon, lab_name, [authors, authors_refit],
+    states=["vx", "vy", "r"])
+claim_table = pd.concat([t.assign(claim=c) for c, t in claim_rows.items()], ignore_index=True)
+claim_table = claim_table[["claim", "model", "reference", "horizon", "state", "ratio", "lo", "hi", "n",
+                           "blocks", "block"]]
+save_table(claim_table, figures_dir, "table_lab_dart_claim_intervals")
+display_cols = ["claim", "reference", "horizon", "state", "ratio", "lo", "hi", "blocks"]
+print(claim_table[display_cols].round(3).to_string(index=False))
+
+# beyond noise: every interval of the lab's ratios against persistence and the nominal model below 1
+lab_beats = bool((claim_rows["lab_dart.lab_beats_both"].hi < 1).all())
 floor_beats = {s: bool(kt.loc[floor_name, s] < kt.loc["persistence", s]) for s in S}
 if not all(floor_beats.values()):
     print("STATED RESULT (drift floor): ranked and re-fitted on the drift floor's own circles, the "
@@ -468,47 +519,49 @@ if lab_beats:
     print(f"STATED RESULT: with drift in its training logs and the longitudinal tire curve and "
           f"combined-slip weight re-fitted with every hypothesis, the lab adopts "
           f"{' + '.join(adopted) or 'nothing'} and its final model beats persistence and "
-          f"the nominal model on the held-out drift run in every state at {horizon} steps "
+          f"the nominal model beyond noise on the held-out drift run in every state at {horizon} steps "
           f"(figure fig_lab_dart_error_by_effect: which stage did how much).")
 else:
-    worst_s = max(S, key=lambda s_: kt.loc[lab_name, s_] / min(kt.loc["persistence", s_],
-                                                              kt.loc["nominal", s_]))
     print(f"STATED RESULT: the lab's final model ({lab_name}) does not beat both persistence and "
-          f"the nominal model on the held-out drift run in every state; its worst state is "
-          f"{worst_s} (numbers above; the Σrw calibration does reach it).")
-f1 = wide_table(cmp_free).set_index(["model", "horizon"])
+          f"the nominal model beyond noise on the held-out drift run in every state; "
+          f"{claim_bound(claim_rows['lab_dart.lab_beats_both'], '<')[1]} (table above).")
+
 from drift.claims import Ledger
 
 ledger = Ledger("lab_dart_logs", figures_dir, full=check_claims)
 item = "lab: real DART logs"
-free = max(float((f1.loc[("nominal", h)] / f1.loc[("persistence", h)]).max()) for h in (5, 10, 20))
+bound, note = claim_bound(claim_rows["lab_dart.nominal_beats_persistence_free"], "<")
 print(ledger.claim("lab_dart.nominal_beats_persistence_free", item, "the nominal model predicts "
-                   "the real free driving better than persistence", free, "<", 1.0,
-                   kind="lab", what="worst RMSE ratio nominal / persistence over the states, 5, 10, 20 steps",
-                   figure="fig_lab_dart_drift_horizon.png"))
+                   "the real free driving better than persistence", bound, "<", 1.0,
+                   kind="lab", what="largest upper end of the 95 % interval of the RMSE ratio nominal / "
+                                    "persistence over the states, 5, 10, 20 steps (held-out free driving)",
+                   note=note, figure="table_lab_dart_claim_intervals.md"))
+fails = claim_rows["lab_dart.nominal_fails_drift"]
 for s_ in ("vx", "vy"):
+    bound, note = claim_bound(fails[fails.state == s_], ">")
     print(ledger.claim(f"lab_dart.nominal_fails_drift_{s_}", item, "at large slip the nominal model "
-                       "is worse than persistence (the lab's starting point)",
-                       float(k.loc["nominal", s_] / k.loc["persistence", s_]), ">", 1.0,
-                       kind="lab", what=f"{s_} RMSE ratio nominal / persistence on the drift runs, {horizon} steps",
-                       figure="table_lab_dart_drift_rmse.md"))
+                       "is worse than persistence (the lab's starting point)", bound, ">", 1.0,
+                       kind="lab", what=f"lower end of the 95 % interval of the {s_} RMSE ratio nominal / "
+                                        f"persistence on the drift runs, {horizon} steps",
+                       note=note, figure="table_lab_dart_claim_intervals.md"))
 for name, cid, words in (("Σrw calibration", "lab_dart.sigma_rw_beats_both",
                           "Σrw's calibration beats persistence and the nominal model on the held-out drift run"),
                          (lab_name, "lab_dart.lab_beats_both",
                           "the lab's final model beats persistence and the nominal model on the held-out "
                           "drift run in vx, vy, r and wheel speed (issue 18)")):
-    ratio = max(float(kt.loc[name, s_] / min(kt.loc["persistence", s_], kt.loc["nominal", s_])) for s_ in S)
-    print(ledger.claim(cid, item, words, ratio, "<", 1.0,
-                       kind="lab", what=f"worst RMSE ratio {name} / min(persistence, nominal) over vx, vy, r, ω, "
-                            f"{horizon} steps", figure="table_lab_dart_heldout_drift.md"))
-vs_authors = max(float(kt.loc[lab_name, s_] / min(kt.loc[authors, s_], kt.loc[authors_refit, s_]))
-                 for s_ in ("vx", "vy", "r"))
+    bound, note = claim_bound(claim_rows[cid], "<")
+    print(ledger.claim(cid, item, words, bound, "<", 1.0,
+                       kind="lab", what=f"largest upper end of the 95 % interval of the RMSE ratio {name} / "
+                                        f"persistence and / nominal over vx, vy, r, ω, {horizon} steps",
+                       note=note, figure="table_lab_dart_claim_intervals.md"))
+bound, note = claim_bound(claim_rows["lab_dart.lab_beats_dart_authors"], "<")
 print(ledger.claim("lab_dart.lab_beats_dart_authors", item, "the lab's final model beats the DART "
                    "authors' published model on the held-out drift run (issue 18's baseline)",
-                   vs_authors, "<", 1.0,
-                   kind="lab", what=f"worst RMSE ratio lab / the better of the DART authors' model (their values) and "
-                        f"its re-fit, over vx, vy, r, {horizon} steps (it has no wheel speed)",
-                   figure="table_lab_dart_heldout_drift.md"))
+                   bound, "<", 1.0,
+                   kind="lab", what=f"largest upper end of the 95 % interval of the RMSE ratio lab / the DART "
+                        f"authors' model (their values) and / its re-fit, over vx, vy, r, {horizon} steps "
+                        "(it has no wheel speed)",
+                   note=note, figure="table_lab_dart_claim_intervals.md"))
 named = next((ln for ln in report.splitlines() if ln.startswith("Final model")), "")
 said_ = [e for e in adopted if e in named.split("did it:", 1)[-1]]
 # "names the effect(s) that made the error fall": the named effects must be the adopted ones, and

@@ -32,14 +32,16 @@
 # **Claims recorded at the end** (the claims ledger, `drift.claims`). (i) On the held-out drift
 # run and free driving, Σrw's k-step error per state is reported against persistence ("no
 # change") and against Σc's nominal model (the simulator before calibration); claimed: Σrw beats
-# both in every state at every horizon from 5 steps (0.25 s) on, free run included, on every
-# held-out file (at 1 step persistence is hard to beat and the numbers are printed, not claimed).
+# both in every state at every horizon, one step and free run included, on every held-out file,
+# beyond noise: the upper end of the 95 % interval of each RMSE ratio (a paired block bootstrap
+# over the rows, `drift.lab.bootstrap`) below 1.
 # (ii) The issue's target: driven open loop by the logged commands of the two drift runs, Σrw settles into a steady drift
 # whose mean vx, |vy|, r, wheel surface speed and sideslip are within 15 % of the logged means
 # (the logged means are in `table_sigma_rw_steady_drift`).
 #
 # **Figures and tables written** (`figures/`): Fig `fig_sigma_rw_validation` (held-out k-step error
 # per state against persistence), Table `table_sigma_rw_validation`, Table
+# `table_sigma_rw_validation_intervals` (each RMSE ratio's 95 % interval), Table
 # `table_sigma_rw_steady_drift`; and the calibration `data/calibration/sigma_rw.json` that
 # `drift.simcar.sigma_rw` reads.
 
@@ -55,6 +57,7 @@ n_starts = 2
 max_nfev = 12
 near_share = 0.25
 near_rows_needed = 200
+claim_boot = 2000             # bootstrap replicates of each RMSE ratio's interval
 check_claims = True           # False: a smoke run, its claims rows are marked "smoke"
 
 # %%
@@ -263,6 +266,40 @@ print(text)
 where
 
 # %% [markdown]
+# ## Is Σrw better beyond noise? Intervals of the RMSE ratios
+#
+# "Σrw beats persistence" (and Σc's nominal model) is a comparison of two errors on the same
+# held-out rows, and neighbouring 20 Hz errors are strongly correlated. Each ratio
+# RMSE(Σrw) / RMSE(reference), per held-out file, horizon and state, gets a 95 % interval from a
+# **paired block bootstrap** (`drift.lab.bootstrap`): both models' errors on the same rows,
+# resampled together in contiguous blocks of `max(2k, 20)` rows for a k-step horizon (40 rows for
+# the free run), `claim_boot` replicates. **The rule, from the claim's words** ("beats": better, in
+# every held-out file, state and horizon): the claim holds when every ratio's interval lies below
+# 1, i.e. when the largest upper end is below 1 — the number recorded. A free run's error is
+# correlated over its whole log, so its interval is narrower than its real uncertainty.
+
+# %%
+from drift.lab.bootstrap import block_rows, bootstrap_predictions, claim_bound
+from drift.realworld.calibrate import validation_predictions
+
+val_logs = {p: logs[p] for p in validation_paths}
+rw_pred = validation_predictions(cal.model, val_logs)
+c_pred = validation_predictions(sigma_c().model.with_effect("friction_change", mu_scale=1.0), val_logs)
+boot_rng = np.random.default_rng(0)
+intervals = []
+for rel, (d, p) in rw_pred.items():
+    for h in p["model"]:
+        for ref, pr in (("persistence", p["persistence"][h]), ("Σc nominal", c_pred[rel][1]["model"][h])):
+            boot = bootstrap_predictions(d, {"Σrw": p["model"][h], ref: pr}, rng=boot_rng,
+                                         n_boot=claim_boot, block=block_rows(h))
+            intervals.append(boot.ratio("Σrw", ref).assign(file=short(rel), horizon=h))
+intervals = pd.concat(intervals, ignore_index=True)[["file", "horizon", "state", "model", "reference",
+                                                     "ratio", "lo", "hi", "n", "blocks", "block"]]
+save_table(intervals, figures_dir, "table_sigma_rw_validation_intervals")
+intervals.pivot_table(index=["file", "horizon"], columns=["reference", "state"], values="hi",
+                      sort=False).round(3)
+
+# %% [markdown]
 # ## Claims, recorded
 #
 # In the claims ledger (`figures/claims/sigma_rw_calibration.csv`), each verdict computed from
@@ -286,17 +323,12 @@ ledger = Ledger("sigma_rw_calibration", figures_dir, full=check_claims)
 item = "Σrw calibration"
 words = ("(the real-car issue) Σrw, a simulator calibrated to the real DART logs, stands in for the "
          "real car")
-worst = long.loc[long.ratio.idxmax()]
-ledger.claim("sigma_rw.beats_persistence", item, words, float(long.ratio.max()), "<", 1.0,
-             kind="lab", what="largest held-out RMSE ratio Σrw / persistence, every horizon (1 step to free run)",
-             note=f"worst: {worst.file}, {worst.state}, horizon {worst.horizon}",
-             figure="fig_sigma_rw_validation.png")
-ratio_c = long.rmse / long.rmse_sigma_c
-worst = long.loc[ratio_c.idxmax()]
-ledger.claim("sigma_rw.beats_sigma_c", item, words, float(ratio_c.max()), "<", 1.0,
-             kind="lab", what="largest held-out RMSE ratio Σrw / Σc nominal, every horizon (1 step to free run)",
-             note=f"worst: {worst.file}, {worst.state}, horizon {worst.horizon}",
-             figure="fig_sigma_rw_validation.png")
+for cid, ref in (("sigma_rw.beats_persistence", "persistence"), ("sigma_rw.beats_sigma_c", "Σc nominal")):
+    bound, note = claim_bound(intervals[intervals.reference == ref], "<")
+    print(ledger.claim(cid, item, words, bound, "<", 1.0, kind="lab",
+                       what=f"largest upper end of the 95 % interval of the held-out RMSE ratio Σrw / {ref}, "
+                            "every file, state and horizon (1 step to free run); paired block bootstrap",
+                       note=note, figure="table_sigma_rw_validation_intervals.md"))
 claimed = steady[steady.quantity.isin(STEADY_CLAIMS)]
 worst = claimed.loc[claimed.rel_error.abs().idxmax()]
 ledger.claim("sigma_rw.steady_drift", item,
