@@ -287,7 +287,7 @@ if "reference" in diagnosed and len(diag[diag.arm == "reference"]) > 2:
 
 # %% [markdown]
 # ## Why the chosen learner's runs leave their best policy: what each update's model predicts
-# For the arm `diagnosed_arm` the runs are recomputed (`car_sim.update_diagnosis`: the same
+# For the arms in `update_arms` the runs are recomputed (`car_sim.update_diagnosis`: the same
 # runs, bit for bit, stored) and each update's dynamics model predicts the cost of every policy
 # before it. At update `k`, `best` is the policy executed best so far (policies `0..k-1`) and
 # `new` the update's own; the executions (20 each, common random numbers) say which is really
@@ -297,51 +297,55 @@ if "reference" in diagnosed and len(diag[diag.arm == "reference"]) > 2:
 # on `new` (predicted − executed).
 
 # %%
-diagnosed_arm = "noise"
+update_arms = [a for a in ("noise", "noise, 600 GP points") if a in runs]
 inv_rows = []
-if diagnosed_arm in runs:
-    for r in runs[diagnosed_arm]:
-        dg = car_sim.update_diagnosis(r.seed, configs[diagnosed_arm])
-        assert dg.policies_match, f"run {r.seed}: the recomputed run is not the stored one"
-        C = curve_of(diagnosed_arm, r)
+for arm in update_arms:
+    for r in runs[arm]:
+        dg = car_sim.update_diagnosis(r.seed, configs[arm])
+        assert dg.policies_match, f"{arm}, run {r.seed}: the recomputed run is not the stored one"
+        C = curve_of(arm, r)
         for k in range(1, r.n_updates + 1):
             b = int(np.argmin(C[:k].mean(axis=1)))
             d = C[k] - C[b]
             se = d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else np.nan
             inv_rows.append({
-                "run": r.seed, "update": k, "best before": b,
+                "arm": arm, "run": r.seed, "update": k, "best before": b,
                 "best executed": C[b].mean(), "best predicted": dg.predicted[k - 1, b],
                 "new executed": C[k].mean(), "new predicted": dg.predicted[k - 1, k],
                 "new - best executed (SE)": d.mean() / se if se > 0 else np.nan,
                 "inversion": bool(dg.predicted[k - 1, k] < dg.predicted[k - 1, b]
                                   and se > 0 and d.mean() > 2 * se)})
 inv = pd.DataFrame(inv_rows)
+
+
+def inversion_text(arm, a):
+    """The generated sentence on arm ``arm``'s rows ``a`` of the table."""
+    n_inv = int(a["inversion"].sum())
+    head = f"{arm} ({a['run'].nunique()} runs, {len(a)} updates): "
+    if not n_inv:
+        return head + "no update inverts the ranking."
+    hit = a[a["inversion"]]
+    late = a[a["update"] > 2]
+    gap = hit["new executed"] - hit["best executed"]
+    text = (head + f"{n_inv} updates invert the ranking (the model predicts the new policy below "
+            f"the best one so far while its executions are worse by more than 2 SE), in runs "
+            f"{', '.join(map(str, sorted(hit['run'].unique())))}; there the new policy executes "
+            f"{gap.median():.2f} above the best (median; {int((gap > 0.05 * hit['best executed']).sum())} "
+            f"of them by more than 5 % of its cost). From update 3 on, the models predict the best "
+            f"policy so far {late['error on best'].median():+.2f} from its executed cost (median) "
+            f"and their own new policy {late['error on new'].median():+.2f}; in the updates that "
+            f"invert the ranking, {hit['error on best'].median():+.2f} and "
+            f"{hit['error on new'].median():+.2f}")
+    if hit["error on best"].median() > 0 > hit["error on new"].median():
+        return text + ": the model is pessimistic where the better policy drives and optimistic where the new one does."
+    return text + "."
+
+
 if len(inv):
     inv["error on best"] = inv["best predicted"] - inv["best executed"]
     inv["error on new"] = inv["new predicted"] - inv["new executed"]
     save_table(inv, figures_dir, "table_ablation_update_predictions", floatfmt=".3g")
-    n_inv = int(inv["inversion"].sum())
-    runs_inv = sorted(inv.loc[inv["inversion"], "run"].unique().tolist())
-    late = inv[inv["update"] > 2]
-    inverted_gap = (inv["new executed"] - inv["best executed"])[inv["inversion"]]
-    text = (f"With the learned noise propagated ({diagnosed_arm}, {inv['run'].nunique()} runs, "
-            f"{len(inv)} updates): {n_inv} updates invert the ranking (the model predicts the new "
-            f"policy below the best one so far while its executions are worse by more than 2 SE), "
-            f"in runs {', '.join(map(str, runs_inv)) if runs_inv else 'none'}; there the new "
-            f"policy executes {inverted_gap.median():.2f} above the best (median; "
-            f"{int((inverted_gap > 0.05 * inv.loc[inv['inversion'], 'best executed']).sum())} of "
-            f"them by more than 5 % of its cost). From update 3 on, the models predict the best "
-            f"policy so far {late['error on best'].median():+.2f} from its executed cost (median) "
-            f"and their own new policy {late['error on new'].median():+.2f}; in the updates that "
-            f"invert the ranking, {inv.loc[inv['inversion'], 'error on best'].median():+.2f} and "
-            f"{inv.loc[inv['inversion'], 'error on new'].median():+.2f}"
-            + (": the model is pessimistic where the better policy drives and optimistic where "
-               "the new one does."
-               if inv.loc[inv["inversion"], "error on best"].median() > 0
-               > inv.loc[inv["inversion"], "error on new"].median() else ".")
-            if n_inv else
-            f"With the learned noise propagated ({diagnosed_arm}, {inv['run'].nunique()} runs, "
-            f"{len(inv)} updates): no update inverts the ranking.")
+    text = " ".join(inversion_text(arm, inv[inv["arm"] == arm]) for arm in update_arms)
     save_snippet(text, figures_dir, "car_ablation_update_predictions")
     print(text)
 inv
