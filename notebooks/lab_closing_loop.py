@@ -47,6 +47,8 @@ fit_params = ["tire_b_front", "tire_b_rear", "tire_d_front", "tire_d_rear", "tir
 horizon = 10
 n_boot = 200
 max_rounds = 4
+refit_adopted = False         # True (the lab's default): the adopted effects re-fitted in
+                              # the later rounds; the committed loop predates it
 candidates = None
 seeds = [0, 1, 2]
 H = 60
@@ -117,7 +119,8 @@ pd.DataFrame({"log": [f"train {i}" for i in range(len(logs.train))]
 t0 = time.perf_counter()
 history, plus = lab_loop.improve_sigma_c(logs, rng_seed=id_seed, candidates=candidates,
                                          fit_params=tuple(fit_params), horizon=horizon, n_boot=n_boot,
-                                         max_rounds=max_rounds)
+                                         max_rounds=max_rounds,
+                                         refit_adopted=refit_adopted)
 print(f"greedy loop: {time.perf_counter() - t0:.1f} s; adopted: {list(history.adopted) or 'nothing'}")
 rounds = history.summary()
 save_table(rounds, figures_dir, "table_lab_closing_loop_rounds")

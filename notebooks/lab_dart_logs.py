@@ -67,6 +67,8 @@ max_nfev = 8
 n_starts = 2
 n_boot = 100
 max_rounds = 2
+refit_adopted = False         # True (the lab's default): the adopted effects re-fitted in
+                              # the later rounds; the committed loops predate it
 calibration = "../data/calibration/sigma_rw.json"
 diagnosis_dir = ""              # where drift diagnose writes; "": <figures_dir>/../out/lab_dart_diagnosis
 result_store = "results"
@@ -215,7 +217,8 @@ datasets = [*[files[p] for p in train_paths], f"{drift_run}@0:{piece:g}", f"{dri
 heldout = [f"{drift_run}@{piece:g}:", held_free_run]
 options = Options(candidates=candidates, fit_params=rank_params, greedy=True,
                   max_rounds=max_rounds, horizon=horizon, n_starts=n_starts, max_nfev=max_nfev,
-                  stride=stride, n_boot=n_boot, store=result_store)
+                  stride=stride, n_boot=n_boot, store=result_store,
+                  refit_adopted=refit_adopted)
 # the same as `drift diagnose DATASETS --heldout ... --model lab_dart_nominal_model.json --fit
 # ... --effects ... --greedy ... --no-figures --out WORK --force`, as a library call
 t1 = time.perf_counter()
@@ -370,6 +373,7 @@ floor_held = combine([logs[held_drift_paths[0]], logs[held_free_paths[0]]])
 floor_history = stored_greedy(nominal, [logs[p] for p in floor_paths], floor_held, candidates,
                               store=result_store, fit_params=floor_rank_params, horizon=horizon,
                               max_rounds=max_rounds + 1, n_boot=n_boot,
+                              refit_adopted=refit_adopted,
                               fit_options={"stride": stride, "n_starts": n_starts,
                                            "max_nfev": max_nfev})
 for r in floor_history.rankings:

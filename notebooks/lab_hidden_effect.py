@@ -39,6 +39,8 @@ duration_s = 20.0
 horizon = 10
 fit_params = ["tire_d_front", "tire_d_rear", "motor_force"]
 n_boot = 200
+refit_adopted = False         # True (the lab's default): the adopted effects re-fitted in
+                              # the later rounds; the committed loop predates it
 n_calib = 8                   # bootstrap replicates of the chain-calibrated interval (section 6)
 candidate_names = []          # library effects to rank; empty: every library effect not in the model
 check_claims = True           # False: a smoke run, its claims rows are marked "smoke"
@@ -130,7 +132,8 @@ candidates = [EFFECTS[n] for n in (candidate_names or library)] + [DrivetrainFri
 t0 = time.perf_counter()
 # through the result store (drift.lab.store): the committed loop when its inputs are the same
 history = stored_greedy(nominal, data.train, data.heldout, candidates, fit_params=fit_params,
-                        horizon=horizon, n_boot=n_boot, rng_seed=seed)
+                        horizon=horizon, n_boot=n_boot, rng_seed=seed,
+                        refit_adopted=refit_adopted)
 print(f"greedy loop: {time.perf_counter() - t0:.1f} s")
 history.summary()
 

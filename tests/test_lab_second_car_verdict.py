@@ -6,7 +6,10 @@ time stamps) has a hidden 0.1 s latency **and** a speed controller that brakes a
 reversing: about a third of the rows brake or reverse. ``drift diagnose --greedy`` from the
 car's nominal model file must adopt the latency (delay within 15 %) and the brake/reverse effect,
 and name no candidate whose fitted values leave their plausible range as the answer, though the
-resistance re-fit that stands in for the brake is among the candidates.
+resistance re-fit that stands in for the brake is among the candidates. The latency is adopted
+first, while the brake is still missing (fitted 0.084 s: 16 % short); the greedy loop's default
+joint re-fit of the adopted effects in the later rounds gives it back what the brake had taken
+(0.087 s with the brake, :func:`drift.lab.rank.greedy`).
 """
 
 import json
@@ -48,7 +51,7 @@ def test_diagnose_greedy_adopts_the_latency_and_the_brake_and_no_stand_in(files,
     assert 0.25 < share < 0.45, share                      # about a third brakes or reverses
     out = tmp_path / "diag"
     code = main(["diagnose", *map(str, paths), "--format", str(fmt), "--model", str(model),
-                 "--heldout", paths[-1].name, "--greedy", "--refit-adopted", "--max-rounds", "2",
+                 "--heldout", paths[-1].name, "--greedy", "--max-rounds", "2",
                  "--effects", "latency,brake_reverse,refit:rolling_resistance",
                  "--no-misset", "--fit", "motor_force", "--horizon", "5", "--starts", "1",
                  "--max-nfev", "10", "--stride", "10", "--boot", "50", "--no-figures",
@@ -72,6 +75,7 @@ def test_diagnose_greedy_adopts_the_latency_and_the_brake_and_no_stand_in(files,
     assert "heldout_error_before" in head and "not plausible (stand-ins)" in head
     assert "of the held-out rows are reverse driving" in head
     assert "The effect(s) that did it: " in text
+    assert "each adopted effect's parameters too, jointly with every later hypothesis" in text
     did_it = text.split("The effect(s) that did it: ")[1].split(" (")[0]
     assert set(did_it.split(", ")) == {"latency", "brake_reverse"}
     assert json.loads((out / "final_model.json").read_text())["effects"]

@@ -22,14 +22,16 @@ residual tests, error by operating region, worst segments, engineering plots
 (:func:`drift.lab.rank.rank_effects`, or the greedy loop with ``--greedy``; with the "mis-set,
 not missing" candidates ``refit:<effect>`` unless ``--no-misset``); (3) the comparison again
 with the adopted model. ``--region forward|reverse|braking`` keeps only that region's rows of
-every log (:func:`drift.lab.logset.keep_region`); ``--refit-adopted`` re-fits, in the greedy
-loop, the effects adopted in earlier rounds. Written to ``--out``: ``report.md`` (its first
-screen: the verdict with the stand-ins named as such, a table of the rounds, the held-out error
-of the re-fitted model against the adopted one and the operating region of the largest
-residual; then every round of the greedy loop, its stop verdict),
-``ranking.csv`` (one row per round and candidate: ``round, effect, rank, error_drop,
-delta_bic, adopted, plausible``, the fitted parameters and, for a stand-in, why its values are
-not plausible), ``final_model.json`` (the model the run arrives at — the last adopted one,
+every log (:func:`drift.lab.logset.keep_region`); in the greedy loop the effects adopted in
+earlier rounds are re-fitted with every later round's hypotheses (``--no-refit-adopted``: not).
+Written to ``--out``: ``report.md`` (its first screen: the verdict with the stand-ins named as
+such, a table of the rounds, the held-out error of the re-fitted model against the adopted one,
+the operating region of the largest residual and the driving region where the final model's
+residual is; then every round of the greedy loop with its table of which candidate helps where,
+its stop verdict), ``ranking.csv`` (one row per round and candidate: ``round, effect, rank,
+error_drop, delta_bic, adopted, plausible``, the fitted parameters and, for a stand-in, why its
+values are not plausible), ``regions.csv`` (the same per driving region: forward, braking,
+reverse, still, all, :func:`drift.lab.regions.candidates_by_region`), ``final_model.json`` (the model the run arrives at — the last adopted one,
 else the re-fitted reference — accepted by ``--model`` and by
 ``RealWorldConfig(sim_model=...)``), ``model_card.md`` (each parameter's unit and the equation
 it enters, :func:`drift.lab.model_io.model_card`), the figures and tables. With ``--calibrate N`` (logs written by ``python -m drift simulate``, whose
@@ -63,6 +65,7 @@ prints what was found. A notebook or a script makes the same two calls.
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -108,10 +111,13 @@ def add_arguments(parser) -> None:
                         help="adopt effects one after another until the adoption rule fails")
     parser.add_argument("--max-rounds", type=int, default=4, metavar="N",
                         help="at most N rounds of the greedy loop (default 4)")
-    parser.add_argument("--refit-adopted", action="store_true",
+    parser.add_argument("--refit-adopted", action=argparse.BooleanOptionalAction, default=True,
                         help="with --greedy: re-fit the parameters of every effect adopted in an "
-                             "earlier round with the base ones in the later rounds (an effect "
-                             "adopted while another was missing gives back what it absorbed)")
+                             "earlier round jointly with the base ones and each candidate in the "
+                             "later rounds, as forward stepwise regression does (default; an "
+                             "effect adopted while another was missing gives back what it "
+                             "absorbed of it); --no-refit-adopted keeps the adopted values as "
+                             "their round fitted them")
     budget = parser.add_argument_group("fit budget (every hypothesis is fitted with the same)")
     budget.add_argument("--starts", type=int, default=None, metavar="N",
                         help="multi-start: random starts per fit (default 4)")
@@ -258,7 +264,7 @@ def options_of(args, candidates, fit_params) -> Options:
     return Options(candidates=candidates, fit_params=fit_params,
                    misset=not getattr(args, "no_misset", False), greedy=bool(args.greedy),
                    max_rounds=int(getattr(args, "max_rounds", 4)),
-                   refit_adopted=bool(getattr(args, "refit_adopted", False)),
+                   refit_adopted=bool(getattr(args, "refit_adopted", True)),
                    horizon=args.horizon, n_starts=getattr(args, "starts", None),
                    max_nfev=getattr(args, "max_nfev", None), stride=getattr(args, "stride", None),
                    n_boot=int(getattr(args, "boot", 200)),

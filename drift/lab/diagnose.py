@@ -20,11 +20,16 @@ Steps of :func:`diagnose` (the writers' numbers follow them):
 3. with ``Options.calibrate``, the adopted fit calibrated through the logs' data chain
    (:mod:`drift.lab.calibrate`);
 4. the held-out predictions of persistence, the model given (nominal and re-fitted), the
-   adopted model and the calibrated one, at 1, 5, 10, 20 steps (and the horizon).
+   adopted model and the calibrated one, at 1, 5, 10, 20 steps (and the horizon);
+5. per round, which candidate helps where: each hypothesis's held-out error and its drop in
+   each driving region (forward, braking, reverse, at rest, all), with paired block-bootstrap
+   intervals (:func:`drift.lab.regions.candidates_by_region`).
 
 :func:`write_outputs` writes into a directory: ``report.md`` (its first screen: the verdict,
-the held-out error of the reference against the adopted model and the operating region of
-the largest residual; then every round, :func:`report_text`), ``ranking.csv``,
+the held-out error of the reference against the adopted model, the operating region of the
+largest residual and the driving region where the final model's residual is largest; then every
+round with its table of which candidate helps where, :func:`report_text`), ``ranking.csv``,
+``regions.csv``,
 ``final_model.json``, ``model_card.md``, ``rounds/``, ``calibration.csv`` and the comparison's
 tables and figures (:func:`drift.lab.report.comparison_report`); every file atomic. The library
 prints nothing.
@@ -148,7 +153,8 @@ class Options:
     effect not in the model; ``fit_params``: re-fitted with every candidate (None:
     :func:`default_fit_params`); ``misset``: rank the ``refit:<effect>`` candidates too;
     ``greedy``, ``max_rounds``: the greedy loop and its round limit (one round without it);
-    ``refit_adopted``: re-fit the effects adopted in earlier rounds; ``horizon``: scoring and
+    ``refit_adopted``: re-fit the parameters of the effects adopted in earlier rounds jointly
+    with the later rounds' (default True, :func:`drift.lab.rank.greedy`); ``horizon``: scoring and
     fitting horizon (control steps); ``n_starts``, ``max_nfev``, ``stride``: the fit budget;
     ``n_boot``: bootstrap resamples of the held-out rows; ``store``: the result store
     (:func:`drift.cache.cache_dir`'s ``"user"``, ``"cache"``, ``"results"``; None: off);
@@ -162,7 +168,7 @@ class Options:
     misset: bool = True
     greedy: bool = False
     max_rounds: int = 4
-    refit_adopted: bool = False
+    refit_adopted: bool = True
     horizon: int | None = None
     n_starts: int | None = None
     max_nfev: int | None = None
@@ -189,7 +195,9 @@ class Diagnosis:
     the last round; ``horizons``, ``predictions``: the held-out predictions (model name ->
     horizon -> table, :mod:`drift.lab.compare`'s contract); ``calibration``, ``interval``: the
     calibration of the adopted fit (same drives, new drives) or None; ``source``: what
-    ``final_model.json`` names as its source."""
+    ``final_model.json`` names as its source; ``regions``: per round, which candidate helps
+    where (:func:`drift.lab.regions.candidates_by_region`: every hypothesis's held-out error
+    and drop by driving region, with intervals)."""
 
     label: str
     model: Any
@@ -205,6 +213,7 @@ class Diagnosis:
     calibration: Any = None
     interval: Any = None
     source: str = ""
+    regions: tuple = ()
 
     @property
     def held_all(self):
@@ -263,6 +272,15 @@ class Diagnosis:
 
         return pd.concat(self.round_tables(), ignore_index=True)
 
+    def region_table(self):
+        """``regions.csv``: one row per round, hypothesis and driving region (None without)."""
+        import pandas as pd
+
+        if not self.regions:
+            return None
+        return pd.concat([t.assign(round=i + 1)[["round", *t.columns]]
+                          for i, t in enumerate(self.regions)], ignore_index=True)
+
     def calibration_table(self):
         """``calibration.csv`` (None without a calibrated fit)."""
         return None if self.calibration is None else calibration_table(self.interval,
@@ -284,8 +302,9 @@ def _greedy_options(options: Options, fit_params: tuple[str, ...]) -> tuple[dict
                              f"least 1, got {v}")
     if fit_options:
         kw["fit_options"] = fit_options
-    if options.greedy and options.refit_adopted:
-        kw["refit_adopted"] = True     # only when asked: the stored loops keep their keys
+    if options.greedy:
+        # the loop's key has it only where it changes the loop (drift.lab.store.loop_key_options)
+        kw["refit_adopted"] = bool(options.refit_adopted)
     rounds = int(options.max_rounds) if options.greedy else 1
     if rounds < 1:
         raise ValueError(f"--max-rounds must be at least 1, got {rounds}")
@@ -312,11 +331,13 @@ def diagnose(logs, model, heldout: Sequence[str] | None = None, options: Options
     Returns the :class:`Diagnosis` (steps in the module docstring). ``ValueError`` for bad
     input, naming the file and the problem.
     """
+    import numpy as np
     import pandas as pd
 
     from drift.lab.baselines import persistence
     from drift.lab.predict import predict
     from drift.lab.rank import REFERENCE, measured_states
+    from drift.lab.regions import candidates_by_region
     from drift.lab.store import stored_greedy
 
     name = model if isinstance(model, (str, Path)) else None
@@ -371,10 +392,14 @@ def diagnose(logs, model, heldout: Sequence[str] | None = None, options: Options
     if calibration is not None:
         preds[f"+ {' + '.join(adopted)} (calibrated)"] = predict(calibration.model, held_all,
                                                                  horizons)
+    # 5. which candidate helps where: every round's hypotheses by driving region
+    regions = tuple(candidates_by_region(r, train_df, [d for _, d in logs.held],
+                                         rng=np.random.default_rng(i), n_boot=int(options.n_boot))
+                    for i, r in enumerate(rankings))
     datasets = logs.datasets or tuple(n for n, _ in (*logs.train, *logs.held))
     source = f"{COMMAND} {' '.join(Path(p).name for p in datasets)}"
     return Diagnosis(label, model, fit_params, logs, states, options, rankings, adopted,
-                     final_model, horizons, preds, calibration, interval, source)
+                     final_model, horizons, preds, calibration, interval, source, regions)
 
 
 def calibration_table(interval, calibration):
@@ -475,6 +500,20 @@ def driving_notes(held_all, states) -> list[str]:
                      f"region (variable vx, signed) shows those rows apart.")
     return notes
 
+
+def refit_text(result: Diagnosis) -> str:
+    """The report's words on the joint re-fit of the adopted effects in the later rounds
+    (:func:`drift.lab.rank.greedy`'s ``refit_adopted``); "" where there is no later round."""
+    if not (result.options.greedy and result.options.max_rounds > 1):
+        return ""
+    if result.options.refit_adopted:
+        return (" From the round after its adoption on, each adopted effect's parameters too, "
+                "jointly with every later hypothesis (as forward stepwise regression re-fits the "
+                "terms already in; --no-refit-adopted: kept as adopted).")
+    return (" The adopted effects' parameters stay as their round fitted them "
+            "(--no-refit-adopted).")
+
+
 def final_text(result: Diagnosis) -> str:
     """The report's paragraph on the final model: what it is, the effect(s) that did it."""
     from drift.lab.rank import REFERENCE
@@ -566,6 +605,106 @@ def region_note(result: Diagnosis) -> str:
             f"against {overall:.3g} over every held-out row.")
 
 
+#: the words above each round's table of which candidate helps where.
+HELPS_WHERE = ("Which candidate helps where: the held-out error drop of each candidate against "
+               "the re-fit only, on the held-out rows of each driving region (forward; braking: "
+               "throttle below neutral while rolling forward; reverse; still: moving less than "
+               "0.05 m/s; all: every row, the round's own drop and interval), with its 95 % "
+               "interval (the region's 0.5 s blocks resampled, none with fewer than 5 blocks); "
+               "the re-fit's own row gives its error E there, and (none of the above), the "
+               "residual model on the round's best, is measured against the re-fit too. A "
+               "candidate that helps most where its effect does not act has moved a shared "
+               "parameter. `regions.csv` has the numbers; `--region` fits and scores on one "
+               "region alone.")
+
+
+def _percent(x: float) -> str:
+    """A drop as the tables show it: whole percent, no "-0 %"."""
+    return f"{round(100 * x)}%"
+
+
+def _cell(row, reference: bool) -> str:
+    """One cell of :func:`helps_where_table`: the reference's error, else the drop and its
+    interval (or why there is none)."""
+    import numpy as np
+
+    if reference:
+        return f"E {row['heldout_error']:.3g}"
+    if not np.isfinite(row["drop_lower95"]):
+        return f"{_percent(row['error_drop'])} (no interval: {int(row['blocks'])} blocks)"
+    return (f"{_percent(row['error_drop'])} [{_percent(row['drop_lower95'])}, "
+            f"{_percent(row['drop_upper95'])}]")
+
+
+def helps_where_table(table, ranking):
+    """One round's table of which candidate helps where, as the report shows it: rows the
+    re-fit only (its error E), the candidates in the ranking's order and "none of the above";
+    columns the driving regions with their rows; cells the drop and its 95 % interval.
+    ``table``: :func:`drift.lab.regions.candidates_by_region`'s; ``ranking``: its round's."""
+    import pandas as pd
+
+    from drift.lab.rank import REFERENCE
+
+    order = [REFERENCE] + [e for e in ranking.table["effect"] if e != REFERENCE]
+    t = table.set_index(["effect", "region"])
+    regions = list(dict.fromkeys(table["region"]))
+    columns = {r: f"{r} ({int(t.loc[(REFERENCE, r), 'rows'])} rows)" for r in regions}
+    rows = {}
+    for name in [n for n in order if n in set(table["effect"])]:
+        rows[name] = {columns[r]: _cell(t.loc[(name, r)], name == REFERENCE) for r in regions}
+    return pd.DataFrame.from_dict(rows, orient="index").rename_axis("candidate")
+
+
+def where_residual(table, ranking, name: str, label: str, min_rows: int = 20
+                   ) -> tuple[str | None, str]:
+    """Where the residual of hypothesis ``name`` of a round is: the driving region (of at least
+    ``min_rows`` held-out rows) where its held-out error is largest and, when "none of the
+    above" (the round's residual model) corrects that hypothesis, the region where it removes
+    most of the remaining error. ``table``: the round's
+    :func:`drift.lab.regions.candidates_by_region`; ``ranking``: the round's; ``label``: the
+    hypothesis in words. Returns ``(region, sentence)``; the region is None when no region
+    holds ``min_rows`` rows."""
+    from drift.lab.rank import ADOPTION, NONE_OF_THE_ABOVE, REFERENCE, residual_base
+
+    t = table[table["region"] != "all"]
+    everywhere = table[(table["effect"] == name) & (table["region"] == "all")].iloc[0]
+    mine = t[(t["effect"] == name) & (t["rows"] >= min_rows)].set_index("region")
+    if mine.empty:
+        return None, f"Where the residual is: no driving region holds {min_rows} held-out rows."
+    region = str(mine["heldout_error"].idxmax())
+    w = mine.loc[region]
+    text = (f"Where the residual is: the held-out error of {label} is largest in {region} "
+            f"driving, E {w['heldout_error']:.3g} against {everywhere['heldout_error']:.3g} over "
+            f"every row ({w['rows'] / everywhere['rows']:.0%} of the rows, {w['share']:.0%} of its "
+            f"error)")
+    cands = [n for n in ranking.fits if n != REFERENCE]
+    none = t[t["effect"] == NONE_OF_THE_ABOVE].set_index("region")
+    if not none.empty and residual_base(ranking.errors, cands) == name:
+        removed = (1.0 - none["heldout_error"] / mine["heldout_error"]).dropna()
+        threshold = ADOPTION["drop_threshold"]
+        if removed.empty or removed.max() < threshold:
+            text += (f"; {NONE_OF_THE_ABOVE}, a residual model on it, removes less than "
+                     f"{threshold:.0%} of that error in every region: no structure left to "
+                     f"point at")
+        else:
+            text += (f"; {NONE_OF_THE_ABOVE}, a residual model on it, points at "
+                     f"{removed.idxmax()} driving, where it removes {removed.max():.0%} of that "
+                     f"error")
+    return region, text + "."
+
+
+def residual_region(result: Diagnosis, min_rows: int = 20) -> tuple[str | None, str]:
+    """:func:`where_residual` of the final model: the adopted hypothesis of the last round that
+    adopted one, else the last round's re-fit only (the final model then)."""
+    from drift.lab.rank import REFERENCE
+
+    adopting = [i for i, r in enumerate(result.rankings) if r.adopted]
+    i = adopting[-1] if adopting else len(result.rankings) - 1
+    ranking = result.rankings[i]
+    return where_residual(result.regions[i], ranking, ranking.adopted or REFERENCE,
+                          f"the final model ({result.what})", min_rows)
+
+
 def report_text(result: Diagnosis, comparison_md: str) -> str:
     """``report.md``: the first screen (title, the verdict, the table of the rounds, the
     held-out error of the reference against the adopted model, the region of the largest
@@ -586,9 +725,11 @@ def report_text(result: Diagnosis, comparison_md: str) -> str:
         where = ([f"Where the remaining error lives ({NONE_OF_THE_ABOVE}: a ridge model of the "
                   f"residual on the states and commands): {r.residual_where}.", ""]
                  if r.residual_where else [])
+        helps = ([HELPS_WHERE, "", helps_where_table(result.regions[i], r).to_markdown(), ""]
+                 if i < len(result.regions) else [])
         rounds_md += [f"### Round {i + 1}: from {', '.join(r.model.effect_names) or 'no effects'}",
                       "", r.verdict, "", *where, tables[i].drop(columns="round").to_markdown(
-                          index=False, floatfmt=".4g"), ""]
+                          index=False, floatfmt=".4g"), "", *helps]
     cal_md = ""
     if result.calibrated:
         if result.calibration is None:
@@ -611,10 +752,12 @@ def report_text(result: Diagnosis, comparison_md: str) -> str:
         first_screen(rankings), "",
         errors_md, "", error_table(result).to_markdown(index=False, floatfmt=".4g"), "",
         region_note(result), "",
+        *([residual_region(result)[1], ""] if result.regions else []),
         *[n + "\n" for n in driving_notes(result.held_all, states)],
         *([left_out["region"], ""] if left_out.get("region") else []),
         f"Training logs: {train_names}. Held out: {held_names}.",
-        "", f"Re-fitted with every candidate: {', '.join(result.fit_params)}.", "",
+        "", f"Re-fitted with every candidate: {', '.join(result.fit_params)}.{refit_text(result)}",
+        "",
         store_text(result.options.store), "",
         "## Data left out", "", left_out_text(left_out), "",
         "## Ranking of the candidate effects", "", unit, "",
@@ -672,7 +815,7 @@ def write_report(result: Diagnosis, out, *, figures: bool = True) -> Path:
 
 def write_outputs(result: Diagnosis, out, *, figures: bool = True) -> Path:
     """Every output of a diagnosis into ``out`` (created when absent): ``calibration.csv``
-    (with a calibrated fit), ``ranking.csv``, the models (:func:`write_models`), the
+    (with a calibrated fit), ``ranking.csv``, ``regions.csv`` (which candidate helps where), the models (:func:`write_models`), the
     comparison and ``report.md`` (:func:`write_report`; ``figures`` False: tables and report
     only). Each file atomic; returns the report's path."""
     from drift.paths import atomic_write_text
@@ -683,6 +826,9 @@ def write_outputs(result: Diagnosis, out, *, figures: bool = True) -> Path:
     if cal is not None:
         atomic_write_text(out / "calibration.csv", cal.to_csv(index=False))
     atomic_write_text(out / "ranking.csv", result.ranking_table().to_csv(index=False))
+    regions = result.region_table()
+    if regions is not None:
+        atomic_write_text(out / "regions.csv", regions.to_csv(index=False))
     write_models(result, out)
     return write_report(result, out, figures=figures)
 

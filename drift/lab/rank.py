@@ -76,6 +76,8 @@ ADOPTION = {"drop_threshold": 0.10, "drop_lower_above": 0.0, "delta_bic_below": 
 #: name of the reference row and of the residual-model row in the table.
 REFERENCE = "(re-fit only)"
 NONE_OF_THE_ABOVE = "(none of the above)"
+#: rows of a block of the held-out bootstrap (step 3b; 5 s at 20 Hz).
+BLOCK_ROWS = 100
 #: name prefix of a "mis-set, not missing" candidate (module docstring).
 MISSET = "refit:"
 #: a re-fitted base parameter more than this factor from the model's value (up or down) is not
@@ -217,8 +219,31 @@ def _normalized_sq(pred: pd.DataFrame, data: pd.DataFrame, scale: pd.Series,
     return err ** 2
 
 
-def _blocks(data: pd.DataFrame, block_rows: int) -> np.ndarray:
-    """Block id of every row: consecutive ``block_rows`` rows inside each episode."""
+def _row_score(sq: np.ndarray) -> np.ndarray:
+    """(N,) each row's squared normalized error averaged over the states, a state without a
+    prediction (a diverged window) counting as 10 scales (step 3)."""
+    return np.where(np.isfinite(sq), sq, 100.0).mean(axis=1)
+
+
+def _kstep(m: Model, data: pd.DataFrame, horizon: int, burn_in: int, substeps: int) -> pd.DataFrame:
+    """The ``horizon``-step prediction table of ``m`` on ``data`` (step 3): the ranking's
+    substeps, doubled where ``m``'s values need it (:func:`drift.lab.predict.stable_substeps`)."""
+    return predict(m, data, (horizon,), free=False, burn_in=burn_in,
+                   substeps=stable_substeps(m, substeps))[horizon]
+
+
+def residual_base(errors: Mapping[str, float], cand_names: Sequence[str]) -> str:
+    """The hypothesis "none of the above" corrects (step 6): of ``errors`` (name -> held-out
+    error ``E``, :attr:`Ranking.errors`), the best of ``cand_names``, or the reference when no
+    candidate beats it."""
+    best = min(cand_names, key=lambda n: errors[n])
+    return best if errors[best] < errors[REFERENCE] else REFERENCE
+
+
+def block_ids(data: pd.DataFrame, block_rows: int | None = None) -> np.ndarray:
+    """Block id of every row: consecutive ``block_rows`` rows inside each episode (the block
+    bootstrap's, step 3b; default :data:`BLOCK_ROWS`)."""
+    block_rows = BLOCK_ROWS if block_rows is None else int(block_rows)
     ep = data["episode"].to_numpy()
     ids = np.empty(len(ep), dtype=int)
     current, count, last = -1, 0, None
@@ -415,7 +440,7 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
                  fit_params: Sequence[str] = DEFAULT_BASE, horizon: int = K_FIT,
                  k_fit: int | None = None, burn_in: int = BURN_IN, substeps: int | None = None,
                  drop_threshold: float = ADOPTION["drop_threshold"], n_boot: int = 200,
-                 block_rows: int = 100, rng: np.random.Generator | None = None,
+                 block_rows: int = BLOCK_ROWS, rng: np.random.Generator | None = None,
                  fit_options: Mapping | None = None, misset: bool | Sequence[str] = False,
                  progress: str | None = None) -> Ranking:
     """Rank candidate effects for ``model`` on ``train`` / ``heldout`` logs (module docstring).
@@ -517,9 +542,7 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
 
     # 3. held-out k-step errors, per row
     def heldout_pred(m):
-        # the fit's substeps, doubled where the fitted values need it
-        return predict(m, held_df, (horizon,), free=False, burn_in=burn_in,
-                       substeps=stable_substeps(m, substeps))[horizon]
+        return _kstep(m, held_df, horizon, burn_in, substeps)
 
     preds = {name: heldout_pred(res.model) for name, res in fits.items()}
     nominal_pred = heldout_pred(model)
@@ -545,9 +568,8 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
     # 6. none of the above: residual model on top of the best candidate
     cand_names = list(effects) + list(refits)
     best = min(cand_names, key=lambda n: errors[n])
-    top = best if errors[best] < errors[REFERENCE] else REFERENCE
-    train_pred = predict(fits[top].model, train_df, (horizon,), free=False, burn_in=burn_in,
-                         substeps=stable_substeps(fits[top].model, substeps))[horizon]
+    top = residual_base(errors, cand_names)
+    train_pred = _kstep(fits[top].model, train_df, horizon, burn_in, substeps)
     resid_pred = _ridge_residual(train_df, train_pred, held_df, preds[top], scale, horizon,
                                  states=states)
     where = ""
@@ -559,13 +581,13 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
                                min_removed=drop_threshold)[0]
 
     # 3b. block bootstrap
-    blocks = _blocks(held_df, block_rows)[valid]
+    blocks = block_ids(held_df, block_rows)[valid]
     n_blocks = int(blocks.max()) + 1
     names_all = list(sq)
     sums = np.zeros((len(names_all), n_blocks))
     counts = np.bincount(blocks, minlength=n_blocks).astype(float)
     for j, name in enumerate(names_all):
-        per_row = total(sq[name])[1][valid].mean(axis=1)
+        per_row = _row_score(sq[name])[valid]
         sums[j] = np.bincount(blocks, weights=per_row, minlength=n_blocks)
     draws = rng.integers(0, n_blocks, size=(n_boot, n_blocks))
     w = np.stack([np.bincount(d, minlength=n_blocks) for d in draws]).astype(float)   # (B, blocks)
@@ -669,6 +691,36 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
                    skipped=skipped, residual_where=where)
 
 
+def heldout_row_errors(ranking: Ranking, train, heldout) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Each hypothesis's held-out error per row, as :func:`rank_effects` (steps 3 and 6) scored
+    it: ``(errors, valid)``, ``errors`` name -> ``[N]`` the row's squared normalized error
+    averaged over the measured states (the reference, every candidate and, where the ranking
+    has one, the residual model :data:`NONE_OF_THE_ABOVE`), ``valid`` ``[N]`` the rows scored.
+    ``sqrt(errors[name][valid].mean())`` is the ranking's ``errors[name]``.
+
+    ``train``, ``heldout``: the logs the ranking was made on (tidy DataFrames or lists of them);
+    the predictions are made again from the fitted models (a ranking keeps its numbers, not its
+    rows), with the reference fit's scales, burn-in and substeps.
+    """
+    train_df, held_df = combine(train), combine(heldout)
+    reference = ranking.fits[REFERENCE]
+    scale, k = reference.scale, ranking.horizon
+    burn_in, substeps = int(reference.options["burn_in"]), int(reference.options["substeps"])
+    states = measured_states(train_df, held_df)
+    preds = {name: _kstep(res.model, held_df, k, burn_in, substeps)
+             for name, res in ranking.fits.items()}
+    if NONE_OF_THE_ABOVE in ranking.errors:
+        top = residual_base(ranking.errors, [n for n in ranking.fits if n != REFERENCE])
+        resid = _ridge_residual(train_df, _kstep(ranking.fits[top].model, train_df, k, burn_in,
+                                                 substeps), held_df, preds[top], scale, k,
+                                states=states)
+        if resid is not None:
+            preds[NONE_OF_THE_ABOVE] = resid
+    sq = {name: _normalized_sq(p, held_df, scale, states) for name, p in preds.items()}
+    valid = np.all(np.isfinite(sq[REFERENCE]), axis=1)
+    return {name: _row_score(v) for name, v in sq.items()}, valid
+
+
 def adopt(model: Model, ranking: Ranking, effect: str | None = None) -> Model:
     """The fitted model of the adopted candidate (or of ``effect``): a new model.
 
@@ -704,7 +756,7 @@ class History:
 
 
 def greedy(model: Model, train, heldout, candidates: Iterable | None = None, *,
-           max_rounds: int = 4, rank=None, progress: bool = False, refit_adopted: bool = False,
+           max_rounds: int = 4, rank=None, progress: bool = False, refit_adopted: bool = True,
            **options) -> History:
     """rank -> adopt the best -> re-rank, until the adoption rule fails (or ``max_rounds``).
 
@@ -712,12 +764,19 @@ def greedy(model: Model, train, heldout, candidates: Iterable | None = None, *,
     for each effect of the current model not adopted or re-fitted in an earlier round);
     ``rank``: the function that ranks one round, called as :func:`rank_effects` is (default
     :func:`rank_effects`; :func:`drift.lab.store.stored_greedy` passes one that keeps each
-    round in the result store); ``progress``: a progress bar per round (``"round 1"``, ...);
-    ``refit_adopted``: the parameters of every effect adopted in an earlier round are re-fitted
-    with the base ones in the later rounds (``fit_params``), so that an effect adopted while
-    another was still missing does not keep what it absorbed of it (a latency fitted short
-    while the brake was missing). Returns a :class:`History`; its
-    ``model`` is the last adopted model (``model`` itself when nothing was adopted).
+    round in the result store); ``progress``: a progress bar per round (``"round 1"``, ...).
+
+    ``refit_adopted`` (default True), as forward stepwise regression re-fits every coefficient
+    already in the model when it adds one: from the round after an adoption on, the adopted
+    effect's parameters join ``fit_params``, so the reference and every candidate of the later
+    rounds re-fit them jointly with the base parameters and the new effect. An effect adopted
+    while another was still missing has absorbed part of it (on the simulated second car a
+    0.1 s latency fitted 0.084 s while the brake was missing, 0.087 s re-fitted with it, near the
+    0.088 s of a fit of the true structure); without the joint re-fit it would keep that value.
+    False: the adopted values stay as their round fitted them (the loop before this rule).
+
+    Returns a :class:`History`; its ``model`` is the last adopted model (``model`` itself when
+    nothing was adopted).
     """
     misset = options.pop("misset", False)
     pool = None if candidates is None else [c if isinstance(c, str) and c.startswith(MISSET)

@@ -22,6 +22,11 @@ Errors are those of one prediction table of the contract (:mod:`drift.lab.compar
 ``predictions[10]``: row ``i``'s error is the measured state minus the prediction made ``k``
 rows earlier; the row's operating variables are those *measured at row i*.
 
+Which candidate helps where (:func:`candidates_by_region`): a ranking's held-out error of every
+hypothesis over the rows of each driving region (forward, braking, reverse, at rest, all), with
+the drop against the re-fitted reference and its paired block-bootstrap interval
+(:func:`drop_by_region`).
+
 Bootstrap intervals resample blocks of ``block`` consecutive rows of a bin (a moving-block
 bootstrap): neighbouring 20 Hz errors are strongly correlated, and resampling single rows
 would make the intervals far too narrow. The generator is passed in (``rng``).
@@ -169,6 +174,118 @@ def error_by_region(measured: pd.DataFrame, predicted: pd.DataFrame, variables: 
                              "lo": edges[j], "hi": edges[j + 1], "count": len(ej), "state": s,
                              "rmse": rmse, "ci_lo": lo, "ci_hi": hi})
     return pd.DataFrame(rows)
+
+
+def drop_by_region(row_error: Mapping[str, np.ndarray], reference: str,
+                   regions: Mapping[str, np.ndarray], blocks: np.ndarray, *,
+                   rng: np.random.Generator, n_boot: int = 200, min_blocks: int = 5
+                   ) -> pd.DataFrame:
+    """Per hypothesis and operating region, the held-out error and its drop against
+    ``reference``, with a paired block-bootstrap 95 % interval.
+
+    Parameters
+    ----------
+    row_error : name -> ``[N]`` each scored row's error (squared, normalized, averaged over the
+        states: :func:`drift.lab.rank.heldout_row_errors`), ``reference`` among them.
+    regions : region name -> ``[N]`` boolean mask of its rows.
+    blocks : ``[N]`` block id of each row (consecutive rows inside one episode).
+    rng, n_boot : the bootstrap's generator and resamples: the blocks that hold rows of the
+        region are drawn with replacement, the same draw for every hypothesis (paired), as the
+        ranking's interval of the drop over all rows (:func:`drift.lab.rank.rank_effects`,
+        step 3b); a region with fewer than ``min_blocks`` blocks gets no interval (NaN: a
+        percentile of a handful of blocks is no interval).
+
+    Returns
+    -------
+    DataFrame, one row per (hypothesis, region with rows): ``effect``, ``region``, ``rows``,
+    ``blocks``, ``heldout_error`` (``E = sqrt(mean row error)`` over the region's rows, -),
+    ``error_drop`` (``1 - E / E_reference``), ``drop_lower95``, ``drop_upper95``, ``share`` (the
+    region's share of the hypothesis's summed row error over every row given).
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise LabDataError("rng must be a numpy.random.Generator")
+    if reference not in row_error:
+        raise LabDataError(f"the reference {reference!r} is not among the hypotheses "
+                           f"{list(row_error)}")
+    blocks = np.asarray(blocks)
+    n = len(blocks)
+    for name, v in [*row_error.items(), *regions.items()]:
+        if np.shape(v) != (n,):
+            raise LabDataError(f"{name!r}: shape {np.shape(v)}, expected ({n},): one value per "
+                               f"row of the blocks")
+    names = list(row_error)
+    E = np.vstack([np.asarray(row_error[m], dtype=float) for m in names])        # (models, N)
+    ref = names.index(reference)
+    rows = []
+    for region, mask in regions.items():
+        mask = np.asarray(mask, dtype=bool)
+        if not mask.any():
+            continue
+        ids, b = np.unique(blocks[mask], return_inverse=True)
+        sums = np.stack([np.bincount(b, weights=e[mask], minlength=len(ids)) for e in E])
+        counts = np.bincount(b, minlength=len(ids)).astype(float)
+        draws = rng.integers(0, len(ids), size=(n_boot, len(ids)))
+        w = np.stack([np.bincount(d, minlength=len(ids)) for d in draws]).astype(float)
+        boot = np.sqrt((w @ sums.T) / (w @ counts)[:, None])                   # (B, models)
+        err = np.sqrt(sums.sum(axis=1) / counts.sum())
+        for j, name in enumerate(names):
+            drops = 1.0 - boot[:, j] / boot[:, ref]
+            lo, hi = (np.percentile(drops, [2.5, 97.5]) if len(ids) >= min_blocks
+                      else (np.nan, np.nan))
+            rows.append({"effect": name, "region": region, "rows": int(mask.sum()),
+                         "blocks": len(ids), "heldout_error": float(err[j]),
+                         "error_drop": float(1 - err[j] / err[ref]),
+                         "drop_lower95": float(lo), "drop_upper95": float(hi),
+                         "share": float(sums[j].sum() / E[j].sum()) if E[j].sum() > 0 else np.nan})
+    return pd.DataFrame(rows, columns=["effect", "region", "rows", "blocks", "heldout_error",
+                                       "error_drop", "drop_lower95", "drop_upper95", "share"])
+
+
+#: the operating regions of :func:`candidates_by_region`: those of ``drift diagnose --region``
+#: (:data:`drift.lab.logset.REGIONS`), the rows at rest (neither), and every row.
+DRIVING_REGIONS = ("forward", "braking", "reverse", "still", "all")
+
+
+def driving_regions(data: pd.DataFrame) -> dict[str, np.ndarray]:
+    """Boolean masks of the rows of ``data`` in each of :data:`DRIVING_REGIONS`: forward,
+    braking and reverse driving as ``--region`` keeps them (:func:`drift.lab.logset.region_rows`),
+    ``still`` the rows in none of them (moving less than 0.05 m/s), ``all`` every row."""
+    from drift.lab.logset import region_rows
+
+    check_measured(data, ("vx", "throttle_cmd"), "data")
+    masks = {r: np.asarray(region_rows(data, r), dtype=bool) for r in DRIVING_REGIONS[:3]}
+    masks["still"] = ~np.any(np.vstack(list(masks.values())), axis=0)
+    masks["all"] = np.ones(len(data), dtype=bool)
+    return masks
+
+
+def candidates_by_region(ranking, train, heldout, *, rng: np.random.Generator,
+                         n_boot: int = 200, block: int = 10) -> pd.DataFrame:
+    """Which candidate helps where: :func:`drop_by_region` of a ranking's hypotheses (the
+    reference, every candidate, "none of the above") over the held-out rows of each of
+    :data:`DRIVING_REGIONS`, scored as the ranking scored them
+    (:func:`drift.lab.rank.heldout_row_errors`; the region ``all`` is the ranking's own: its
+    held-out errors, drops and intervals, those of the ranking's 5 s blocks).
+
+    ``ranking``: a :class:`~drift.lab.rank.Ranking`; ``train``, ``heldout``: the logs it was made
+    on; ``block``: rows of a bootstrap block (consecutive rows of one episode, as
+    :func:`error_by_region`'s: a region's rows come in short stretches, a braking one of a few
+    rows, so the ranking's 5 s blocks would leave a region a handful of them). Returns
+    :func:`drop_by_region`'s table (regions without a scored row left out)."""
+    from drift.lab.rank import REFERENCE, block_ids, combine, heldout_row_errors
+
+    held_df = combine(heldout)
+    errors, valid = heldout_row_errors(ranking, train, held_df)
+    masks = driving_regions(held_df)
+    table = drop_by_region({n: e[valid] for n, e in errors.items()}, REFERENCE,
+                           {r: m[valid] for r, m in masks.items()},
+                           block_ids(held_df, block)[valid], rng=rng, n_boot=n_boot)
+    own = ranking.table.set_index("effect")
+    every = table["region"] == "all"
+    for c in ("drop_lower95", "drop_upper95"):
+        table.loc[every, c] = table.loc[every, "effect"].map(own[c]).to_numpy(dtype=float)
+    table.loc[every, "blocks"] = len(np.unique(block_ids(held_df)[valid]))
+    return table
 
 
 def region_heatmap(measured: pd.DataFrame, predicted: pd.DataFrame, x: str, y: str, state: str, *,

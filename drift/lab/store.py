@@ -9,7 +9,8 @@ same logs is instant (``data/cache/results/``).
 
 The key is made of what determines the loop, as data: the model (its
 :func:`~drift.lab.model_io.model_dict`), the SHA-256 of each training and held-out log (column
-names, dtypes and values, in order), the candidate effects by name, and every option. A user's
+names, dtypes and values, in order), the candidate effects by name, and every option (the joint re-fit of the adopted effects
+only where it changes the loop, :func:`loop_key_options`). A user's
 :class:`~drift.vehicle.Effect` object (not the library's) is named by its name, class and the
 SHA-256 of its class's source (for a class of a notebook cell, which has no source file: its
 methods' bytecode, constants and names) with its parameters; a random generator is not data
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import inspect
 from collections.abc import Iterable, Mapping
 
 import numpy as np
@@ -300,6 +302,23 @@ def greedy_params(model, train, heldout, candidates, options: Mapping) -> dict |
             "candidates": names, "options": opts}
 
 
+#: the defaults of :func:`~drift.lab.rank.greedy` that a loop's key depends on.
+_GREEDY_DEFAULTS = {k: inspect.signature(greedy).parameters[k].default
+                    for k in ("refit_adopted", "max_rounds")}
+
+
+def loop_key_options(options: Mapping) -> dict:
+    """The options of a greedy loop as its key has them: the joint re-fit of the adopted effects
+    (``refit_adopted``) only where it changes the loop, at its default True with more than one
+    round. At False (the loop before that rule) the key has no such entry, as the loops stored
+    before the rule have none, so they stay valid for the loop they are."""
+    opts = {k: v for k, v in options.items() if k != "refit_adopted"}
+    refit = bool(options.get("refit_adopted", _GREEDY_DEFAULTS["refit_adopted"]))
+    if refit and int(options.get("max_rounds", _GREEDY_DEFAULTS["max_rounds"])) > 1:
+        opts["refit_adopted"] = True
+    return opts
+
+
 def stored_greedy(model, train, heldout, candidates: Iterable | None = None, *,
                   store: str | None = "results", **options) -> History:
     """:func:`drift.lab.rank.greedy` through the result store (module docstring).
@@ -321,7 +340,8 @@ def stored_greedy(model, train, heldout, candidates: Iterable | None = None, *,
     rank = None if store is None or rng_seed is not None else stored_rank(store, user)
     compute = lambda: greedy(model, train, heldout, cands, rank=rank, progress=progress,
                              **run_options)
-    params = None if store is None else greedy_params(model, train, heldout, cands, options)
+    params = None if store is None else greedy_params(model, train, heldout, cands,
+                                                      loop_key_options(options))
     got = through_store(GREEDY, params, compute, store)
     return _decoded(GREEDY, params, got, lambda t: history_from_data(t, user), compute, store)
 
