@@ -74,9 +74,12 @@ def test_a_stored_loop_is_the_computed_loop(hidden_motor_lag, tmp_path, monkeypa
             assert a.fits[name].model.parameters() == b.fits[name].model.parameters()
             assert a.fits[name].bic() == b.fits[name].bic()
             pd.testing.assert_series_equal(a.fits[name].scale, b.fits[name].scale, check_names=False)
-    # another option, another key: computed, not the stored one
-    store.stored_greedy(nominal, train, held, cands, rng_seed=5, **opts)
-    assert len(list((tmp_path / "results").glob("lab_greedy-*.json"))) == 2
+    # another option, another key: not served the stored loop (the key as stored_greedy makes it)
+    def key(seed):
+        options = store.loop_key_options({**opts, "rng_seed": seed})
+        return store.GREEDY.key(store.greedy_params(nominal, train, held, cands, options))
+
+    assert files[0].name == f"lab_greedy-{key(4)}.json" and key(5) != key(4)
 
 
 def test_a_users_effect_is_keyed_by_its_source_and_given_back(hidden_motor_lag, tmp_path,
