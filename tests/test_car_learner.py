@@ -183,8 +183,8 @@ def test_more_episodes_per_update_add_executions_of_the_same_policy_and_keys_sta
     assert "episodes_per_update" not in config_key(asdict(PilcoConfig()))
     with pytest.raises(ValueError, match="episodes_per_update"):
         PilcoConfig(episodes_per_update=0)
-    cfg = car_sim.CarStudyConfig(H=10, n_iter=2, opt_iter=1, max_points=40, n_basis=5, n_eval=1,
-                                 episodes_per_update=3)
+    cfg = car_sim.CarStudyConfig(H=10, n_iter=2, opt_iter=1, max_points=100, n_basis=5, n_eval=1,
+                                 episodes_per_update=3)          # 70 points: no subset selection
     world = car_sim.sigma_c_world(cfg)
     rng = np.random.default_rng(0)
     policy = car_sim.random_rbf_policy(world.task, cfg.n_basis, rng)

@@ -130,7 +130,7 @@ def test_5_6_7_8_diagnose_with_a_model_file_finds_the_hidden_latency(files, tmp_
     code = main(["diagnose", *map(str, paths), "--format", str(fmt), "--model", str(model),
                  "--effects", "latency,servo_lag", "--heldout", paths[-1].name, "--greedy",
                  "--fit", "tire_d_rear,motor_force,steer_left,steer_right", "--horizon", "5",
-                 "--starts", "1", "--no-figures", "--out", str(out)])
+                 "--starts", "1", "--max-nfev", "10", "--no-figures", "--out", str(out)])
     captured = capsys.readouterr()
     assert code == 0, captured.err
     ranking = pd.read_csv(out / "ranking.csv")
