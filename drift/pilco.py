@@ -42,7 +42,9 @@ class PilcoConfig:
     learned noise variance as process noise (:class:`drift.mm.propagate.WithNoise`, wrapped
     around whatever ``make_dynamics`` builds); the reference PILCO does not, the default.
     ``episodes_per_update``: episodes executed with each updated policy, all added to the data
-    (the reference PILCO: 1)."""
+    (the reference PILCO: 1). ``expl``: the reference's exploration parameter ``b``
+    (``cost.expl``): the policy is optimized for ``sum_t E[cost_t] + b std[cost_t]``
+    (:func:`drift.mm.propagate.value_and_grad`; 0, the default, is the expected cost alone)."""
 
     H: int = 60
     n_iter: int = 4
@@ -54,6 +56,7 @@ class PilcoConfig:
     curb_ls: float = 100.0
     propagate_noise: bool = False
     episodes_per_update: int = 1
+    expl: float = 0.0
 
     def __post_init__(self):
         if not (isinstance(self.episodes_per_update, (int, np.integer))
@@ -66,7 +69,7 @@ class PilcoConfig:
 #: result's key leaves such a field out at its default (:func:`config_key`), so those results
 #: stay theirs.
 LATER_FIELDS = {"curb_snr": 1000.0, "curb_ls": 100.0, "propagate_noise": False,
-                "episodes_per_update": 1}
+                "episodes_per_update": 1, "expl": 0.0}
 
 
 def config_key(d: dict) -> dict:
@@ -151,17 +154,21 @@ def with_learned_noise(dynamics, model: GPModel):
     return WithNoise.from_model(dynamics, model)
 
 
-def optimize_policy(policy, dynamics, world, H: int, *, max_iter: int = 60, gamma: float = 1.0):
+def optimize_policy(policy, dynamics, world, H: int, *, max_iter: int = 60, gamma: float = 1.0,
+                    expl: float = 0.0):
     """Minimize the expected cumulative cost over the policy parameters (L-BFGS-B with the exact
-    gradient). Returns ``(policy, J, status)``; the best finite point is kept even when the line
-    search stops early (``status`` says so). Raises :class:`PolicyOptimizationError` when no
-    finite cost was found."""
-    best = {"J": np.inf, "p": None}
+    gradient); with ``expl`` = b, ``sum_t E[cost_t] + b std[cost_t]`` (the reference's
+    exploration parameter, :func:`drift.mm.propagate.value_and_grad`). Returns
+    ``(policy, J, status)`` with ``J`` the returned policy's expected cumulative cost (without the
+    exploration term); the best finite point is kept even when the line search stops early
+    (``status`` says so). Raises :class:`PolicyOptimizationError` when no finite cost was
+    found."""
+    best = {"J": np.inf, "p": None, "EJ": np.inf}
 
     def fun(p):
         try:
-            J, g, _ = value_and_grad(policy.with_params(p), world.m0, world.S0, world.plant,
-                                     dynamics, world.cost, H, gamma)
+            J, g, roll = value_and_grad(policy.with_params(p), world.m0, world.S0, world.plant,
+                                        dynamics, world.cost, H, gamma, expl=expl)
         except (MomentMatchingError, ZeroDivisionError, FloatingPointError,
                 np.linalg.LinAlgError) as exc:
             # a line search can try parameters so far out that the policy's own moments fail
@@ -171,7 +178,7 @@ def optimize_policy(policy, dynamics, world, H: int, *, max_iter: int = 60, gamm
         if not (np.isfinite(J) and np.all(np.isfinite(g))):
             return 1e10, np.zeros_like(p)
         if J < best["J"]:
-            best.update(J=J, p=p.copy())
+            best.update(J=J, p=p.copy(), EJ=J if expl == 0.0 else roll.J)
         return J, g
 
     res = scipy.optimize.minimize(fun, policy.params, jac=True, method="L-BFGS-B",
@@ -179,7 +186,7 @@ def optimize_policy(policy, dynamics, world, H: int, *, max_iter: int = 60, gamm
     if best["p"] is None:
         raise PolicyOptimizationError(f"no finite expected cost during policy optimization "
                                       f"(optimizer: {res.message})")
-    return policy.with_params(best["p"]), float(best["J"]), str(res.message)
+    return policy.with_params(best["p"]), float(best["EJ"]), str(res.message)
 
 
 def pilco(world, policy, rng: np.random.Generator, cfg: PilcoConfig, *,
@@ -207,7 +214,8 @@ def pilco(world, policy, rng: np.random.Generator, cfg: PilcoConfig, *,
         if cfg.propagate_noise:
             dynamics = with_learned_noise(dynamics, model)
         policy, J, status = optimize_policy(policy, dynamics, world, cfg.H,
-                                            max_iter=cfg.opt_iter, gamma=cfg.gamma)
+                                            max_iter=cfg.opt_iter, gamma=cfg.gamma,
+                                            expl=cfg.expl)
         ep = world.rollout(policy, cfg.H, rng)
         more = tuple(world.rollout(policy, cfg.H, rng)
                      for _ in range(cfg.episodes_per_update - 1))

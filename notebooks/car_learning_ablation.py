@@ -25,7 +25,8 @@
 # predictions (`drift.mm.propagate.WithNoise`), and that with one more change each (a tighter
 # hyperparameter curb, fewer policy centres, a larger optimiser budget per update, two
 # executions of each updated policy added to the data, a cost twice as wide, twice the dynamics
-# GP's training points). An arm learned on another cost width is judged on the figures' cost:
+# GP's training points, a risk-averse objective: the reference PILCO's exploration parameter
+# `b > 0`, each step's expected cost plus `b` times its predicted standard deviation). An arm learned on another cost width is judged on the figures' cost:
 # its executions are scored again with the base width (`car_sim.rescored_curve`), and its
 # predictions, made with its own cost, are left out of the comparison.
 # Every arm: `n_runs` learning runs of `ABLATION_UPDATES` updates, every update's policy executed
@@ -37,7 +38,9 @@
 # %% tags=["parameters"]
 figures_dir = "../figures"
 arms = ["reference", "noise", "noise, tight curb", "noise, 10 centres", "noise, 30 L-BFGS its",
-        "noise, 2 episodes per update", "noise, cost width 2", "noise, 600 GP points"]
+        "noise, 2 episodes per update", "noise, cost width 2", "noise, 600 GP points",
+        "noise, risk-averse b = 0.25", "noise, risk-averse b = 1"]
+particle_arms = ["noise"]
 n_runs = 5
 overrides = {}
 rise_se = 2.0
@@ -297,24 +300,37 @@ if "reference" in diagnosed and len(diag[diag.arm == "reference"]) > 2:
 # on `new` (predicted − executed).
 
 # %%
+def best_before(C, k):
+    """At update ``k`` of a curve ``C (updates + 1, executions)``: the policy executed best so
+    far (``0..k-1``), the paired difference new − best over the common executions and its SE."""
+    b = int(np.argmin(C[:k].mean(axis=1)))
+    d = C[k] - C[b]
+    return b, d.mean(), (d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else np.nan)
+
+
+def diagnosed_updates(arms, diagnose):
+    """``(arm, run, diagnosis, curve, k, best before, gap, its SE)`` for every update ``k`` of
+    every run of ``arms``, ``diagnose(seed, cfg)`` the run's stored diagnosis (of the same run,
+    recomputed bit for bit)."""
+    for arm in arms:
+        for r in runs[arm]:
+            dg = diagnose(r.seed, configs[arm])
+            assert dg.policies_match, f"{arm}, run {r.seed}: the recomputed run is not the stored one"
+            C = curve_of(arm, r)
+            for k in range(1, r.n_updates + 1):
+                yield (arm, r, dg, C, k) + best_before(C, k)
+
+
 update_arms = [a for a in ("noise", "noise, 600 GP points") if a in runs]
 inv_rows = []
-for arm in update_arms:
-    for r in runs[arm]:
-        dg = car_sim.update_diagnosis(r.seed, configs[arm])
-        assert dg.policies_match, f"{arm}, run {r.seed}: the recomputed run is not the stored one"
-        C = curve_of(arm, r)
-        for k in range(1, r.n_updates + 1):
-            b = int(np.argmin(C[:k].mean(axis=1)))
-            d = C[k] - C[b]
-            se = d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else np.nan
-            inv_rows.append({
-                "arm": arm, "run": r.seed, "update": k, "best before": b,
-                "best executed": C[b].mean(), "best predicted": dg.predicted[k - 1, b],
-                "new executed": C[k].mean(), "new predicted": dg.predicted[k - 1, k],
-                "new - best executed (SE)": d.mean() / se if se > 0 else np.nan,
-                "inversion": bool(dg.predicted[k - 1, k] < dg.predicted[k - 1, b]
-                                  and se > 0 and d.mean() > 2 * se)})
+for arm, r, dg, C, k, b, gap, se in diagnosed_updates(update_arms, car_sim.update_diagnosis):
+    inv_rows.append({
+        "arm": arm, "run": r.seed, "update": k, "best before": b,
+        "best executed": C[b].mean(), "best predicted": dg.predicted[k - 1, b],
+        "new executed": C[k].mean(), "new predicted": dg.predicted[k - 1, k],
+        "new - best executed (SE)": gap / se if se > 0 else np.nan,
+        "inversion": bool(dg.predicted[k - 1, k] < dg.predicted[k - 1, b]
+                          and se > 0 and gap > 2 * se)})
 inv = pd.DataFrame(inv_rows)
 
 
@@ -349,6 +365,58 @@ if len(inv):
     save_snippet(text, figures_dir, "car_ablation_update_predictions")
     print(text)
 inv
+
+# %% [markdown]
+# ## Is it the Gaussian approximation? The same models' particle roll-outs
+# For the arms in `particle_arms` the runs are recomputed once more
+# (`drift.studies.car_particles.particle_diagnosis`, stored) and each update's dynamics GP
+# predicts every earlier policy twice: by moment matching (PILCO's prediction, the one the
+# optimiser follows) and by particle roll-outs of the same GP (each particle steps with the GP's
+# mean and variance at its own state, no Gaussian approximation of the state; 400 particles,
+# common draws for every policy; as MC-PILCO predicts). Per update, as above: the model's error
+# on the best policy so far and on the new one, and whether it inverts their ranking, both ways.
+# If the particles rank the policies as the executions do where moment matching does not, the
+# unimodal prediction is what misleads the optimiser; if they invert them too, the GP's own
+# model of the car is.
+
+# %%
+from drift.studies import car_particles
+
+particle_arms = [a for a in particle_arms if a in runs]
+pt_rows = []
+for arm, r, pd_, C, k, b, gap, se in diagnosed_updates(particle_arms, car_particles.particle_diagnosis):
+    worse = bool(se > 0 and gap > 2 * se)
+    row = {"arm": arm, "run": r.seed, "update": k, "best before": b,
+           "best executed": C[b].mean(), "new executed": C[k].mean(), "new worse (> 2 SE)": worse}
+    for how, P in (("moment matching", pd_.moment), ("particles", pd_.particles)):
+        row[f"error on best, {how}"] = P[k - 1, b] - C[b].mean()
+        row[f"error on new, {how}"] = P[k - 1, k] - C[k].mean()
+        row[f"inversion, {how}"] = bool(worse and P[k - 1, k] < P[k - 1, b])
+    row["particles SE, new"] = pd_.particles_se[k - 1, k]
+    pt_rows.append(row)
+pt = pd.DataFrame(pt_rows)
+if len(pt):
+    save_table(pt, figures_dir, "table_ablation_particles", floatfmt=".3g")
+    parts = []
+    for arm in particle_arms:
+        a = pt[pt["arm"] == arm]
+        late = a[a["update"] > 2]
+        n_worse = int(a["new worse (> 2 SE)"].sum())
+        parts.append(
+            f"{arm} ({a['run'].nunique()} runs, {len(a)} updates, {n_worse} of them executing the "
+            f"new policy worse than the best so far by more than 2 SE): moment matching inverts "
+            f"the ranking in {int(a['inversion, moment matching'].sum())} updates, the particle "
+            f"roll-outs of the same models in {int(a['inversion, particles'].sum())}. From update "
+            f"3 on, the error on the best policy so far is "
+            f"{late['error on best, moment matching'].median():+.2f} by moment matching and "
+            f"{late['error on best, particles'].median():+.2f} by particles, on the new policy "
+            f"{late['error on new, moment matching'].median():+.2f} and "
+            f"{late['error on new, particles'].median():+.2f} (medians; the particles' Monte Carlo "
+            f"SE of one prediction is about {a['particles SE, new'].median():.2f}).")
+    text = " ".join(parts)
+    save_snippet(text, figures_dir, "car_ablation_particles")
+    print(text)
+pt
 
 # %% [markdown]
 # ## Which learner keeps learning

@@ -133,6 +133,64 @@ save_table(replans, figures_dir, "table_fig08_replanning", floatfmt=".3g")
 replans
 
 # %% [markdown]
+# ## Why the re-planning returns what it returns
+# Each run recomputed (`drift.studies.car_replan.replan_diagnosis`, stored; the same run bit for
+# bit) and every candidate of every re-planning predicted three ways — by the mixed model it was
+# scored with (eqs 1–5), by the real-world GP alone (forward transfer: the Σc GP as its prior
+# mean) and by its own Σc GP alone — and executed `n_eval` times on Σrw (the curve's common
+# draws); `p_rw` is the mixing probability along its mixed prediction (mean and highest over the
+# steps: how much of the prediction the real-world GP makes where the candidate drives). Per
+# re-planning: whether the winner is the candidate Σrw rates best, and its Σrw cost against the
+# start policy π_c's.
+
+# %%
+from drift.studies import car_replan
+
+diag_rows = []
+for r in alg1:
+    dg = car_replan.replan_diagnosis(r.seed, cfg)
+    assert dg.policies_match, f"run {r.seed}: the recomputed run is not the stored one"
+    for i in range(dg.mixed.shape[0]):
+        ok = np.isfinite(dg.mixed[i])
+        best_rw = int(np.nanargmin(dg.executed[i]))
+        for c in np.flatnonzero(ok):
+            diag_rows.append({"run": r.seed, "re-planning": i + 1, "candidate": int(c),
+                              "winner": bool(c == dg.winner[i]), "Σrw-best": bool(c == best_rw),
+                              "mixed prediction": dg.mixed[i, c], "real-world GP prediction": dg.forward[i, c],
+                              "Σc GP prediction": dg.sim[i, c], "Σrw executed": dg.executed[i, c],
+                              "Σrw SE": dg.executed_se[i, c], "p_rw mean": dg.p_mean[i, c],
+                              "p_rw max": dg.p_max[i, c], "π_c on Σrw": dg.start_executed[i],
+                              "step": dg.step[i], "ε": dg.eps})
+replan_diag = pd.DataFrame(diag_rows)
+save_table(replan_diag, figures_dir, "table_fig08_replan_diagnosis", floatfmt=".3g")
+if len(replan_diag):
+    rd = replan_diag
+    err = {k: (rd[k] - rd["Σrw executed"]).median() for k in
+           ("mixed prediction", "real-world GP prediction", "Σc GP prediction")}
+    w = rd[rd["winner"]]
+    per = rd.groupby(["run", "re-planning"])
+    n_plan = per.ngroups
+    multi = per.filter(lambda g: len(g) > 1)
+    n_multi = multi.groupby(["run", "re-planning"]).ngroups
+    right = int(w["Σrw-best"].sum()) if n_multi else 0
+    worse = w[(w["Σrw executed"] - w["π_c on Σrw"]) > 2 * w["Σrw SE"]]
+    text = (f"{n_plan} re-plannings of {rd['run'].nunique()} runs, {len(rd)} candidates: the "
+            f"candidates' costs are predicted {err['mixed prediction']:+.2f} from their Σrw "
+            f"executions by the mixed model they are scored with (median), "
+            f"{err['real-world GP prediction']:+.2f} by the real-world GP alone and "
+            f"{err['Σc GP prediction']:+.2f} by their Σc GP alone; along the mixed predictions "
+            f"p_rw is {rd['p_rw mean'].median():.2g} on average over the steps (median over "
+            f"candidates) and at most {rd['p_rw max'].max():.2g}, so the mixed prediction is "
+            f"{'almost entirely the Σc GP' if rd['p_rw max'].max() < 0.1 else 'partly the real-world GP'}. "
+            f"Where there was a choice ({n_multi} re-plannings), the winner was the candidate Σrw "
+            f"rates best in {right}; in {len(worse)} of {n_plan} re-plannings the winner costs more "
+            f"on Σrw than the π_c it started from by more than 2 SE "
+            f"(`table_fig08_replan_diagnosis.md`).")
+    save_snippet(text, figures_dir, "car_replan_diagnosis")
+    print(text)
+replan_diag
+
+# %% [markdown]
 # ## Learning curves on Σrw
 # Every policy each method ran on Σrw, in order (the first policy, then the policy after each Σrw
 # update), executed `n_eval` times on Σrw (the same draws for every policy): mean ± 1 std over the

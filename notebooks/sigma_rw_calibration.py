@@ -266,6 +266,68 @@ print(text)
 where
 
 # %% [markdown]
+# ## Could the target move into the logs' region?
+# The car studies' target is Σs's own drift equilibrium (the simple model's, as the paper's
+# optimal control needs it) at the studies' throttle (full throttle, as in the DART drift runs);
+# the radius is the free choice ("drifting with other trajectory radii was also successfully
+# accomplished"). Σs's equilibria from the DART drift runs' radius (their steady drift,
+# `table_sigma_rw_steady_drift.md`) to the paper's 0.8 m: for each, its speed and sideslip and
+# the log rows near it by the rule above (`near_share`, `near_rows_needed`, fixed before
+# counting). A target with enough rows near it is one where Σrw's error can be measured.
+
+# %%
+def near_rows(tgt):
+    V0 = float(np.hypot(tgt.vx, tgt.vy))
+    R0, b0 = V0 / abs(tgt.r), float(np.arctan2(abs(tgt.vy), tgt.vx))
+    n = 0
+    for d in logs.values():
+        V = np.hypot(d.vx, d.vy).to_numpy()
+        r = d.r.to_numpy()
+        R = np.where(np.abs(r) > 0.5, V / np.maximum(np.abs(r), 1e-9), np.inf)
+        beta = np.abs(np.arctan2(d.vy, d.vx)).to_numpy()
+        n += int(np.sum((np.abs(V / V0 - 1) <= near_share) & (np.abs(R / R0 - 1) <= near_share)
+                        & (np.abs(beta / b0 - 1) <= near_share)))
+    return V0, R0, b0, n
+
+
+log_radii, log_speeds = [], []              # the DART drift runs' steady radius V / |r|, speed V
+for _, g in steady.groupby("file"):
+    q = g.set_index("quantity")["logged"]
+    log_speeds.append(float(np.hypot(q["vx"], q["vy_abs"])))
+    log_radii.append(round(log_speeds[-1] / abs(q["r"]), 2))
+cand_rows = []
+radii = sorted(set(log_radii) | {0.4, 0.5, 0.6, 0.8})
+for R in radii:
+    for th in (car_sim.CarStudyConfig().throttle,):
+        try:
+            tgt = car_sim.drift_target(car_sim.CarStudyConfig(radius=R, throttle=th))
+        except Exception as exc:                 # no drift equilibrium of Σs there
+            cand_rows.append({"radius (m)": R, "throttle": th, "speed (m/s)": np.nan,
+                              "sideslip (deg)": np.nan, "log rows near it": 0,
+                              "equilibrium": f"none ({type(exc).__name__})"})
+            continue
+        V0, R0, b0, n = near_rows(tgt)
+        cand_rows.append({"radius (m)": R, "throttle": th, "speed (m/s)": V0,
+                          "sideslip (deg)": np.degrees(b0), "log rows near it": n,
+                          "equilibrium": "Σs drift"})
+candidates = pd.DataFrame(cand_rows)
+save_table(candidates, figures_dir, "table_sigma_rw_target_candidates", floatfmt=".3g")
+top = candidates.sort_values("log rows near it", ascending=False).iloc[0]
+text = (f"Of Σs's drift equilibria at radii {', '.join(f'{r:g}' for r in radii)} m (throttle "
+        f"{top['throttle']:g}, the studies'), the one with the most log rows near it "
+        f"(R = {top['radius (m)']:g} m: {top['speed (m/s)']:.2f} m/s, sideslip "
+        f"{top['sideslip (deg)']:.0f}°; the DART drift runs' steady drift: radius "
+        f"{', '.join(f'{r:g}' for r in log_radii)} m at {', '.join(f'{v:.2f}' for v in log_speeds)} m/s) has "
+        f"{int(top['log rows near it'])} (`table_sigma_rw_target_candidates.md`); "
+        + (f"none has the {near_rows_needed} needed to measure Σrw's error there, so no drift "
+           f"target of the simple model lies where the logs are, and the car studies keep the "
+           f"paper's R = 0.8 m." if top["log rows near it"] < near_rows_needed else
+           f"that target is inside the region the logs cover."))
+save_snippet(text, figures_dir, "sigma_rw_target_candidates")
+print(text)
+candidates
+
+# %% [markdown]
 # ## Is Σrw better beyond noise? Intervals of the RMSE ratios
 #
 # "Σrw beats persistence" (and Σc's nominal model) is a comparison of two errors on the same

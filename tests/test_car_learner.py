@@ -210,3 +210,29 @@ def test_a_wider_cost_is_judged_on_the_figures_width_from_the_executions_own_sta
     assert wide.shape == (1, 2) and np.all(wide < run.curve)    # a wider cost forgives more
     with pytest.raises(ValueError, match="drift task"):
         car_sim.rescored_curve(run, car_sim.CarStudyConfig(task="turn"), 1.0)
+
+
+def test_the_exploration_parameter_reaches_the_optimiser_and_keys_stay_theirs():
+    """``expl = b`` is what the policy optimiser minimises (the expected cost plus b std), the
+    update's predicted cost stays the expected cost, and a configuration at b = 0 keeps its key."""
+    from dataclasses import asdict
+
+    from drift.mm.propagate import value_and_grad
+    from drift.pilco import PilcoConfig, config_key, learn_model, moment_dynamics, optimize_policy
+
+    assert "expl" not in car_sim._cfg_key(car_sim.CarStudyConfig())
+    assert car_sim._cfg_key(car_sim.CarStudyConfig(expl=1.0))["expl"] == 1.0
+    assert "expl" not in config_key(asdict(PilcoConfig()))
+    assert car_sim.CarStudyConfig(expl=0.5).pilco_config().expl == 0.5
+    cfg = car_sim.CarStudyConfig(H=10, max_points=40, n_basis=5)
+    world = car_sim.sigma_c_world(cfg)
+    rng = np.random.default_rng(0)
+    policy = car_sim.random_rbf_policy(world.task, cfg.n_basis, rng)
+    dyn = moment_dynamics(learn_model([world.rollout(policy, cfg.H, rng) for _ in range(3)], rng,
+                                      restarts=1))
+    out = {b: optimize_policy(policy, dyn, world, cfg.H, max_iter=3, expl=b) for b in (0.0, 2.0)}
+    for b, (pol, J, _) in out.items():
+        EJ = value_and_grad(pol, world.m0, world.S0, world.plant, dyn, world.cost, cfg.H,
+                            grad=False)[0]
+        assert J == EJ                                 # the expected cost, not the objective
+    assert not np.array_equal(out[0.0][0].params, out[2.0][0].params)

@@ -72,3 +72,16 @@ def test_non_finite_state_is_refused_by_both():
         with pytest.raises(MomentMatchingError):
             value_and_grad(p["policy"], p["m0"], S0, p["plant"], p["dynamics"], p["cost"],
                            p["H"], p["gamma"], compiled=compiled)
+
+
+@pytest.mark.parametrize("expl", [0.0, 0.7])
+def test_the_exploration_term_same_bits(expl):
+    """With ``expl`` the compiled roll-out still gives the Python path's bits (J and dJ/dp)."""
+    p = load("bench-car-small")["problem"]
+    noise = WithNoise(p["dynamics"], np.linspace(1e-4, 4e-4, len(p["m0"])))
+    args = (p["policy"], p["m0"], p["S0"], p["plant"], noise, p["cost"], p["H"], p["gamma"])
+    a = value_and_grad(*args, expl=expl)
+    b = value_and_grad(*args, expl=expl, compiled=False)
+    _assert_same(a, b)
+    if expl:
+        assert a[0] > a[2].J

@@ -186,3 +186,35 @@ def test_propagated_noise_adds_the_noise_variance_and_keeps_the_gradient_exact(m
     f = lambda q: value_and_grad(pol.with_params(q), world.m0, world.S0, world.plant, noisy,
                                  world.cost, 30, grad=False)[0]
     np.testing.assert_allclose(g, _fd(f, pol.params, 1e-4), rtol=2e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("expl", [0.5, -0.2])
+def test_the_exploration_term_adds_b_std_and_its_gradient_is_exact(load_reference, expl):
+    """``expl = b``: J is the expected cost plus ``b sum_t gamma^t std[cost_t]`` (the reference's
+    ``cost.expl``), the roll-out's own J stays the expected cost, and dJ/dp matches central
+    finite differences on the reference case with angles and gSat."""
+    case = load_reference("propagate_value")["cases"][1]
+    plant, dyn, pol, cost, m0, S0, gamma = propagate_setup(case["inputs"], "gSat")
+    J0, _, r0 = value_and_grad(pol, m0, S0, plant, dyn, cost, 8, gamma)
+    J, g, r = value_and_grad(pol, m0, S0, plant, dyn, cost, 8, gamma, expl=expl)
+    assert r.J == J0
+    w = gamma ** np.arange(1, 9)
+    sd = np.where(r.cost_var > 0, np.sqrt(r.cost_var), 0.0)
+    assert np.count_nonzero(sd) >= 4
+    np.testing.assert_allclose(J - J0, expl * np.sum(w * sd), rtol=1e-12)
+    p = pol.params
+    f = lambda q: value_and_grad(pol.with_params(q), m0, S0, plant, dyn, cost, 8, gamma,
+                                 grad=False, expl=expl)[0]
+    idx = [0, 1, 2, 3, 7, 12, 20, 33, 41, 48, 55, len(p) - 1]
+    np.testing.assert_allclose(g[idx], _fd(f, p, 1e-5, idx), rtol=1e-5, atol=1e-7)
+    # and the exploration term moves the gradient: it is not the expected cost's
+    g0 = value_and_grad(pol, m0, S0, plant, dyn, cost, 8, gamma)[1]
+    assert np.max(np.abs(g - g0)) > 1e-4 * np.max(np.abs(g0))
+
+
+def test_a_non_finite_exploration_parameter_is_refused():
+    case_plant = Plant(D0=1, angi=(), dyni=(0,), poli=(0,), difi=(0,))
+    pol = LinearPolicy(A=np.array([[-0.5]]), b=np.array([0.1]), max_u=np.ones(1))
+    with pytest.raises(MomentMatchingError, match="expl"):
+        value_and_grad(pol, np.zeros(1), np.eye(1) * 0.01, case_plant, None,
+                       SaturatingCost(np.eye(1), np.zeros(1)), 5, expl=float("nan"))

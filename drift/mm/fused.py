@@ -137,12 +137,15 @@ def plan(policy, plant, dynamics, cost):
         + dyn.args() + (noise, cost.W, 2.0 * cost.W, cost.z)
 
 
-def value_and_grad(plan_args, m0, S0, H: int, gamma: float, grad: bool):
-    """The compiled roll-out: ``(M (H+1, D0), S (H+1, D0, D0), cost (H,), cost_var (H,), raw)``
-    with ``raw`` the policy's summed deferred cotangent (``policy.params_bar`` maps it), or
-    None when ``grad`` is False. Raises :class:`MomentMatchingError` as the Python path does."""
+def value_and_grad(plan_args, m0, S0, H: int, gamma: float, grad: bool, expl: float = 0.0):
+    """The compiled roll-out: ``(M (H+1, D0), S (H+1, D0, D0), cost (H,), cost_var (H,), raw,
+    risk (H,))`` with ``raw`` the policy's summed deferred cotangent (``policy.params_bar`` maps
+    it), or None when ``grad`` is False, and ``risk`` the exploration terms
+    ``gamma^t expl std[cost_t]`` (zeros when ``expl`` is 0; their gradient is in ``raw``).
+    Raises :class:`MomentMatchingError` as the Python path does."""
     w = np.array([gamma**t for t in range(1, H + 1)], dtype=float)
-    Ms, Ss, cost, cvar, raw, status, step = _rollout(m0, S0, H, w, grad, *plan_args)
+    Ms, Ss, cost, cvar, raw, risk, status, step = _rollout(m0, S0, H, w, grad, float(expl),
+                                                           *plan_args)
     if status == NONFINITE_STATE:
         raise MomentMatchingError(f"the predicted state became non-finite at step {step}")
     if status == COST_NOT_PD:
@@ -150,7 +153,7 @@ def value_and_grad(plan_args, m0, S0, H: int, gamma: float, grad: bool):
                                   "(is the state covariance PSD?)")
     if status == NONFINITE_INPUT:
         raise MomentMatchingError(f"a moment-matching input became non-finite at step {step}")
-    return Ms, Ss, cost, cvar, (raw if grad else None)
+    return Ms, Ss, cost, cvar, (raw if grad else None), risk
 
 
 # ---- compiled pieces: no fast-math flags (numpy's rounding, operation by operation) ---------
@@ -223,7 +226,7 @@ def _gp_forward(X, beta, off, log_l, log_sf2, biK, boff, pa, pb, oa, ob, m, s):
 
 
 @nb.njit(cache=True, nogil=True)
-def _rollout(m0, S0, H, w, want_grad, D0, angi, poli, dyni, difi, Gt, ht, et,
+def _rollout(m0, S0, H, w, want_grad, expl, D0, angi, poli, dyni, difi, Gt, ht, et,
              pX, pbeta, poff, plog_l, plog_sf2, pbiK, pboff, ppa, ppb, poa, pob, jitter,
              sq_kind, Gs, hs, es, Asat,
              dX, dbeta, doff, dlog_l, dlog_sf2, dbiK, dboff, dpa, dpb, doa, dob,
@@ -246,6 +249,7 @@ def _rollout(m0, S0, H, w, want_grad, D0, angi, poli, dyni, difi, Gt, ht, et,
     Ss = np.empty((H + 1, D0, D0))
     cost = np.empty(H)
     cvar = np.empty(H)
+    risk = np.zeros(H)
     dLm = np.empty((H, D0))
     dLs = np.empty((H, D0, D0))
     raw = np.zeros(nP * pX.shape[1] + pbeta.shape[0] + d * U + U)
@@ -276,7 +280,7 @@ def _rollout(m0, S0, H, w, want_grad, D0, angi, poli, dyni, difi, Gt, ht, et,
         # 2. policy: the RBF network's moments, jitter, squashing of the joint (squash_joint)
         mp, sp = _take(ma, sa, poli)
         if not (_finite(mp) and _finite(sp)):
-            return Ms, Ss, cost, cvar, raw, NONFINITE_INPUT, t
+            return Ms, Ss, cost, cvar, raw, risk, NONFINITE_INPUT, t
         Mv, Sv, Cv, Wp = _gp_forward(pX, pbeta, poff, plog_l, plog_sf2, pbiK, pboff, ppa, ppb,
                                      poa, pob, mp, sp)
         Sv = Sv + jitter * np.eye(U)
@@ -284,7 +288,7 @@ def _rollout(m0, S0, H, w, want_grad, D0, angi, poli, dyni, difi, Gt, ht, et,
         sC = _mm(sp, Cv)
         sj = _sym(_blocks(sp, sC, Sv))
         if not (_finite(mj) and _finite(sj)):
-            return Ms, Ss, cost, cvar, raw, NONFINITE_INPUT, t
+            return Ms, Ss, cost, cvar, raw, risk, NONFINITE_INPUT, t
         qMz, qVz, Cj, qmz, qvz, qa, qEm, qEp = kernels.sin_forward(mj, sj, Gs, hs, es)
         if sq_kind == 1:                      # gSat: y = A [9/8 sin x, 1/8 sin 3x]
             Mu0 = np.dot(Asat, qMz)
@@ -299,7 +303,7 @@ def _rollout(m0, S0, H, w, want_grad, D0, angi, poli, dyni, difi, Gt, ht, et,
         # 3. dynamics on [aug(dyni); u]
         mi, si = _take(m2, s2, ii)
         if not (_finite(mi) and _finite(si)):
-            return Ms, Ss, cost, cvar, raw, NONFINITE_INPUT, t
+            return Ms, Ss, cost, cvar, raw, risk, NONFINITE_INPUT, t
         Md, Sd, Vd, Wd = _gp_forward(dX, dbeta, doff, dlog_l, dlog_sf2, dbiK, dboff, dpa, dpb,
                                      doa, dob, mi, si)
         if noise.shape[0] > 0:
@@ -322,19 +326,26 @@ def _rollout(m0, S0, H, w, want_grad, D0, angi, poli, dyni, difi, Gt, ht, et,
                 S[c, difi[a]] += cd[difi[a], c]
         S = _sym(S)
         if not (_finite(M) and _finite(S)):
-            return Ms, Ss, cost, cvar, raw, NONFINITE_STATE, t
+            return Ms, Ss, cost, cvar, raw, risk, NONFINITE_STATE, t
         # the saturating cost (loss_sat without its derivatives' derivatives)
         ok, g, dgdm, dgds, u, Wt = kernels.gauss_overlap(M, S, cW, cz)
         if not ok:
-            return Ms, Ss, cost, cvar, raw, COST_NOT_PD, t
+            return Ms, Ss, cost, cvar, raw, risk, COST_NOT_PD, t
         ok2, g2, dg2dm, dg2ds, u2, Wt2 = kernels.gauss_overlap(M, S, cW2, cz)
         if not ok2:
-            return Ms, Ss, cost, cvar, raw, COST_NOT_PD, t
+            return Ms, Ss, cost, cvar, raw, risk, COST_NOT_PD, t
         var = g2 - g * g
         cost[t - 1] = w[t - 1] * (1.0 - g)
         cvar[t - 1] = 0.0 if var < 1e-12 else var
         dLm[t - 1] = w[t - 1] * (-dgdm)
         dLs[t - 1] = w[t - 1] * (-dgds)
+        if expl != 0.0 and not var < 1e-12:
+            # the exploration term expl * std[cost] (value_and_grad's expl): d std = dS / (2 std)
+            sd = np.sqrt(var)
+            risk[t - 1] = w[t - 1] * expl * sd
+            f = expl / (2.0 * sd)
+            dLm[t - 1] = w[t - 1] * (-dgdm + f * (dg2dm - 2 * g * dgdm))
+            dLs[t - 1] = w[t - 1] * (-dgds + f * (dg2ds - 2 * g * dgds))
         Ms[t] = M
         Ss[t] = S
         if want_grad:
@@ -363,7 +374,7 @@ def _rollout(m0, S0, H, w, want_grad, D0, angi, poli, dyni, difi, Gt, ht, et,
             L_Md.append(Md)
         m, s = M, S
     if not want_grad:
-        return Ms, Ss, cost, cvar, raw, OK, 0
+        return Ms, Ss, cost, cvar, raw, risk, OK, 0
     Dp = pX.shape[1]
     Dy = dX.shape[1]
     m_bar = np.zeros(D0)
@@ -465,4 +476,4 @@ def _rollout(m0, S0, H, w, want_grad, D0, angi, poli, dyni, difi, Gt, ht, et,
         else:
             m_bar, s_bar = ma_bar, sa_bar
         s_bar = _sym(s_bar)
-    return Ms, Ss, cost, cvar, raw, OK, 0
+    return Ms, Ss, cost, cvar, raw, risk, OK, 0

@@ -258,24 +258,37 @@ class Rollout:
 
 
 def value_and_grad(policy, m0, S0, plant: Plant, dynamics, cost: SaturatingCost, H: int,
-                   gamma: float = 1.0, *, grad: bool = True, compiled: bool = True):
+                   gamma: float = 1.0, *, grad: bool = True, compiled: bool = True,
+                   expl: float = 0.0):
     """Expected cumulative cost ``J = sum_{t=1..H} gamma^t E[cost(x_t)]`` and ``dJ/dp`` (value.m).
 
     The cost of the initial state is not counted (as value.m). Returns ``(J, dJdp, rollout)``;
     ``dJdp`` is None when ``grad=False``. Where :func:`drift.mm.fused.plan` covers the problem
     (an RBF policy, a dynamics GP, the saturating cost) the loops run compiled, with the same
     bits; ``compiled=False`` forces the step-by-step Python path below (for tests).
+
+    ``expl``: the reference PILCO's exploration parameter ``b`` (``cost.expl`` of its loss
+    functions, e.g. ``loss_cp.m``): ``J`` and ``dJ/dp`` are then those of
+    ``sum_t gamma^t (E[cost(x_t)] + b std[cost(x_t)])`` (``b > 0`` avoids predicted
+    uncertainty, ``b < 0`` seeks it; a step whose cost variance is below 1e-12, which the
+    reference sets to 0, adds nothing). ``rollout.J`` stays the expected cost. With ``expl = 0``
+    (the default) nothing is added and the bits are those without it.
     """
     if H < 1:
         raise MomentMatchingError(f"horizon H must be >= 1, got {H}")
+    expl = float(expl)
+    if not np.isfinite(expl):
+        raise MomentMatchingError(f"the exploration parameter expl must be finite, got {expl}")
     m, s = check_gaussian(m0, S0, "initial state")
     plan = fused.plan(policy, plant, dynamics, cost) if compiled else None
     if plan is not None:
         # the same steps in one compiled call (drift.mm.fused: the same bits, no Python per step)
-        Ms, Ss, costs, cvars, raw = fused.value_and_grad(plan, m, s, H, gamma, grad)
+        Ms, Ss, costs, cvars, raw, risk = fused.value_and_grad(plan, m, s, H, gamma, grad, expl)
         roll = Rollout(M=Ms, S=Ss, cost=costs, cost_var=cvars)
-        return roll.J, (policy.params_bar(raw) if grad else None), roll
+        J = roll.J if expl == 0.0 else roll.J + float(np.sum(risk))
+        return J, (policy.params_bar(raw) if grad else None), roll
     Ms, Ss, costs, cvars, vjps, dL = [m], [s], [], [], [], []
+    risk = []
     # the policy's cotangents are summed over the steps before the map to its parameters
     deferred = hasattr(policy, "moments_deferred")
     for t in range(1, H + 1):
@@ -286,13 +299,21 @@ def value_and_grad(policy, m0, S0, plant: Plant, dynamics, cost: SaturatingCost,
         w = gamma**t
         costs.append(w * out["L"])
         cvars.append(out["S"])
-        dL.append((w * out["dLdm"], w * out["dLds"]))
+        if expl != 0.0 and out["S"] > 0.0:
+            # d std = dS / (2 std) (loss_cp.m's exploration term)
+            sd = np.sqrt(out["S"])
+            risk.append(w * expl * sd)
+            f = expl / (2.0 * sd)
+            dL.append((w * (out["dLdm"] + f * out["dSdm"]), w * (out["dLds"] + f * out["dSds"])))
+        else:
+            dL.append((w * out["dLdm"], w * out["dLds"]))
         vjps.append(vjp)
         Ms.append(m)
         Ss.append(s)
     roll = Rollout(M=np.array(Ms), S=np.array(Ss), cost=np.array(costs), cost_var=np.array(cvars))
+    J = roll.J if expl == 0.0 else roll.J + float(np.sum(risk))
     if not grad:
-        return roll.J, None, roll
+        return J, None, roll
     p_bar = 0.0
     m_bar, s_bar = np.zeros_like(m), np.zeros_like(s)
     for t in range(H, 0, -1):
@@ -300,4 +321,4 @@ def value_and_grad(policy, m0, S0, plant: Plant, dynamics, cost: SaturatingCost,
         s_bar = s_bar + dL[t - 1][1]
         m_bar, s_bar, pb = vjps[t - 1](m_bar, s_bar)
         p_bar = p_bar + pb
-    return roll.J, policy.params_bar(p_bar) if deferred else p_bar, roll
+    return J, policy.params_bar(p_bar) if deferred else p_bar, roll

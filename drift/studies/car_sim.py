@@ -52,7 +52,9 @@ class CarStudyConfig:
     ``rear_drive`` effect (the front wheels roll freely, as the classic power-on drift's car):
     the target drift, the optimal control and the learning all on that car.
     ``episodes_per_update``: executions of each updated policy added to the data (1, as the
-    paper; :attr:`drift.pilco.PilcoConfig.episodes_per_update`)."""
+    paper; :attr:`drift.pilco.PilcoConfig.episodes_per_update`). ``expl``: the reference
+    PILCO's exploration parameter b (:attr:`drift.pilco.PilcoConfig.expl`; 0, the expected cost
+    alone)."""
 
     task: str = "drift"
     H: int = 60
@@ -71,6 +73,7 @@ class CarStudyConfig:
     curb_ls: float = 100.0
     drive: str = "4wd"
     episodes_per_update: int = 1
+    expl: float = 0.0
 
     def __post_init__(self):
         if self.drive not in DRIVES:
@@ -81,7 +84,7 @@ class CarStudyConfig:
                            gp_restarts=self.gp_restarts, max_points=self.max_points,
                            curb_snr=self.curb_snr, curb_ls=self.curb_ls,
                            propagate_noise=self.propagate_noise,
-                           episodes_per_update=self.episodes_per_update)
+                           episodes_per_update=self.episodes_per_update, expl=self.expl)
 
 
 #: the drive trains a car study can have (:attr:`CarStudyConfig.drive`).
@@ -429,7 +432,7 @@ def _learning_run_from_params(p: dict) -> LearningRun:
 #: options added after results were stored, with their defaults: at its default such an option is
 #: left out of the store's key, so those results stay theirs.
 _LATER_OPTIONS = {"propagate_noise": False, "curb_snr": 1000.0, "curb_ls": 100.0, "drive": "4wd",
-                  "episodes_per_update": 1}
+                  "episodes_per_update": 1, "expl": 0.0}
 
 
 def _cfg_key(cfg: CarStudyConfig) -> dict:
@@ -540,28 +543,42 @@ class UpdateDiagnosis:
                    policies_match=bool(d["policies_match"]))
 
 
+def earlier_policies(run, policies, predict, width: int = 1) -> np.ndarray:
+    """``out[k - 1, j]`` = ``predict(iteration k, policy j)`` for every update ``k`` (1..n) and
+    every policy ``j <= k`` (0 the start policy), NaN for ``j > k``; ``predict`` returns
+    ``width`` numbers (then ``out`` is ``(n, n + 1, width)``)."""
+    n = len(run.iterations)
+    out = np.full((n, n + 1, width), np.nan)
+    for k, it in enumerate(run.iterations, start=1):
+        for j in range(k + 1):
+            out[k - 1, j] = predict(it, policies[j])
+    return out[..., 0] if width == 1 else out
+
+
 def _update_diagnosis(seed: int, cfg: CarStudyConfig, init: str) -> UpdateDiagnosis:
     from drift.mm.propagate import value_and_grad
 
     world, _, run, policies, dynamics_of = _pilco_of_run(seed, cfg, init)
-    n = len(run.iterations)
-    predicted = np.full((n, n + 1), np.nan)
-    for k, it in enumerate(run.iterations, start=1):
-        dyn = dynamics_of(it.model)
-        for j in range(k + 1):
-            predicted[k - 1, j] = value_and_grad(policies[j], world.m0, world.S0, world.plant,
-                                                 dyn, world.cost, cfg.H, grad=False)[0]
-    # the stored run of the same parameters, if the store has it (looked up, never computed)
+    predicted = earlier_policies(run, policies, lambda it, pol: value_and_grad(
+        pol, world.m0, world.S0, world.plant, dynamics_of(it.model), world.cost, cfg.H,
+        grad=False)[0])
+    return UpdateDiagnosis(seed=seed, predicted=predicted,
+                           policies_match=matches_stored_run(seed, cfg, init, policies))
+
+
+def matches_stored_run(seed: int, cfg: CarStudyConfig, init: str, policies) -> bool:
+    """Whether ``policies`` (a recomputed run's) equal, bit for bit, those of the stored
+    :func:`learning_run` of the same parameters; False when the store does not have it (it is
+    looked up, never computed)."""
     from drift.cache import cache_dir
 
     params = {"seed": int(seed), "init": init, "cfg": _cfg_key(cfg)}
     d = cache_dir("results")
-    stored = (learning_run(seed, cfg, init)
-              if d is not None and (d / f"{LEARNING_RUN.name}-{LEARNING_RUN.key(params)}.json").is_file()
-              else None)
-    match = stored is not None and all(np.array_equal(a.params, b.params)
-                                       for a, b in zip(policies, stored.policies))
-    return UpdateDiagnosis(seed=seed, predicted=predicted, policies_match=match)
+    if d is None or not (d / f"{LEARNING_RUN.name}-{LEARNING_RUN.key(params)}.json").is_file():
+        return False
+    stored = learning_run(seed, cfg, init)
+    return len(stored.policies) == len(policies) and all(
+        np.array_equal(a.params, b.params) for a, b in zip(policies, stored.policies))
 
 
 #: the per-update predictions of the earlier policies (:class:`UpdateDiagnosis`), stored
@@ -597,8 +614,9 @@ def learning_runs(seeds, cfg: CarStudyConfig, init: str = "ocp", *, jobs: int | 
 #: notebook ``car_learning_ablation``): the reference PILCO as the figures ran it, then the
 #: learned noise propagated, alone and with a tighter hyperparameter curb, fewer policy centres,
 #: a larger optimiser budget per update, two executions of each updated policy in the data, a
-#: wider cost (its executions scored with the figures' width, :func:`rescored_curve`) or twice
-#: the dynamics GP's training points. Every arm has ``ABLATION_UPDATES`` updates and ``ABLATION_EVAL`` executions of each
+#: wider cost (its executions scored with the figures' width, :func:`rescored_curve`), twice
+#: the dynamics GP's training points, or a risk-averse objective (the reference's exploration
+#: parameter b > 0: ``E[cost] + b std[cost]`` per step, :attr:`CarStudyConfig.expl`). Every arm has ``ABLATION_UPDATES`` updates and ``ABLATION_EVAL`` executions of each
 #: policy (common random numbers), so that a curve is judged at convergence on enough executions.
 ABLATION_UPDATES = 12
 ABLATION_EVAL = 20
@@ -614,4 +632,6 @@ ABLATION_ARMS = {
                                             episodes_per_update=2),
     "noise, cost width 2": replace(_ABLATION_BASE, propagate_noise=True, sigma=2.0),
     "noise, 600 GP points": replace(_ABLATION_BASE, propagate_noise=True, max_points=600),
+    "noise, risk-averse b = 0.25": replace(_ABLATION_BASE, propagate_noise=True, expl=0.25),
+    "noise, risk-averse b = 1": replace(_ABLATION_BASE, propagate_noise=True, expl=1.0),
 }
