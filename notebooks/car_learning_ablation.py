@@ -136,7 +136,7 @@ def inside_2std(r, k):
     return float(np.mean(np.abs(X - m) <= 2 * s))
 
 
-summary_rows = []
+summary_rows, rise_rows = [], []
 for arm, rs in runs.items():
     prior = np.array([curve_of(arm, r)[0].mean() for r in rs])
     last = np.array([curve_of(arm, r)[-1].mean() for r in rs])
@@ -144,6 +144,8 @@ for arm, rs in runs.items():
     d = prior - last
     se = d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else np.nan
     rises = np.array([rise_in_se(arm, r) for r in rs])
+    rise_rows += [{"arm": arm, "run": r.seed, "rise (SE)": x, "rise (% of best)": 100 * (l / b_ - 1)}
+                  for r, x, l, b_ in zip(rs, rises, last, best)]
     log_hyp = np.array([r.log_hyp[-1] for r in rs])              # (runs, D+U+2, E)
     snr = np.exp(log_hyp[:, -2] - log_hyp[:, -1])
     summary_rows.append({
@@ -153,6 +155,7 @@ for arm, rs in runs.items():
         "prior - last (SE)": d.mean() / se if se > 0 else np.nan,
         "rise best→last, mean": float(np.mean(last - best)),
         "largest rise best→last (SE)": rises.max(),
+        "largest rise best→last (% of best)": float(np.max(last / best - 1) * 100),
         f"runs rising > {rise_se:g} SE": int(np.sum(rises > rise_se)),
         "inside ±2 std, last": np.mean([inside_2std(r, r.n_updates) for r in rs]) if rs[0].n_updates else np.nan,
         "GP SNR median, last": float(np.median(snr)),
@@ -406,7 +409,9 @@ if len(pt):
             f"{arm} ({a['run'].nunique()} runs, {len(a)} updates, {n_worse} of them executing the "
             f"new policy worse than the best so far by more than 2 SE): moment matching inverts "
             f"the ranking in {int(a['inversion, moment matching'].sum())} updates, the particle "
-            f"roll-outs of the same models in {int(a['inversion, particles'].sum())}. From update "
+            f"roll-outs of the same models in {int(a['inversion, particles'].sum())} "
+            f"({int((a['inversion, particles'] & a['inversion, moment matching']).sum())} of them "
+            f"the same updates). From update "
             f"3 on, the error on the best policy so far is "
             f"{late['error on best, moment matching'].median():+.2f} by moment matching and "
             f"{late['error on best, particles'].median():+.2f} by particles, on the new policy "
@@ -429,7 +434,8 @@ pt
 keeps = summary[(summary[f"runs rising > {rise_se:g} SE"] == 0) & (summary["prior - last (SE)"] > 2)]
 chosen = keeps.sort_values("last").iloc[0]["arm"] if len(keeps) else None
 cols = ["arm", "prior", "best (mean of runs' best)", "last", "prior - last (SE)",
-        "rise best→last, mean", "largest rise best→last (SE)", f"runs rising > {rise_se:g} SE", "inside ±2 std, last"]
+        "rise best→last, mean", "largest rise best→last (SE)", "largest rise best→last (% of best)",
+        f"runs rising > {rise_se:g} SE", "inside ±2 std, last"]
 lines = [f"{n_runs} runs per arm, {int(summary['updates'].iloc[0])} updates, "
          f"{int(summary['executions'].iloc[0])} executions of every policy (Σc, simulation).", "",
          summary[cols].to_markdown(index=False, floatfmt=".3g"), ""]
@@ -454,6 +460,15 @@ if {"reference", "noise"} <= set(by.index):
               f"update by {summary[rise_col].min():.2g} to {summary[rise_col].max():.2g} on "
               f"average; {int(summary[rising].sum())} of {n_runs * len(summary)} runs rise by "
               f"more than {rise_se:g} SE of their paired executions."]
+rr = pd.DataFrame(rise_rows)
+counted = rr[rr["rise (SE)"] > rise_se]
+if len(counted):
+    small = counted.sort_values("rise (% of best)").iloc[0]
+    lines += ["", f"With {int(summary['executions'].iloc[0])} executions on common draws the paired "
+              f"SE is small: the smallest rise that the rule counts is {small['rise (% of best)']:.1f} % "
+              f"of the run's best cost ({small['arm']}, run {int(small['run'])}: "
+              f"{small['rise (SE)']:.1f} SE); {int((counted['rise (% of best)'] < 5).sum())} of the "
+              f"{len(counted)} counted rises are below 5 %."]
 save_snippet("\n".join(lines), figures_dir, "car_ablation")
 print("\n".join(lines))
 # a bug, not a finding, if it fails: every arm's runs have their updates and executions, and the
