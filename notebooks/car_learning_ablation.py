@@ -94,7 +94,7 @@ for arm, rs in runs.items():
 curves = pd.DataFrame(curve_rows)
 save_table(curves, figures_dir, "table_ablation_curves", floatfmt=".3g")
 
-fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), sharey=True)
 for i, arm in enumerate(arms):
     c = curves[curves["arm"] == arm]
     colour = f"C{i}"
@@ -109,9 +109,10 @@ for ax in axes:
     ax.set_xlabel("PILCO update")
 axes[0].set_ylabel(f"episode cost (eq 7 summed over {configs[arms[0]].H * DT:g} s)")
 handles, labels = axes[0].get_legend_handles_labels()
-fig.legend(handles, labels, loc="lower center", ncol=len(arms), fontsize=8, frameon=False)
+legend_rows = -(-len(arms) // 5)
+fig.legend(handles, labels, loc="lower center", ncol=min(len(arms), 5), fontsize=8, frameon=False)
 fig.suptitle(f"Fig 6 drift in Σc (simulation), {n_runs} runs per learner configuration")
-fig.tight_layout(rect=(0, 0.07, 1, 1))
+fig.tight_layout(rect=(0, 0.03 + 0.045 * legend_rows, 1, 1))
 save_figure(fig, figures_dir, "fig_ablation_curves")
 
 # %% [markdown]
