@@ -159,7 +159,8 @@ for r in alg1:
                               "mixed prediction": dg.mixed[i, c], "real-world GP prediction": dg.forward[i, c],
                               "Σc GP prediction": dg.sim[i, c], "Σrw executed": dg.executed[i, c],
                               "Σrw SE": dg.executed_se[i, c], "p_rw mean": dg.p_mean[i, c],
-                              "p_rw max": dg.p_max[i, c], "π_c on Σrw": dg.start_executed[i],
+                              "p_rw max": dg.p_max[i, c], "ratio mean": dg.ratio_mean[i, c],
+                              "ratio min": dg.ratio_min[i, c], "π_c on Σrw": dg.start_executed[i],
                               "step": dg.step[i], "ε": dg.eps})
 replan_diag = pd.DataFrame(diag_rows)
 save_table(replan_diag, figures_dir, "table_fig08_replan_diagnosis", floatfmt=".3g")
@@ -181,7 +182,10 @@ if len(replan_diag):
             f"{err['Σc GP prediction']:+.2f} by their Σc GP alone; along the mixed predictions "
             f"p_rw is {rd['p_rw mean'].median():.2g} on average over the steps (median over "
             f"candidates) and at most {rd['p_rw max'].max():.2g}, so the mixed prediction is "
-            f"{'almost entirely the Σc GP' if rd['p_rw max'].max() < 0.1 else 'partly the real-world GP'}. "
+            f"{'almost entirely the Σc GP' if rd['p_rw max'].max() < 0.1 else 'partly the real-world GP'}: "
+            f"the covariance ratio of eq 5 is {rd['ratio mean'].median():.2g} on average (median) "
+            f"and {rd['ratio min'].min():.2g} at its lowest, against Table I's x0 = {cfg.x0:g} where "
+            f"p_rw is about a half. "
             f"Where there was a choice ({n_multi} re-plannings), the winner was the candidate Σrw "
             f"rates best in {right}; in {len(worse)} of {n_plan} re-plannings the winner costs more "
             f"on Σrw than the π_c it started from by more than 2 SE "

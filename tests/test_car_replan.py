@@ -16,6 +16,7 @@ def test_every_candidate_is_scored_as_algorithm1_scored_it_and_executed_on_sigma
     for name in ("forward", "sim", "executed", "p_mean"):
         assert np.all(np.isfinite(getattr(d, name))), name
     assert np.all((0 <= d.p_min) & (d.p_min <= d.p_mean) & (d.p_mean <= d.p_max) & (d.p_max <= 1))
+    assert np.all((0 <= d.ratio_min) & (d.ratio_min <= d.ratio_mean))
     assert np.all(d.executed_se > 0) and np.isfinite(d.start_executed).all()
     assert d.step.shape == (1,) and d.eps > 0
     # where the mixing is off (p_rw = 0 at every step) the mixed prediction is the Σc GP's own
@@ -27,9 +28,10 @@ def test_every_candidate_is_scored_as_algorithm1_scored_it_and_executed_on_sigma
 
 class _Mixed:
     input_dim = 3
+    Q, B, x0 = 1.5, 400.0, 0.02
 
-    def p_rw(self, m, s):
-        return float(m[0])
+    def ratio(self, m, s):
+        return float(m[0]), None
 
     def moments(self, m, s):
         return "moments", m, s
@@ -40,4 +42,7 @@ def test_the_recorder_records_p_rw_and_passes_the_moments_through():
     assert rec.input_dim == 3
     out = rec.moments(np.array([0.25, 0.0, 0.0]), np.eye(3))
     rec.moments(np.array([0.75, 0.0, 0.0]), np.eye(3))
-    assert out[0] == "moments" and rec.p == [0.25, 0.75]
+    from drift.mm.transfer import generalized_logistic
+
+    assert out[0] == "moments" and rec.ratio == [0.25, 0.75]
+    assert rec.p == [float(generalized_logistic(x, 1.5, 400.0, 0.02)[0]) for x in (0.25, 0.75)]

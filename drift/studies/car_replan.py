@@ -14,7 +14,8 @@ measures, for every re-planning and every candidate:
   (:func:`drift.studies.car_rw._curve`), and that of the re-planning's start policy π_c;
 * ``p_rw`` along its mixed prediction: the mixing probability at every step's predicted input
   (mean, lowest and highest over the horizon) — how much of the prediction comes from the
-  real-world GP where the candidate drives;
+  real-world GP where the candidate drives — and the covariance ratio of eq 5 it is the logistic
+  of;
 
 and whether the winner is the candidate Σrw rates best, and whether the ε stop ended the run on a
 policy that costs more on Σrw than the π_c it started from.
@@ -41,13 +42,18 @@ class _Recorder:
     def __init__(self, mixed):
         self.mixed = mixed
         self.p = []
+        self.ratio = []
 
     @property
     def input_dim(self) -> int:
         return self.mixed.input_dim
 
     def moments(self, m, s):
-        self.p.append(self.mixed.p_rw(m, s))
+        from drift.mm.transfer import generalized_logistic
+
+        r = float(self.mixed.ratio(m, s)[0])
+        self.ratio.append(r)
+        self.p.append(float(generalized_logistic(r, self.mixed.Q, self.mixed.B, self.mixed.x0)[0]))
         return self.mixed.moments(m, s)
 
 
@@ -57,7 +63,9 @@ class ReplanDiagnosis:
     π_c): ``mixed`` the mixed-model score, ``forward`` and ``sim`` the predictions of the
     real-world GP and of the candidate's own Σc GP alone, ``executed`` / ``executed_se`` its Σrw
     cost (mean and SE over ``n_eval`` executions on common draws), ``p_mean`` / ``p_min`` /
-    ``p_max`` p_rw over its mixed prediction's steps; per re-planning ``start_executed`` (π_c's
+    ``p_max`` p_rw over its mixed prediction's steps, ``ratio_mean`` / ``ratio_min`` the covariance
+    ratio of eq 5 that p_rw is the logistic of (Table I's ``x0`` is where p_rw is about a
+    half); per re-planning ``start_executed`` (π_c's
     Σrw cost on the same draws), ``winner`` (the candidate chosen), ``step`` (its distance from
     π_c) and ``eps`` (the stop's threshold). ``policies_match``: the recomputed run's final
     policy equals the stored run's, bit for bit."""
@@ -71,6 +79,8 @@ class ReplanDiagnosis:
     p_mean: np.ndarray
     p_min: np.ndarray
     p_max: np.ndarray
+    ratio_mean: np.ndarray
+    ratio_min: np.ndarray
     start_executed: np.ndarray
     winner: np.ndarray
     step: np.ndarray
@@ -78,7 +88,7 @@ class ReplanDiagnosis:
     policies_match: bool
 
     _ARRAYS = ("mixed", "forward", "sim", "executed", "executed_se", "p_mean", "p_min", "p_max",
-               "start_executed", "winner", "step")
+               "ratio_mean", "ratio_min", "start_executed", "winner", "step")
 
     def to_data(self) -> dict:
         d = {k: np.asarray(getattr(self, k)) for k in self._ARRAYS}
@@ -118,7 +128,8 @@ def _replan_diagnosis(seed: int, cfg: RealWorldConfig) -> ReplanDiagnosis:
     starts = [result.stage(4).run.policy] + [s.run.policy for s in replans[:-1]]
     n, C = len(replans), max((len(s.candidates) for s in replans), default=0)
     out = {k: np.full((n, C), np.nan) for k in ("mixed", "forward", "sim", "executed",
-                                               "executed_se", "p_mean", "p_min", "p_max")}
+                                               "executed_se", "p_mean", "p_min", "p_max",
+                                               "ratio_mean", "ratio_min")}
     start_executed = np.full(n, np.nan)
     winner = np.zeros(n, dtype=int)
     for i, st in enumerate(replans):
@@ -137,6 +148,7 @@ def _replan_diagnosis(seed: int, cfg: RealWorldConfig) -> ReplanDiagnosis:
                                    f"{st.scores[c]!r}: the diagnosis predicts with another model")
             p = np.array(rec.p)
             out["p_mean"][i, c], out["p_min"][i, c], out["p_max"][i, c] = p.mean(), p.min(), p.max()
+            out["ratio_mean"][i, c], out["ratio_min"][i, c] = np.mean(rec.ratio), np.min(rec.ratio)
             out["forward"][i, c] = _predict(run.policy, sim, fwd, H)
             own = moment_dynamics(run.model)
             out["sim"][i, c] = _predict(run.policy, sim, with_learned_noise(own, run.model)
