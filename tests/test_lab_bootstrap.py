@@ -9,7 +9,8 @@ import pandas as pd
 import pytest
 
 from drift.lab.bootstrap import (FREE_BLOCK, block_rows, blocks, bootstrap_predictions, claim_bound,
-                                 interval_text, paired_block_bootstrap, worst_bound)
+                                 draw_blocks, interval_text, paired_block_bootstrap, resampled_rms,
+                                 worst_bound)
 from drift.lab.compare import LabDataError
 
 
@@ -153,3 +154,90 @@ def test_the_normalized_ratio_is_the_ratio_of_mean_normalized_errors_and_claim_b
     assert bound == table.hi.max() < 1.0 and note.endswith("2 of 2 intervals below 1")
     bound, note = claim_bound(boot.ratios("b", ["a"]), ">")
     assert bound > 1.0 and "above 1" in note
+
+
+# --- one resampler for the whole lab: every bootstrap draws its blocks through draw_blocks ---
+
+def test_draw_blocks_counts_the_documented_draw():
+    w = draw_blocks(7, rng=np.random.default_rng(21), n_boot=50)
+    pick = np.random.default_rng(21).integers(0, 7, size=(50, 7))
+    slow = np.array([[np.sum(row == b) for b in range(7)] for row in pick], dtype=float)
+    assert np.array_equal(w, slow) and np.all(w.sum(axis=1) == 7)
+    with pytest.raises(LabDataError, match="n_blocks"):
+        draw_blocks(0, rng=np.random.default_rng(0), n_boot=5)
+
+
+def test_paired_bootstrap_replicates_are_the_drawn_blocks_resampled():
+    rng = np.random.default_rng(22)
+    episodes = np.repeat([0, 1, 2], [90, 35, 60])
+    errors = {"a": rng.standard_normal((185, 2)), "b": rng.standard_normal((185, 2))}
+    errors["a"][5, 1] = np.nan
+    boot = paired_block_bootstrap(errors, episodes, rng=np.random.default_rng(23), n_boot=300, block=20)
+    spans = blocks(episodes, 20)
+    w = draw_blocks(len(spans), rng=np.random.default_rng(23), n_boot=300)
+    kept = np.isfinite(errors["a"]) & np.isfinite(errors["b"])
+    counts = np.array([kept[s:t].sum(axis=0) for s, t in spans], dtype=float)
+    for name, e in errors.items():
+        sums = np.array([np.where(kept[s:t], e[s:t], 0.0).__pow__(2).sum(axis=0) for s, t in spans])
+        assert np.allclose(boot.replicates[name], resampled_rms(w, sums, counts), rtol=1e-13)
+        # the slow obvious replicate: the rows of the drawn blocks, concatenated
+        pick = np.random.default_rng(23).integers(0, len(spans), size=(300, len(spans)))
+        rows = np.concatenate([np.arange(*spans[b]) for b in pick[0]])
+        slow = np.sqrt(np.nanmean(np.where(kept[rows], e[rows], np.nan) ** 2, axis=0))
+        assert np.allclose(boot.replicates[name][0], slow, rtol=1e-12)
+
+
+def test_error_by_region_draws_the_blocks_of_the_paired_bootstrap():
+    from drift.lab.regions import error_by_region
+
+    rng = np.random.default_rng(24)
+    n = 900
+    d = pd.DataFrame({"episode": np.repeat([0, 1, 2], 300), "vx": rng.uniform(0.5, 2.5, n),
+                      "vy": 0.1 * rng.standard_normal(n), "r": rng.standard_normal(n),
+                      "omega": rng.uniform(20, 100, n), "delta_cmd": rng.uniform(-1, 1, n),
+                      "throttle_cmd": rng.uniform(0, 1, n)})
+    p = d[["vx", "vy", "r", "omega"]] + 0.1 * rng.normal(size=(len(d), 4))
+    t = error_by_region(d, p, ["speed"], bins=1, rng=np.random.default_rng(25), n_boot=150, block=10)
+    e = d[["vx", "vy", "r", "omega"]].to_numpy() - p.to_numpy()
+    boot = paired_block_bootstrap({"model": e}, d.episode.to_numpy(), rng=np.random.default_rng(25),
+                                  n_boot=150, block=10)
+    lo, hi = np.quantile(boot.replicates["model"], [0.025, 0.975], axis=0)
+    assert t.ci_lo.to_numpy() == pytest.approx(lo, rel=1e-12)
+    assert t.ci_hi.to_numpy() == pytest.approx(hi, rel=1e-12)
+    assert t.rmse.to_numpy() == pytest.approx(boot.rmse["model"], rel=1e-12)
+
+
+def test_drop_by_region_draws_the_blocks_of_the_paired_bootstrap():
+    from drift.lab.rank import block_ids
+    from drift.lab.regions import drop_by_region
+
+    rng = np.random.default_rng(26)
+    episodes = np.repeat([0, 1], [130, 75])
+    ref, cand = rng.standard_normal(205), 0.7 * rng.standard_normal(205)
+    ids = block_ids(pd.DataFrame({"episode": episodes}), 20)
+    assert np.array_equal([ids[s] for s, _ in blocks(episodes, 20)], np.unique(ids))
+    t = drop_by_region({"ref": ref ** 2, "cand": cand ** 2}, "ref", {"all": np.ones(205, bool)}, ids,
+                       rng=np.random.default_rng(27), n_boot=400).set_index("effect")
+    boot = paired_block_bootstrap({"ref": ref, "cand": cand}, episodes, rng=np.random.default_rng(27),
+                                  n_boot=400, block=20)
+    r = boot.ratio("cand", "ref").iloc[0]
+    assert t.loc["cand", "error_drop"] == pytest.approx(1 - r.ratio, rel=1e-12)
+    assert t.loc["cand", "drop_lower95"] == pytest.approx(1 - r.hi, rel=1e-12)
+    assert t.loc["cand", "drop_upper95"] == pytest.approx(1 - r.lo, rel=1e-12)
+
+
+def test_no_module_of_the_lab_draws_bootstrap_blocks_of_its_own():
+    # a second resampler would draw its own indices: rng.integers(..., size=...) outside bootstrap.py
+    import re
+    from pathlib import Path
+
+    import drift.lab
+
+    lab = Path(drift.lab.__file__).parent
+    own = [f"{p.name}:{i + 1}" for p in sorted(lab.rglob("*.py")) if p.name != "bootstrap.py"
+           for i, line in enumerate(p.read_text(encoding="utf-8").splitlines())
+           if re.search(r"\.(integers|choice)\([^#]*size=\(?\s*n_boot", line)]
+    assert own == []
+    from drift.lab import rank, regions
+    assert rank.draw_blocks is draw_blocks and regions.draw_blocks is draw_blocks
+    assert regions.paired_block_bootstrap is paired_block_bootstrap

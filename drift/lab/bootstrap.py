@@ -27,8 +27,17 @@ Steps of :func:`paired_block_bootstrap` (inputs ``errors[name]: [N x S]``, ``epi
 1. per state, keep the rows where every model's error is finite;
 2. cut the rows into blocks (:func:`blocks`);
 3. per block: each model's sum of squared errors and the count of kept rows, per state;
-4. draw ``n_boot x n_blocks`` block indices from ``rng``; replicate ``j``'s RMSE of a model is
-   ``sqrt(sum of its drawn block sums / sum of the drawn counts)``.
+4. draw ``n_boot x n_blocks`` block indices from ``rng`` (:func:`draw_blocks`: replicate ``j``
+   draws block ``b`` ``w[j, b]`` times); replicate ``j``'s RMSE of a model is
+   ``sqrt(sum_b w[j, b] sum_b / sum_b w[j, b] count_b)`` (:func:`resampled_rms`).
+
+**One resampler for the whole lab.** Steps 4's two functions are the only place the lab draws
+bootstrap blocks: :func:`paired_block_bootstrap` here, the per-bin intervals of
+:func:`drift.lab.regions.error_by_region`, the per-region drops of
+:func:`drift.lab.regions.drop_by_region` and the ranking's held-out drops
+(:func:`drift.lab.rank.rank_effects`, step 3b) all cut their rows into blocks, sum each block,
+and resample the sums with them. So for the same generator state and the same number of blocks
+they draw the same blocks (``tests/test_lab_bootstrap.py`` checks each against this module).
 
 The interval of a ratio (:meth:`PairedBootstrap.ratio`) is the percentile interval of the
 replicates' ratios. A claim "a beats b" passes beyond noise when the upper end is below 1, "a is
@@ -156,6 +165,46 @@ class PairedBootstrap:
         return pd.concat([self.ratio(a, b, level) for b in references], ignore_index=True)
 
 
+def draw_blocks(n_blocks: int, *, rng: np.random.Generator, n_boot: int) -> np.ndarray:
+    """How often each replicate draws each block: ``[n_boot x n_blocks]`` float counts.
+
+    Replicate ``j`` draws ``n_blocks`` block indices uniformly with replacement,
+    ``rng.integers(0, n_blocks, size=(n_boot, n_blocks))[j]``; ``w[j, b]`` counts how many of
+    them are ``b`` (each row sums to ``n_blocks``). The lab's one block draw (module docstring,
+    step 4): every bootstrap of the lab calls it, so the same generator state and block count
+    give the same blocks everywhere.
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise LabDataError("rng must be a numpy.random.Generator")
+    if isinstance(n_blocks, (bool, np.bool_)) or not isinstance(n_blocks, (int, np.integer)) \
+            or n_blocks < 1:
+        raise LabDataError(f"n_blocks must be an integer >= 1, got {n_blocks!r}")
+    n_blocks, n_boot = int(n_blocks), int(n_boot)
+    pick = rng.integers(0, n_blocks, size=(n_boot, n_blocks))
+    flat = (pick + n_blocks * np.arange(n_boot)[:, None]).ravel()
+    return np.bincount(flat, minlength=n_boot * n_blocks).reshape(n_boot, n_blocks).astype(float)
+
+
+def resampled_rms(weights: np.ndarray, sums: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Root mean square of each replicate from per-block sums: ``sqrt((w @ sums) / (w @ counts))``.
+
+    ``weights``: ``[n_boot x B]`` (:func:`draw_blocks`); ``sums``: ``[B x K]`` (or ``[B]``) each
+    block's sum of squared errors per column; ``counts``: ``[B x K]``, ``[B]`` (one count for
+    every column) the rows each sum holds. Returns ``[n_boot x K]`` (``[n_boot]``); NaN where a
+    replicate drew no row of a column.
+    """
+    w = np.asarray(weights, dtype=float)
+    sums, counts = np.asarray(sums, dtype=float), np.asarray(counts, dtype=float)
+    if w.ndim != 2 or sums.shape[0] != w.shape[1] or counts.shape[0] != w.shape[1]:
+        raise LabDataError(f"weights {w.shape}, sums {sums.shape} and counts {counts.shape} do not "
+                           "share their blocks")
+    denom = w @ counts
+    if counts.ndim == 1 and sums.ndim == 2:
+        denom = denom[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt((w @ sums) / denom)
+
+
 def paired_block_bootstrap(errors: Mapping[str, np.ndarray], episodes, *, rng: np.random.Generator,
                            n_boot: int = 2000, block: int = MIN_BLOCK,
                            states: Sequence[str] | None = None) -> PairedBootstrap:
@@ -204,10 +253,8 @@ def paired_block_bootstrap(errors: Mapping[str, np.ndarray], episodes, *, rng: n
     sums = {name: np.add.reduceat(np.where(kept, e, 0.0) ** 2, starts, axis=0)   # [B x S]
             for name, e in arrays.items()}
     # 4. the same drawn blocks for every model
-    pick = rng.integers(0, len(spans), size=(int(n_boot), len(spans)))
-    drawn = counts[pick].sum(axis=1)                                              # [n_boot x S]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        reps = {name: np.sqrt(s[pick].sum(axis=1) / drawn) for name, s in sums.items()}
+    w = draw_blocks(len(spans), rng=rng, n_boot=int(n_boot))                     # [n_boot x B]
+    reps = {name: resampled_rms(w, s, counts) for name, s in sums.items()}       # [n_boot x S]
     n = kept.sum(axis=0)
     rmse = {name: np.sqrt(s.sum(axis=0) / n) for name, s in sums.items()}
     return PairedBootstrap(states=states, rmse=rmse, replicates=reps, n=n, n_blocks=len(spans),

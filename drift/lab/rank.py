@@ -66,6 +66,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from drift.lab.bootstrap import draw_blocks, resampled_rms
 from drift.lab.fit import (DEFAULT_BASE, K_FIT, FitResult, as_episodes, feasible_start, fit,
                            state_scale)
 from drift.lab.predict import BURN_IN, STATES, predict, stable_substeps
@@ -589,9 +590,8 @@ def rank_effects(model: Model, train, heldout, candidates: Iterable | None = Non
     for j, name in enumerate(names_all):
         per_row = _row_score(sq[name])[valid]
         sums[j] = np.bincount(blocks, weights=per_row, minlength=n_blocks)
-    draws = rng.integers(0, n_blocks, size=(n_boot, n_blocks))
-    w = np.stack([np.bincount(d, minlength=n_blocks) for d in draws]).astype(float)   # (B, blocks)
-    boot = np.sqrt((w @ sums.T) / (w @ counts)[:, None])                               # (B, models)
+    w = draw_blocks(n_blocks, rng=rng, n_boot=n_boot)                                  # (B, blocks)
+    boot = resampled_rms(w, sums.T, counts)                                             # (B, models)
     ref_j = names_all.index(REFERENCE)
     cand_j = [names_all.index(n) for n in cand_names]
     first = np.bincount(np.argmin(boot[:, cand_j], axis=1), minlength=len(cand_j)) / n_boot

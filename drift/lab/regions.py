@@ -27,9 +27,10 @@ hypothesis over the rows of each driving region (forward, braking, reverse, at r
 the drop against the re-fitted reference and its paired block-bootstrap interval
 (:func:`drop_by_region`).
 
-Bootstrap intervals resample blocks of ``block`` consecutive rows of a bin (a moving-block
-bootstrap): neighbouring 20 Hz errors are strongly correlated, and resampling single rows
-would make the intervals far too narrow. The generator is passed in (``rng``).
+Bootstrap intervals resample blocks of consecutive rows (the non-overlapping block bootstrap
+of :mod:`drift.lab.bootstrap`, whose block draw and resampled RMSE every interval here uses):
+neighbouring 20 Hz errors are strongly correlated, and resampling single rows would make the
+intervals far too narrow. The generator is passed in (``rng``).
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from drift.lab.bootstrap import draw_blocks, paired_block_bootstrap, resampled_rms
 from drift.lab.compare import (DT, STATE_UNITS, STATES, LabDataError, check_measured,
                                check_prediction)
 
@@ -110,22 +112,6 @@ def _errors(measured, predicted, states) -> np.ndarray:
             - predicted[list(states)].to_numpy(dtype=float))
 
 
-def _block_bootstrap_rmse(e: np.ndarray, rng: np.random.Generator, n_boot: int, block: int
-                          ) -> tuple[float, float]:
-    """95% interval of sqrt(mean(e^2)) by resampling blocks of ``block`` consecutive values."""
-    if len(e) < 2:
-        return np.nan, np.nan
-    sq = e ** 2
-    nb = int(np.ceil(len(sq) / block))
-    starts = np.arange(0, len(sq), block)
-    sums = np.add.reduceat(sq, starts)
-    counts = np.diff(np.r_[starts, len(sq)])
-    pick = rng.integers(0, len(starts), size=(n_boot, nb))
-    stats = np.sqrt(sums[pick].sum(axis=1) / counts[pick].sum(axis=1))
-    lo, hi = np.quantile(stats, [0.025, 0.975])
-    return float(lo), float(hi)
-
-
 def error_by_region(measured: pd.DataFrame, predicted: pd.DataFrame, variables: Sequence[str] | None
                     = None, *, bins: int | Mapping[str, Sequence[float]] = 5,
                     states: Sequence[str] = STATES, rng: np.random.Generator, n_boot: int = 200,
@@ -145,10 +131,16 @@ def error_by_region(measured: pd.DataFrame, predicted: pd.DataFrame, variables: 
     DataFrame, one row per (variable, bin, state): ``variable``, ``unit``, ``bin`` (label
     ``[lo, hi)``), ``lo``, ``hi``, ``count`` (rows with a finite error of that state),
     ``state``, ``rmse`` (state unit), ``ci_lo``, ``ci_hi`` (bootstrap 95% interval of the RMSE).
+
+    The interval of a bin is :func:`drift.lab.bootstrap.paired_block_bootstrap` of the bin's rows
+    (in their order, with their episodes): blocks of ``block`` consecutive rows of the bin inside
+    one episode, one draw per bin shared by its states (a state with fewer than 2 finite errors
+    in the bin gets none).
     """
     if not isinstance(rng, np.random.Generator):
         raise LabDataError("rng must be a numpy.random.Generator")
     e = _errors(measured, predicted, states)
+    episodes = measured["episode"].to_numpy()
     ops = operating_variables(measured, wheel_radius)
     variables = ([v for v in VARIABLES if np.isfinite(ops[v].to_numpy(dtype=float)).any()]
                  if variables is None else list(variables))
@@ -163,11 +155,22 @@ def error_by_region(measured: pd.DataFrame, predicted: pd.DataFrame, variables: 
         idx = _bin_index(x, edges)
         for j in range(len(edges) - 1):
             in_bin = idx == j
+            eb = e[in_bin]
+            finite = np.isfinite(eb).sum(axis=0)
+            boot_cols = [si for si in range(len(states)) if finite[si] >= 2]
+            ci = {}
+            if boot_cols:
+                boot = paired_block_bootstrap({"model": eb[:, boot_cols]}, episodes[in_bin], rng=rng,
+                                              n_boot=n_boot, block=block)
+                reps = boot.replicates["model"]
+                for c, si in enumerate(boot_cols):
+                    r = reps[:, c][np.isfinite(reps[:, c])]
+                    ci[si] = tuple(float(q) for q in np.quantile(r, [0.025, 0.975]))
             for si, s in enumerate(states):
-                ej = e[in_bin, si]
+                ej = eb[:, si]
                 ej = ej[np.isfinite(ej)]
                 rmse = float(np.sqrt(np.mean(ej ** 2))) if len(ej) else np.nan
-                lo, hi = _block_bootstrap_rmse(ej, rng, n_boot, block) if len(ej) else (np.nan, np.nan)
+                lo, hi = ci.get(si, (np.nan, np.nan))
                 rows.append({"variable": var, "unit": VARIABLES[var],
                              "bin": f"[{edges[j]:.3g}, {edges[j + 1]:.3g}" +
                                     ("]" if j == len(edges) - 2 else ")"),
@@ -190,8 +193,8 @@ def drop_by_region(row_error: Mapping[str, np.ndarray], reference: str,
     regions : region name -> ``[N]`` boolean mask of its rows.
     blocks : ``[N]`` block id of each row (consecutive rows inside one episode).
     rng, n_boot : the bootstrap's generator and resamples: the blocks that hold rows of the
-        region are drawn with replacement, the same draw for every hypothesis (paired), as the
-        ranking's interval of the drop over all rows (:func:`drift.lab.rank.rank_effects`,
+        region are drawn with replacement (:func:`drift.lab.bootstrap.draw_blocks`), the same
+        draw for every hypothesis (paired), as the ranking's interval of the drop over all rows (:func:`drift.lab.rank.rank_effects`,
         step 3b); a region with fewer than ``min_blocks`` blocks gets no interval (NaN: a
         percentile of a handful of blocks is no interval).
 
@@ -224,9 +227,8 @@ def drop_by_region(row_error: Mapping[str, np.ndarray], reference: str,
         ids, b = np.unique(blocks[mask], return_inverse=True)
         sums = np.stack([np.bincount(b, weights=e[mask], minlength=len(ids)) for e in E])
         counts = np.bincount(b, minlength=len(ids)).astype(float)
-        draws = rng.integers(0, len(ids), size=(n_boot, len(ids)))
-        w = np.stack([np.bincount(d, minlength=len(ids)) for d in draws]).astype(float)
-        boot = np.sqrt((w @ sums.T) / (w @ counts)[:, None])                   # (B, models)
+        w = draw_blocks(len(ids), rng=rng, n_boot=n_boot)                       # (B, blocks)
+        boot = resampled_rms(w, sums.T, counts)                                 # (B, models)
         err = np.sqrt(sums.sum(axis=1) / counts.sum())
         for j, name in enumerate(names):
             drops = 1.0 - boot[:, j] / boot[:, ref]
