@@ -25,7 +25,8 @@
 # Σs. Recorded at the end (the claims ledger, `drift.claims`): the hidden effect ranks first and
 # is adopted, its parameter is recovered within 15 % with a 95 % interval containing the truth
 # (calibrated through the data chain, section 6), and the adopted model's held-out k-step error
-# is within 10 % of the true model's and at least 3× below the nominal's.
+# is within 10 % of the true model's and at least 3× below the nominal's, both beyond noise (the
+# end of a paired block-bootstrap 95 % interval of the error ratio, section 7).
 # A user-defined effect (written below in under 20 lines) is ranked like the built-in ones.
 
 # %% tags=["parameters"]
@@ -297,10 +298,33 @@ for p, true in hidden_values.items():
     ledger.claim(f"lab_hidden.{p}_interval_covers", item, words, true, "between", (lo, hi),
                  kind="lab", what=f"the true {hidden}.{p}, against the 95 % interval calibrated through the data chain",
                  figure="lab_hidden_effect_ranking.md")
-ledger.claim("lab_hidden.error_vs_oracle", item, words,
-             summary["adopted_error"] / summary["oracle_error"], "<=", 1.10,
-             kind="lab", what=f"held-out {horizon}-step error of the adopted model / the truth's", figure=fig)
-ledger.claim("lab_hidden.error_vs_nominal", item, words,
-             summary["nominal_error"] / summary["adopted_error"], ">=", 3.0,
-             kind="lab", what=f"held-out {horizon}-step error of the nominal model / the adopted model's", figure=fig)
+# The two error comparisons pass only beyond noise, as the lab's other model comparisons: each
+# model's held-out error per row is the ranking's (the row's squared error normalized by the
+# re-fit's per-state scale, averaged over the states, its root), and the ratios of the models'
+# errors get a paired block-bootstrap 95 % interval (`drift.lab.bootstrap`, blocks of 2k rows
+# inside one log, the same blocks for every model). "Within 10 % of the truth's": the interval's
+# upper end of adopted / truth at most 1.10; "at least 3× below the nominal's": the lower end of
+# nominal / adopted at least 3.
+from drift.lab.bootstrap import block_rows, claim_bound, paired_block_bootstrap
+
+scale = first.fits[REFERENCE].scale[states].to_numpy()
+row_error = {name: np.sqrt(np.mean(((k_preds[name][horizon][states].to_numpy()
+                                     - held[states].to_numpy()) / scale) ** 2, axis=1))
+             for name in ("nominal", "adopted", "truth (oracle)")}
+boot = paired_block_bootstrap(row_error, held["episode"].to_numpy(), rng=np.random.default_rng(0),
+                              n_boot=2000, block=block_rows(horizon), states=("normalized",))
+vs_oracle, vs_nominal = boot.ratio("adopted", "truth (oracle)"), boot.ratio("nominal", "adopted")
+print(pd.concat([vs_oracle, vs_nominal]).round(4).to_string(index=False))
+bound, note = claim_bound(vs_oracle, "<")
+ledger.claim("lab_hidden.error_vs_oracle", item, words, bound, "<=", 1.10,
+             kind="lab", what=f"upper end of the 95 % interval of the held-out {horizon}-step error "
+                              "ratio adopted model / truth (paired block bootstrap)",
+             note=note.split("; ")[0] + f"; held-out errors on the ranking's scale {summary['adopted_error']:.4f} "
+                  f"(adopted), {summary['oracle_error']:.4f} (truth)", figure=fig)
+bound, note = claim_bound(vs_nominal, ">")
+ledger.claim("lab_hidden.error_vs_nominal", item, words, bound, ">=", 3.0,
+             kind="lab", what=f"lower end of the 95 % interval of the held-out {horizon}-step error "
+                              "ratio nominal model / adopted model (paired block bootstrap)",
+             note=note.split("; ")[0] + f"; held-out errors on the ranking's scale {summary['nominal_error']:.4f} "
+                  f"(nominal), {summary['adopted_error']:.4f} (adopted)", figure=fig)
 ledger.table()
