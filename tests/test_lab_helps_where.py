@@ -75,6 +75,23 @@ def test_without_the_brake_the_residual_is_named_in_braking_or_reverse(result):
     assert NONE_OF_THE_ABOVE not in sentence
 
 
+def test_docs_lab_states_these_drops_and_errors(result):
+    """docs/lab.md quotes this case's numbers: they are the table's."""
+    import re
+    from pathlib import Path
+
+    (table,) = result.regions
+    t = table.set_index(["effect", "region"])
+    drop, e = t["error_drop"].xs("brake_reverse"), t["heldout_error"].xs(REFERENCE)
+    expected = (f"`brake_reverse` removes {drop['reverse']:.0%} of the reverse rows' error and "
+                f"{drop['forward']:.0%} of the forward rows', and the model without it has its "
+                f"residual named in reverse driving (E {e['reverse']:.2f} there against "
+                f"{e['forward']:.2f} forward)").replace("%", " %")
+    doc = Path(__file__).resolve().parents[1] / "docs" / "lab.md"
+    assert expected in re.sub(r"\s+", " ", doc.read_text(encoding="utf-8")), \
+        f"docs/lab.md should say: {expected}"
+
+
 def test_the_report_shows_the_table_per_round_and_regions_csv_has_it(result, tmp_path):
     write_outputs(result, tmp_path, figures=False)
     csv = pd.read_csv(tmp_path / "regions.csv")

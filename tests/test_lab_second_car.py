@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -139,6 +140,10 @@ def test_5_6_7_8_diagnose_with_a_model_file_finds_the_hidden_latency(files, tmp_
     assert bool(first.loc["latency", "adopted"]) and first.loc["latency", "rank"] == 1
     delay = float(first.loc["latency", "parameters"].split("=")[1].split()[0])
     assert abs(delay - DELAY) < 0.25 * DELAY, delay
+    doc = " ".join((Path(__file__).resolve().parents[1] / "docs" / "lab.md")
+                   .read_text(encoding="utf-8").split())
+    expected = f"(measured: {delay:.3f} s on {len(paths) - 1} × 30 s of training logs"
+    assert expected in doc, f"docs/lab.md should say: {expected}"
     # (6) --fit: these and only these re-fitted with every candidate
     ref = first.loc["(re-fit only)", "parameters"]
     assert [p.split("=")[0] for p in ref.split("; ")] == ["tire_d_rear", "motor_force",

@@ -13,6 +13,8 @@ joint re-fit of the adopted effects in the later rounds gives it back what the b
 """
 
 import json
+import re
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -67,6 +69,17 @@ def test_diagnose_greedy_adopts_the_latency_and_the_brake_and_no_stand_in(files,
     final = load_model(out / "final_model.json")
     delay = final.effect("latency").values.delay
     assert abs(delay - DELAY) <= 0.15 * DELAY, delay
+    # docs/lab.md quotes the round-1 value (fitted while the brake is missing) and the final one
+    first = ranking[(ranking["round"] == 1) & (ranking["effect"] == "latency")]["parameters"].iloc[0]
+    round1 = float(first.split("delay=")[1].split()[0])
+    short = f"{1 - round1 / DELAY:.0%}".replace("%", " %")
+    doc = re.sub(r"\s+", " ", (Path(__file__).resolve().parents[1] / "docs" / "lab.md")
+                 .read_text(encoding="utf-8"))
+    for expected in (f"fitted {round1:.3f} s while the brake is missing — {short} short — and "
+                     f"{delay:.3f} s once it is re-fitted with the brake",
+                     f"({delay:.3f} s; with `--no-refit-adopted` {round1:.3f} s, {short} short: "
+                     "the round-1 value"):
+        assert expected in doc, f"docs/lab.md should say: {expected}"
     assert final.effect("brake_reverse").values.brake_ratio == pytest.approx(BRAKE, rel=0.25)
     text = (out / "report.md").read_text()
     # the first screen: the verdict, the table of the rounds, the note on reverse and braking
