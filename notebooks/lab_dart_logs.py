@@ -465,7 +465,7 @@ print(snippet)
 # note, every interval in `table_lab_dart_claim_intervals`.
 
 # %%
-from drift.lab.bootstrap import block_rows, bootstrap_predictions, claim_bound
+from drift.lab.bootstrap import block_rows, bootstrap_predictions, claim_bound, interval_text
 
 S = ["vx", "vy", "r", "omega"]
 k = wide_drift[wide_drift.horizon == horizon].set_index("model")
@@ -502,6 +502,11 @@ claim_rows["lab_dart.lab_beats_both"] = intervals(test, test_models, horizon, la
 claim_rows["lab_dart.lab_beats_dart_authors"] = intervals(
     test, {lab_name: preds_test[lab_name], **preds_authors}, horizon, lab_name, [authors, authors_refit],
     states=["vx", "vy", "r"])
+# the named effects against the re-fit alone, state by state (the stages of
+# table_lab_dart_error_by_effect): "the error fell" in a state when its interval is below 1
+final_stage, refit_stage = list(stages)[-1], "re-fit (drift in training)"
+claim_rows["lab_dart.report_names_effects"] = intervals(
+    test, {n: stage_preds[n] for n in (final_stage, refit_stage)}, horizon, final_stage, [refit_stage])
 claim_table = pd.concat([t.assign(claim=c) for c, t in claim_rows.items()], ignore_index=True)
 claim_table = claim_table[["claim", "model", "reference", "horizon", "state", "ratio", "lo", "hi", "n",
                            "blocks", "block"]]
@@ -570,14 +575,20 @@ named = next((ln for ln in report.splitlines() if ln.startswith("Final model")),
 said_ = [e for e in adopted if e in named.split("did it:", 1)[-1]]
 # "names the effect(s) that made the error fall": the named effects must be the adopted ones, and
 # they must have made the error fall: on the held-out drift run, in each of vx, vy, r and ω, the
-# final model's 10-step RMSE below the re-fit's alone (an aggregate that falls while two states
-# rise is not "the error fell": docs/lab.md)
-fell = [s_ for s_ in S_ if by_stage.loc[list(stages)[-1], s_] < by_stage.loc["re-fit (drift in training)", s_]]
+# final model's 10-step RMSE below the re-fit's alone beyond noise — the upper end of the 95 %
+# interval of their ratio below 1 (paired block bootstrap, table_lab_dart_claim_intervals; an
+# aggregate that falls while a state rises is not "the error fell": docs/lab.md)
+fell_rows = claim_rows["lab_dart.report_names_effects"]
+fell = fell_rows[fell_rows.hi < 1].state.tolist()
+fell_note = "; ".join(interval_text(r_) for _, r_ in fell_rows.iterrows())
 print(ledger.claim("lab_dart.report_names_effects", item, "the report names the effect(s) that "
                    "made the error fall (issue 18)",
                    len(fell) if (len(said_) == len(adopted) and len(adopted) > 0) else 0, "==", len(S_),
                    kind="lab", what="states (vx, vy, r, ω) whose held-out drift error the named effect(s) "
-                                    "lower against the re-fit alone (0 unless the report names every adopted effect)",
-                   note=f"lower in: {', '.join(fell) or 'none'}; named: {', '.join(said_) or 'none'}",
+                                    "lower against the re-fit alone beyond noise (upper end of the 95 % "
+                                    "interval of the 10-step RMSE ratio below 1; 0 unless the report "
+                                    "names every adopted effect)",
+                   note=f"lower beyond noise in: {', '.join(fell) or 'none'}; named: {', '.join(said_) or 'none'}; "
+                        f"{fell_note}",
                    figure="table_lab_dart_error_by_effect.md"))
 print(f"total {time.perf_counter() - t0:.0f} s")
