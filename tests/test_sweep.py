@@ -162,6 +162,7 @@ def test_heatmap_averages_over_further_axes(tmp_path):
     paths = draw_heatmap(pd.DataFrame(rows), grid, "J", tmp_path)
     assert [p.name for p in paths] == ["sweep_J.png", "sweep_J.pdf"]
     assert all(p.stat().st_size > 1000 for p in paths)
+    assert b"CreationDate" not in paths[1].read_bytes()      # the same table draws the same bytes
     one_axis = pd.DataFrame({"B": [1, 2], "J": [0.5, 0.7], "name": ["p", "q"]})
     assert draw_heatmap(one_axis, {"B": [1, 2]}, "J", tmp_path / "one")[0].is_file()
     with pytest.raises(ValueError, match="not numeric"):

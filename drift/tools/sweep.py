@@ -239,7 +239,9 @@ def draw_heatmap(table, grid: Mapping[str, Sequence[Any]], metric: str, out_dir:
     paths = []
     for fmt in ("png", "pdf"):
         buffer = io.BytesIO()
-        fig.savefig(buffer, format=fmt, dpi=150)
+        # no creation date in the PDF, as drift.plotting.save_figure: the same table, the same bytes
+        fig.savefig(buffer, format=fmt, dpi=150,
+                    metadata={"CreationDate": None} if fmt == "pdf" else {})
         paths.append(atomic_write_bytes(Path(out_dir) / f"{name or 'sweep_' + metric}.{fmt}",
                                         buffer.getvalue()))
     return paths
