@@ -41,7 +41,8 @@
 # calibrated to these logs, not the car) beats both persistence and the nominal model at 10
 # steps in every state on the held-out drift run; the lab's final model (found by `drift
 # diagnose`) beats persistence and the nominal model in vx, vy, r and ω and the DART authors'
-# model in vx, vy and r; the report names the effect(s) that did it.
+# model in vx, vy and r; the report names the effect(s) that did it, and they lowered the error
+# against the re-fit alone in each of vx, vy, r and ω (beyond noise, as the ratios above).
 #
 # **Figures and tables written** (`figures/`): Fig `fig_lab_dart_heldout_horizon` (the held-out
 # drift run: the lab's final model and Σrw's calibration against nominal and persistence, error
