@@ -14,8 +14,8 @@
 # # Lab read-along 3 — which hidden effect is mistaken for which, at two noise levels
 #
 # (No paper figure: this is the lab's own. Writes the Tables `figures/table_lab_confusion_low`,
-# `figures/table_lab_confusion_high` and `figures/table_lab_cases`, and the Fig
-# `figures/fig_lab_confusion`.)
+# `figures/table_lab_confusion_high`, `figures/table_lab_cases` and
+# `figures/table_lab_confusion_error_ratios`, and the Fig `figures/fig_lab_confusion`.)
 #
 # **Claims (the lab issue, "tests on data with a hidden effect").** The generator hides one
 # library effect at a stated strength in the simulator (Σs) and logs it in closed loop, with
@@ -53,7 +53,9 @@
 # 2 held-out logs of 20 s, a 5-step horizon, two re-fitted base parameters) with seeds 0, 1, 2:
 # 60 cases. Measured: 39 min of compute (39 s per case, about half of it the two chain
 # calibrations of 8 replicates each) and 20 min of wall time with `jobs = 2` on a 2-core
-# machine; a re-run reads the cached cases back in seconds.
+# machine; a re-run reads the cached cases back in seconds, then recomputes the 27 low-noise
+# rankings for the per-row errors of the two error claims (section 5): 16 min of wall time with
+# `jobs = 2` on the 2-core machine shared with another job (13 min of compute).
 
 # %% tags=["parameters"]
 figures_dir = "../figures"
@@ -291,6 +293,50 @@ report(high, "high")
 # documented strict xfails. The rows are the notebook's full claims only for the full default
 # set (every effect, the null case, the low level, `check_claims`); otherwise marked `smoke`.
 
+# %% [markdown]
+# **The two error claims pass only beyond noise**, as the lab's other model comparisons
+# (`notebooks/lab_hidden_effect.py`, `lab_dart_logs.py`). A stored case keeps its summary errors
+# only, so the per-row errors are recomputed here from what it stores
+# (`drift.lab.confusion.error_intervals`): its held-out logs generated again
+# (deterministic in the case's effect, seed, size and noise), the ranking and the same-drive
+# calibration made again (the adopted model: calibrated, as `error_adopted`), and each model's
+# squared normalized error on every held-out row and state on the terms of its summary error —
+# the adopted model and the oracle on `heldout_error`'s, the nominal model on the ranking's
+# (its burn-in and scored rows, a diverged state counted as 10 scales). Their root mean square
+# must be the stored summary errors (asserted below: a mismatch is a bug). The rows are cut into
+# blocks of 2k rows inside one held-out log (`drift.lab.bootstrap.block_rows`), each replicate
+# draws as many blocks with replacement, the same blocks for the three models
+# (`draw_blocks`, `resampled_rms`; 2000 replicates), and each ratio gets its 95 % percentile
+# interval per case. **The rule**: "within 10 % of the oracle's" passes when the *upper* end of
+# adopted / oracle is at most 1.10 in every case, "at least 3× below the nominal's" when the
+# *lower* end of nominal / adopted is at least 3 in every case; the measured value of each claim
+# is that decisive end over the cases (`claim_bound`: the largest upper end, the smallest lower
+# end). An intersection of per-case tests, each at its own level, needs no multiplicity
+# correction; the point ratios of the stored rows (the table of section 3) are noted beside it.
+# Recomputing the 27 low-noise rankings takes about as long as computing them did, less the
+# new-drive calibration and the signatures.
+
+# %%
+from drift.lab.bootstrap import claim_bound
+from drift.lab.confusion import error_intervals
+
+if "low" in noises:
+    eff_low = low[low["hidden"] != NOTHING]
+    t0 = time.perf_counter()
+    ratios, recomputed = error_intervals(eff_low.to_dict("records"), size, jobs=jobs)
+    print(f"per-row errors of {len(recomputed)} low-noise cases recomputed in "
+          f"{time.perf_counter() - t0:.0f} s")
+    stored_rows = eff_low[eff_low["adopted"].notna()].to_dict("records")
+    for r, e in zip(stored_rows, recomputed):
+        assert (e["hidden"], e["seed"], e["noise"]) == (r["hidden"], r["seed"], r["noise"])
+        for name in ("adopted", "oracle", "nominal"):
+            rms = float(np.sqrt(np.nanmean(e["sq"][name])))
+            assert np.isclose(rms, r[f"error_{name}"], rtol=1e-9, atol=0.0), (
+                f"{r['hidden']} seed {r['seed']}: per-row {name} error RMS {rms!r} is not the "
+                f"stored {r[f'error_{name}']!r}")
+    save_table(ratios, figures_dir, "table_lab_confusion_error_ratios")
+    print(ratios.round(4).to_string(index=False))
+
 # %%
 from drift.claims import Ledger
 
@@ -323,13 +369,28 @@ if "low" in noises:
                       + (f"; {problem}" if problem else ""), figure=cases_table_file)
     words = ("the adopted model's held-out k-step error is within 10 % of the oracle's and at least "
              "3× below the nominal model's")
-    ledger.claim("lab_confusion.error_vs_oracle", item, words, float(eff["ratio_to_oracle"].max()),
-                 "<=", 1.10, kind="lab", what="largest held-out error of the adopted model / the oracle's (low noise)",
-                 figure=cases_table_file)
-    ledger.claim("lab_confusion.error_vs_nominal", item, words,
-                 float(eff["nominal_over_adopted"].min()), ">=", 3.0,
-                 kind="lab", what="smallest held-out error of the nominal model / the adopted model's (low noise)",
-                 figure=cases_table_file)
+    ratios_file = "table_lab_confusion_error_ratios.md"
+    vs_oracle = ratios[ratios["reference"] == "oracle"].reset_index(drop=True)
+    vs_nominal = ratios[ratios["model"] == "nominal"].reset_index(drop=True)
+    unscored = int(eff["adopted"].isna().sum())
+    bound, note = claim_bound(vs_oracle, "<")
+    ledger.claim("lab_confusion.error_vs_oracle", item, words, bound, "<=", 1.10, kind="lab",
+                 what="largest upper end of the 95 % intervals of the held-out error ratio adopted "
+                      "model / oracle (low noise, paired block bootstrap per case)",
+                 note=note.split("; ")[0] + f"; {int((vs_oracle['hi'] <= 1.10).sum())} of "
+                      f"{len(vs_oracle)} upper ends <= 1.10; largest point ratio of the stored rows "
+                      f"{float(eff['ratio_to_oracle'].max()):.3f}"
+                      + (f"; {unscored} case(s) adopted nothing" if unscored else ""),
+                 figure=ratios_file)
+    bound, note = claim_bound(vs_nominal, ">")
+    ledger.claim("lab_confusion.error_vs_nominal", item, words, bound, ">=", 3.0, kind="lab",
+                 what="smallest lower end of the 95 % intervals of the held-out error ratio nominal "
+                      "model / adopted model (low noise, paired block bootstrap per case)",
+                 note=note.split("; ")[0] + f"; {int((vs_nominal['lo'] >= 3.0).sum())} of "
+                      f"{len(vs_nominal)} lower ends >= 3; smallest point ratio of the stored rows "
+                      f"{float(eff['nominal_over_adopted'].min()):.3f}"
+                      + (f"; {unscored} case(s) adopted nothing" if unscored else ""),
+                 figure=ratios_file)
     ledger.claim("lab_confusion.null_adopts_nothing", item, "with nothing hidden, nothing is adopted",
                  int(null_low["adopted"].isna().sum()), "==", len(null_low),
                  kind="lab", what="null cases (low noise) in which nothing is adopted", figure=fig)

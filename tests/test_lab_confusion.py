@@ -188,3 +188,72 @@ def test_coverage_problem_is_a_binomial_test_of_the_level():
     assert coverage_problem(rows(3, 24)) is None           # P(>= 3 of 24) = 0.12
     assert "4 of 24" in coverage_problem(rows(4, 24))      # P(>= 4 of 24) = 0.030
     assert coverage_problem([{"covers": None}]) == "no interval to check"
+
+
+# --- the per-row errors behind the two error claims, and their intervals ---------------------
+
+def _small_case():
+    """A tiny case without a ranking: the logs of latency hidden, and a stand-in ranking whose
+    reference is the nominal model with the ranking's scale and options (what the per-row
+    functions read)."""
+    from types import SimpleNamespace
+
+    from drift.lab.confusion import HIDDEN, generated, truth_and_nominal
+    from drift.lab.fit import as_episodes, state_scale
+    from drift.lab.predict import BURN_IN, stable_substeps
+    from drift.lab.rank import REFERENCE, combine
+
+    size = {"n_train": 1, "n_held": 1, "duration_s": 6.0, "horizon": 5, "fit_params": ["tire_d_rear"]}
+    hidden = {"latency": HIDDEN["latency"]}
+    truth, nominal = truth_and_nominal(hidden)
+    g = generated(hidden, 0, size, "low")
+    scale = state_scale(as_episodes(combine(g.train)))
+    options = {"burn_in": BURN_IN, "substeps": stable_substeps(nominal)}
+    ranking = SimpleNamespace(
+        fits={REFERENCE: SimpleNamespace(model=nominal, scale=scale, options=options),
+              "latency": SimpleNamespace(model=g.oracle_model, scale=scale, options=options)},
+        errors={}, horizon=size["horizon"], model=nominal)
+    return ranking, g, size
+
+
+def test_per_row_errors_have_the_summary_errors_as_their_rms():
+    from drift.lab.confusion import _ranking_sq, heldout_error, heldout_sq
+    from drift.lab.rank import combine, heldout_row_errors
+
+    ranking, g, size = _small_case()
+    n = len(combine(g.heldout))
+    for model in (g.oracle_model, ranking.model):
+        sq = heldout_sq(ranking, model, g.heldout, size)
+        assert sq.shape[0] == n and np.isnan(sq).any() and np.isfinite(sq).any()
+        assert np.sqrt(np.nanmean(sq)) == pytest.approx(heldout_error(ranking, model, g.heldout, size),
+                                                        rel=1e-12)
+    # the ranking's terms: the root mean square of the rows it scores, as rank.heldout_row_errors
+    rows, valid = heldout_row_errors(ranking, g.train, g.heldout)
+    for name, res in ranking.fits.items():
+        sq = _ranking_sq(ranking, res.model, g.train, g.heldout)
+        assert np.array_equal(np.isfinite(sq).all(axis=1), valid)
+        assert np.sqrt(np.nanmean(sq)) == pytest.approx(np.sqrt(rows[name][valid].mean()), rel=1e-12)
+
+
+def test_error_ratios_resample_the_same_blocks_as_the_lab_bootstrap():
+    from drift.lab.bootstrap import paired_block_bootstrap
+    from drift.lab.confusion import error_ratios
+
+    rng = np.random.default_rng(3)
+    episodes = np.repeat([0, 1, 2], [70, 55, 40])
+    base = rng.normal(size=(len(episodes), 1)) ** 2
+    sq = {"oracle": base, "adopted": 1.05 * base + 0.01, "nominal": 30.0 * base + 1.0}
+    table = error_ratios(sq, episodes, block=20, rng=np.random.default_rng(0), n_boot=500)
+    boot = paired_block_bootstrap({k: np.sqrt(v) for k, v in sq.items()}, episodes,
+                                  rng=np.random.default_rng(0), n_boot=500, block=20)
+    for (a, b), row in zip((("adopted", "oracle"), ("nominal", "adopted")), table.itertuples()):
+        ref = boot.ratio(a, b).iloc[0]
+        assert (row.model, row.reference) == (a, b)
+        assert row.ratio == pytest.approx(ref["ratio"], rel=1e-12)
+        assert (row.lo, row.hi) == pytest.approx((ref["lo"], ref["hi"]), rel=1e-12)
+        assert row.lo < row.ratio < row.hi and row.blocks == boot.n_blocks == 9
+    # each model on its own scored terms: a NaN term of one model leaves the others' errors as they were
+    holed = dict(sq, nominal=np.where(np.arange(len(episodes))[:, None] < 5, np.nan, sq["nominal"]))
+    t2 = error_ratios(holed, episodes, block=20, rng=np.random.default_rng(0), n_boot=500)
+    assert t2.ratio[0] == table.ratio[0]
+    assert t2.ratio[1] == pytest.approx(np.sqrt(np.nanmean(holed["nominal"]) / np.mean(sq["adopted"])))

@@ -28,6 +28,13 @@ or ``"high"``; :func:`drift.lab.rank.rank_effects` ranks every library candidate
 4. **Why**: the signature similarity (cosine of the projected signatures) of the hidden effect
    with every candidate and every candidate's identifiable fraction, on the training logs.
 
+**Per-row errors.** A stored row keeps the summary errors only. :func:`case_errors` recomputes
+a case's per-row squared normalized errors of the adopted model, the oracle and the nominal model
+(:func:`row_errors`: each on the terms of its summary, their root mean square the row's
+``error_adopted``, ``error_oracle``, ``error_nominal``) from the case's parameters, and
+:func:`error_ratios` / :func:`error_intervals` give the two ratios of the error check paired
+block-bootstrap intervals (:mod:`drift.lab.bootstrap`), which the notebook's claims judge.
+
 :func:`run_case` returns a plain-data row (cached on disk: an interrupted sweep resumes);
 :func:`run_cases` sweeps effects x seeds x noise levels; :func:`confusion` tabulates hidden x
 top-ranked (or adopted) counts; :func:`mixups` lists the off-diagonal entries with the
@@ -45,12 +52,14 @@ import numpy as np
 import pandas as pd
 
 from drift.cache import Study
+from drift.lab.bootstrap import block_rows, blocks, draw_blocks, resampled_rms
 from drift.lab.calibrate import Chain, calibrate_adopted
 from drift.lab.fit import DEFAULT_BASE
 from drift.lab.generate import hidden_effect_dataset
 from drift.lab.identify import separating_manoeuvre, signatures
 from drift.lab.predict import STATES, predict, stable_substeps
-from drift.lab.rank import REFERENCE, combine, rank_effects
+from drift.lab.rank import (REFERENCE, _kstep, _normalized_sq, combine, measured_states,
+                            rank_effects)
 from drift.parallel import map_runs
 from drift.simcar.sensors import SENSOR_PRESETS
 from drift.vehicle import sigma_s
@@ -214,38 +223,51 @@ def dataset(hidden: Mapping, seed: int, size: Mapping, noise: str = "low"):
     return g.train, g.heldout, g.oracle_model
 
 
-def heldout_error(ranking, model, held, size: Mapping) -> float:
-    """Normalized held-out error ``E`` of ``model`` on the ranking's terms (same scale, horizon)."""
+def heldout_sq(ranking, model, held, size: Mapping) -> np.ndarray:
+    """``[N x S]`` squared normalized held-out errors of ``model`` (rows of ``combine(held)``,
+    columns :data:`~drift.lab.predict.STATES`; NaN where no prediction): the terms of
+    :func:`heldout_error`, ``heldout_error = sqrt(nanmean(heldout_sq))``."""
     df = combine(held)
     k = size["horizon"]
     pred = predict(model, df, (k,), free=False, substeps=stable_substeps(model))[k]
     scale = ranking.fits[REFERENCE].scale.to_numpy()
-    sq = ((pred[list(STATES)].to_numpy() - df[list(STATES)].to_numpy()) / scale) ** 2
-    return float(np.sqrt(np.nanmean(sq)))
+    return ((pred[list(STATES)].to_numpy() - df[list(STATES)].to_numpy()) / scale) ** 2
+
+
+def heldout_error(ranking, model, held, size: Mapping) -> float:
+    """Normalized held-out error ``E`` of ``model`` on the ranking's terms (same scale, horizon)."""
+    return float(np.sqrt(np.nanmean(heldout_sq(ranking, model, held, size))))
+
+
+def _ranked(effects: tuple, seed: int, size: Mapping, noise: str):
+    """(truth, nominal, generated data, ranking) of a case: steps 1 of :func:`rank_case`."""
+    effects = check_effects(effects)
+    hidden = {e: HIDDEN[e] for e in effects}
+    truth, nominal = truth_and_nominal(hidden)
+    g = generated(hidden, seed, size, noise)
+    if g.oracle_model.parameters() != truth.parameters():
+        raise RuntimeError("generator truth differs from the stated one")
+    ranking = rank_effects(nominal, g.train, g.heldout,
+                           [n for n in CANDIDATES if n not in nominal.effect_names],
+                           fit_params=tuple(size["fit_params"]),
+                           horizon=size["horizon"], rng=np.random.default_rng(seed))
+    return truth, nominal, g, ranking
 
 
 def rank_case(effects: tuple, seed: int, size: Mapping, noise: str = "low") -> dict:
     """Ranking of the nominal model on data with ``effects`` hidden (the big objects).
 
     Returns ``{"truth", "nominal", "train", "held", "ranking", "oracle", "size", "calibration",
-    "calibrated_error"}``; ``oracle`` is the oracle's held-out error :func:`heldout_error`;
+    "calibrated_error", "oracle_model"}``; ``oracle`` is the oracle's held-out error
+    :func:`heldout_error` (of ``oracle_model``, the generator's truth);
     ``calibration`` the :class:`~drift.lab.calibrate.Calibration` of the adopted effect's fit
     through the case's own chain with the same drives (the calibrated model), ``interval`` the
     one with new drives (the interval over repeated experiments; only for an effect with a main
     parameter), :data:`CALIBRATION_BOOT` replicates each, or None (nothing adopted);
     ``calibrated_error`` the held-out error of the calibrated model (nan without one).
     """
-    effects = check_effects(effects)
-    hidden = {e: HIDDEN[e] for e in effects}
-    truth, nominal = truth_and_nominal(hidden)
-    g = generated(hidden, seed, size, noise)
+    truth, nominal, g, ranking = _ranked(effects, seed, size, noise)
     train, held, oracle = g.train, g.heldout, g.oracle_model
-    if oracle.parameters() != truth.parameters():
-        raise RuntimeError("generator truth differs from the stated one")
-    ranking = rank_effects(nominal, train, held,
-                           [n for n in CANDIDATES if n not in nominal.effect_names],
-                           fit_params=tuple(size["fit_params"]),
-                           horizon=size["horizon"], rng=np.random.default_rng(seed))
     both = calibrate_adopted(ranking, Chain.of_generated(g), n_boot=CALIBRATION_BOOT, seed=seed,
                              intervals=MAIN.get(ranking.adopted) is not None)
     calibration, interval = both if both is not None else (None, None)
@@ -254,6 +276,7 @@ def rank_case(effects: tuple, seed: int, size: Mapping, noise: str = "low") -> d
         calibrated_error = heldout_error(ranking, calibration.model, held, size)
     return {"truth": truth, "nominal": nominal, "train": train, "held": held,
             "ranking": ranking, "oracle": heldout_error(ranking, oracle, held, size), "size": size,
+            "oracle_model": oracle,
             "calibration": calibration, "interval": interval, "calibrated_error": calibrated_error}
 
 
@@ -267,6 +290,152 @@ def checked_error(c: Mapping) -> tuple[float, str]:
     if np.isfinite(e):
         return float(e), f"{r.adopted}, calibrated"
     return float(r.errors[r.adopted]), r.adopted
+
+
+def _ranking_sq(ranking, model, train, held) -> np.ndarray:
+    """``[N x S]`` squared normalized held-out errors of ``model`` as :func:`rank_effects`
+    scores them (its burn-in, substeps, measured states; a diverged state counted as 10 scales;
+    NaN on the rows it does not score): ``sqrt(nanmean)`` is its ``nominal_error`` (of the
+    ranked model) or ``errors[name]`` (of a fit's model)."""
+    train_df, held_df = combine(train), combine(held)
+    reference = ranking.fits[REFERENCE]
+    burn_in, substeps = int(reference.options["burn_in"]), int(reference.options["substeps"])
+    states = measured_states(train_df, held_df)
+
+    def sq(m):
+        return _normalized_sq(_kstep(m, held_df, ranking.horizon, burn_in, substeps), held_df,
+                              reference.scale, states)
+
+    valid = np.all(np.isfinite(sq(reference.model)), axis=1)
+    out = np.where(np.isfinite(e := sq(model)), e, 100.0)
+    out[~valid] = np.nan
+    return out
+
+
+def row_errors(c: Mapping) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The per-row terms of a case's three summary errors: ``(sq, episodes)``.
+
+    ``sq["adopted"]``, ``sq["oracle"]``, ``sq["nominal"]``: ``[N x S]`` squared normalized
+    held-out errors (rows of ``combine(c["held"])``, NaN where a row or state is not scored), each
+    on the terms of its summary: ``sqrt(nanmean(sq[name]))`` is the row's ``error_adopted``
+    (:func:`checked_error`: :func:`heldout_sq` of the calibrated model, or the ranking's terms
+    for the uncalibrated fit), ``error_oracle`` (:func:`heldout_sq` of the oracle) and
+    ``error_nominal`` (the ranking's ``nominal_error``: :func:`_ranking_sq`); ``episodes``:
+    ``[N]`` each row's log. ``c``: :func:`rank_case`'s dict (or :func:`case_errors`'s, without
+    the intervals). Raises ``ValueError`` when nothing was adopted.
+    """
+    r, held, size = c["ranking"], c["held"], c["size"]
+    if r.adopted is None:
+        raise ValueError(f"nothing adopted: {r.verdict}")
+    cal = c.get("calibration")
+    if np.isfinite(c.get("calibrated_error", math.nan)):
+        adopted = heldout_sq(r, cal.model, held, size)
+    else:
+        adopted = _ranking_sq(r, r.fits[r.adopted].model, c["train"], held)
+    sq = {"adopted": adopted, "oracle": heldout_sq(r, c["oracle_model"], held, size),
+          "nominal": _ranking_sq(r, r.model, c["train"], held)}
+    return sq, combine(held)["episode"].to_numpy()
+
+
+def case_errors(effects: tuple, seed: int, noise: str, size: Mapping) -> dict:
+    """:func:`row_errors` of a case, recomputed from its stored parameters (for a case whose row
+    keeps the summary errors only): the logs generated again, the ranking and the same-drive
+    calibration (the adopted model) made again, deterministic as :func:`rank_case` (the
+    new-drive calibration, which gives only intervals, and the signatures are skipped).
+
+    Returns ``{"hidden", "seed", "noise", "sq", "episodes", "error_adopted", "error_oracle",
+    "error_nominal"}``, the three errors recomputed as the row's (``sqrt(nanmean(sq[name]))``).
+    """
+    effects = check_effects(effects)
+    size = check_size(size)
+    truth, nominal, g, ranking = _ranked(effects, int(seed), size, noise)
+    c = {"ranking": ranking, "train": g.train, "held": g.heldout, "size": size,
+         "oracle_model": g.oracle_model, "calibration": None, "calibrated_error": math.nan}
+    both = calibrate_adopted(ranking, Chain.of_generated(g), n_boot=CALIBRATION_BOOT,
+                             seed=int(seed), intervals=False)
+    if both is not None and both[0].model is not None:
+        c["calibration"] = both[0]
+        c["calibrated_error"] = heldout_error(ranking, both[0].model, g.heldout, size)
+    c["oracle"] = heldout_error(ranking, g.oracle_model, g.heldout, size)
+    e_adopted, _ = checked_error(c)
+    sq, episodes = row_errors(c)
+    return {"hidden": effects[0] if effects else NOTHING, "seed": int(seed), "noise": noise,
+            "sq": sq, "episodes": episodes, "error_adopted": float(e_adopted),
+            "error_oracle": float(c["oracle"]), "error_nominal": float(ranking.nominal_error)}
+
+
+def error_ratios(sq: Mapping[str, np.ndarray], episodes, *, block: int,
+                 rng: np.random.Generator, n_boot: int = 2000,
+                 level: float = 0.95) -> pd.DataFrame:
+    """The two error ratios of the acceptance check, adopted / oracle and nominal / adopted,
+    with paired block-bootstrap intervals (:mod:`drift.lab.bootstrap`).
+
+    ``sq``: :func:`row_errors`'s arrays. The rows are cut into blocks of ``block`` rows inside
+    each log (:func:`~drift.lab.bootstrap.blocks`); per block, each model's sum of squared
+    errors and count of scored terms (each model on its own scored terms, so that a replicate
+    drawing every block once gives the summary errors exactly); one draw of blocks
+    (:func:`~drift.lab.bootstrap.draw_blocks`) for all three models, each replicate's errors by
+    :func:`~drift.lab.bootstrap.resampled_rms`. Returns one row per ratio: ``model``,
+    ``reference``, ``ratio`` (of the summary errors), ``lo``, ``hi`` (percentile interval at
+    ``level``), ``blocks``, ``block``.
+    """
+    spans = blocks(np.asarray(episodes), int(block))
+    starts = spans[:, 0]
+    names = ("adopted", "oracle", "nominal")
+    sums = np.column_stack([np.add.reduceat(np.nansum(np.asarray(sq[m], float), axis=1), starts)
+                            for m in names])                                          # [B x 3]
+    counts = np.column_stack([np.add.reduceat(np.isfinite(np.asarray(sq[m], float)).sum(axis=1)
+                                              .astype(float), starts) for m in names])
+    w = draw_blocks(len(spans), rng=rng, n_boot=int(n_boot))
+    reps = resampled_rms(w, sums, counts)                                             # [n_boot x 3]
+    point = np.sqrt(sums.sum(axis=0) / counts.sum(axis=0))
+    tail = (1.0 - level) / 2.0
+    rows = []
+    for a, b in (("adopted", "oracle"), ("nominal", "adopted")):
+        i, j = names.index(a), names.index(b)
+        rr = reps[:, i] / reps[:, j]
+        lo, hi = np.quantile(rr[np.isfinite(rr)], [tail, 1.0 - tail])
+        rows.append({"model": a, "reference": b, "ratio": float(point[i] / point[j]),
+                     "lo": float(lo), "hi": float(hi), "blocks": len(spans), "block": int(block)})
+    return pd.DataFrame(rows)
+
+
+def _errors_item(item) -> dict:
+    return case_errors(*item)
+
+
+def error_intervals(rows, size: Mapping, *, jobs: int = 1, n_boot: int = 2000,
+                    level: float = 0.95, progress: str | None = None
+                    ) -> tuple[pd.DataFrame, list[dict]]:
+    """The acceptance check's two error ratios of every row that adopted a model, with their
+    intervals: ``(table, recomputed)``.
+
+    For each such row (a :func:`run_case` row at ``size``), :func:`case_errors` recomputes the
+    per-row errors (``jobs`` processes) and :func:`error_ratios` bootstraps them in blocks of
+    :func:`~drift.lab.bootstrap.block_rows` ``(horizon)`` rows, ``n_boot`` replicates, generator
+    ``numpy.random.default_rng(seed)`` of the case's seed. ``table``: one row per case and ratio,
+    :func:`error_ratios`'s columns with ``hidden``, ``seed``, ``noise`` and ``state`` (``"<hidden>
+    seed <seed>"``, for :func:`~drift.lab.bootstrap.interval_text`); ``recomputed``:
+    :func:`case_errors`'s dicts, in the order of the rows, to compare with the stored errors.
+    """
+    size = check_size(size)
+    kept = [r for r in rows if r.get("adopted") is not None]
+    items = [((r["hidden"],) if r["hidden"] != NOTHING else (), int(r["seed"]), r["noise"], size)
+             for r in kept]
+    recomputed = map_runs(_errors_item, items, jobs=jobs, progress=progress)
+    tables = []
+    for r, e in zip(kept, recomputed):
+        t = error_ratios(e["sq"], e["episodes"], block=block_rows(size["horizon"]),
+                         rng=np.random.default_rng(int(r["seed"])), n_boot=n_boot, level=level)
+        t.insert(0, "state", f"{r['hidden']} seed {int(r['seed'])}")
+        t.insert(0, "noise", r["noise"])
+        t.insert(0, "seed", int(r["seed"]))
+        t.insert(0, "hidden", r["hidden"])
+        tables.append(t)
+    cols = ["hidden", "seed", "noise", "state", "model", "reference", "ratio", "lo", "hi",
+            "blocks", "block"]
+    table = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame(columns=cols)
+    return table, recomputed
 
 
 def case_signatures(c: Mapping):
