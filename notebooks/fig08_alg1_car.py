@@ -67,6 +67,7 @@ calibration = "default"
 write_dataset = True
 jobs = 2
 check_claims = True
+x0_variant = 0.5          # the variant below: Table I's x0 moved to where the car's ratios are
 
 # %%
 import time
@@ -193,6 +194,52 @@ if len(replan_diag):
     save_snippet(text, figures_dir, "car_replan_diagnosis")
     print(text)
 replan_diag
+
+# %% [markdown]
+# ## A variant, not the figures': the mixing where the car's covariance ratios are
+# Table I's x0 = 0.02 is where p_rw is about a half; on the car the covariance ratio of eq 5
+# along the re-planning candidates' predictions stays well above it (the table above), so the
+# reverse transfer never acts. The variant moves x0 to `x0_variant` (chosen from the table above:
+# about the median ratio), everything else Algorithm 1 as above, the same seeds, so that p_rw is
+# about a half where the ratio usually is. Per run, on the curve's common Σrw draws: the final
+# policy's cost with the variant against Algorithm 1 with Table I and against forward transfer
+# alone (paired per execution, then over runs). The paper's claims above stay on Table I.
+
+# %%
+from dataclasses import replace as _replace
+
+variant = car_rw.runs("algorithm1", seeds, _replace(cfg, x0=x0_variant), jobs=jobs,
+                      progress=f"Algorithm 1, x0 = {x0_variant:g}")
+var_rows = []
+for r, v, f in zip(alg1, variant, forward):
+    var_rows.append({"run": r.seed, "Σc policy": r.curve[0].mean(),
+                     "Algorithm 1 (Table I)": r.curve[-1].mean(),
+                     f"Algorithm 1 (x0 = {x0_variant:g})": v.curve[-1].mean(),
+                     "forward transfer only": f.curve[-1].mean(),
+                     "re-plannings (Table I, variant)": f"{r.info['replans']}, {v.info['replans']}",
+                     "Σrw seconds (Table I, variant)": f"{r.seconds.sum():.0f}, {v.seconds.sum():.0f}"})
+variant_table = pd.DataFrame(var_rows)
+save_table(variant_table, figures_dir, "table_fig08_mixing_variant", floatfmt=".3g")
+
+
+def over_runs(a, b):
+    """Mean over runs of the per-run paired difference a − b (each a mean over the common
+    executions) and its SE over runs."""
+    d = np.array([x.curve[-1].mean() - y.curve[-1].mean() for x, y in zip(a, b)])
+    return d.mean(), (d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else np.nan)
+
+
+d_tab, se_tab = over_runs(alg1, variant)
+d_fwd, se_fwd = over_runs(forward, variant)
+text = (f"With x0 = {x0_variant:g} instead of Table I's {cfg.x0:g} (a variant, {len(variant)} runs), "
+        f"Algorithm 1's final policy costs {np.mean([v.curve[-1].mean() for v in variant]):.2f} on Σrw "
+        f"(mean over runs) against {np.mean([r.curve[-1].mean() for r in alg1]):.2f} with Table I "
+        f"(Table I − variant {d_tab:+.2f} ± {se_tab:.2f} SE over runs) and "
+        f"{np.mean([f.curve[-1].mean() for f in forward]):.2f} for forward transfer alone "
+        f"(forward − variant {d_fwd:+.2f} ± {se_fwd:.2f}; `table_fig08_mixing_variant.md`).")
+save_snippet(text, figures_dir, "car_mixing_variant")
+print(text)
+variant_table
 
 # %% [markdown]
 # ## Learning curves on Σrw
