@@ -217,7 +217,8 @@ for r, v, f in zip(alg1, variant, forward):
                      f"Algorithm 1 (x0 = {x0_variant:g})": v.curve[-1].mean(),
                      "forward transfer only": f.curve[-1].mean(),
                      "re-plannings (Table I, variant)": f"{r.info['replans']}, {v.info['replans']}",
-                     "Σrw seconds (Table I, variant)": f"{r.seconds.sum():.0f}, {v.seconds.sum():.0f}"})
+                     "Σrw seconds (Table I, variant)": f"{r.seconds.sum():.0f}, {v.seconds.sum():.0f}",
+                     "Σrw seconds, forward": f.seconds.sum()})
 variant_table = pd.DataFrame(var_rows)
 save_table(variant_table, figures_dir, "table_fig08_mixing_variant", floatfmt=".3g")
 
@@ -235,8 +236,13 @@ text = (f"With x0 = {x0_variant:g} instead of Table I's {cfg.x0:g} (a variant, {
         f"Algorithm 1's final policy costs {np.mean([v.curve[-1].mean() for v in variant]):.2f} on Σrw "
         f"(mean over runs) against {np.mean([r.curve[-1].mean() for r in alg1]):.2f} with Table I "
         f"(Table I − variant {d_tab:+.2f} ± {se_tab:.2f} SE over runs) and "
-        f"{np.mean([f.curve[-1].mean() for f in forward]):.2f} for forward transfer alone "
-        f"(forward − variant {d_fwd:+.2f} ± {se_fwd:.2f}; `table_fig08_mixing_variant.md`).")
+        f"{np.mean([f.curve[-1].mean() for f in forward]):.2f} for forward transfer alone after its "
+        f"{np.mean([f.seconds.sum() for f in forward]):.0f} s of Σrw data against the variant's "
+        f"{np.mean([v.seconds.sum() for v in variant]):.0f} s (forward − variant {d_fwd:+.2f} ± "
+        f"{se_fwd:.2f}; `table_fig08_mixing_variant.md`). In "
+        f"{sum(all(x.info['converged'] and x.info['replans'] == 1 for x in (r, v)) for r, v in zip(alg1, variant))} "
+        f"of the {len(variant)} runs both stop by ε after their first re-planning, so that their "
+        f"final policies are the same first Σrw update's.")
 save_snippet(text, figures_dir, "car_mixing_variant")
 print(text)
 variant_table
