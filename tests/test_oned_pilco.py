@@ -113,7 +113,7 @@ def test_a_policy_whose_moments_overflow_is_a_failed_point_not_a_crash(monkeypat
     optimizer must treat that point as having no finite cost and keep the best finite one."""
     import drift.pilco as pilco_mod
 
-    def value_and_grad(policy, m0, S0, plant, dynamics, cost, H, gamma):
+    def value_and_grad(policy, m0, S0, plant, dynamics, cost, H, gamma, expl=0.0):
         p = policy.params
         if np.any(np.abs(p) > 0.5):
             raise ZeroDivisionError("division by zero")
