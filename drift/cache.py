@@ -88,6 +88,7 @@ STUDIES = {
     "car_replan_diagnosis": "drift.studies.car_replan:REPLAN_DIAGNOSIS",
     "car_scratch": "drift.studies.car_rw:SCRATCH_RUN",
     "lab_confusion_case": "drift.lab.confusion:CASE",
+    "lab_confusion_errors": "drift.lab.confusion:ERRORS",
 }
 #: studies whose results are stored but not recomputed from their parameters alone (their
 #: inputs are logs, known by hash): :func:`scan` decodes them too.

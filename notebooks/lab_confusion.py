@@ -53,9 +53,10 @@
 # 2 held-out logs of 20 s, a 5-step horizon, two re-fitted base parameters) with seeds 0, 1, 2:
 # 60 cases. Measured: 39 min of compute (39 s per case, about half of it the two chain
 # calibrations of 8 replicates each) and 20 min of wall time with `jobs = 2` on a 2-core
-# machine; a re-run reads the cached cases back in seconds, then recomputes the 27 low-noise
-# rankings for the per-row errors of the two error claims (section 5): 16 min of wall time with
-# `jobs = 2` on the 2-core machine shared with another job (13 min of compute).
+# machine. The per-row errors of the two error claims (section 5) recompute the 27 low-noise
+# rankings once (10 min of wall time with `jobs = 2`) and are stored beside the cases
+# (`drift.lab.confusion.stored_case_errors`, study `lab_confusion_errors`); a re-run reads both
+# back in seconds.
 
 # %% tags=["parameters"]
 figures_dir = "../figures"
@@ -313,8 +314,9 @@ report(high, "high")
 # is that decisive end over the cases (`claim_bound`: the largest upper end, the smallest lower
 # end). An intersection of per-case tests, each at its own level, needs no multiplicity
 # correction; the point ratios of the stored rows (the table of section 3) are noted beside it.
-# Recomputing the 27 low-noise rankings takes about as long as computing them did, less the
-# new-drive calibration and the signatures.
+# The per-row errors are stored once computed (`stored_case_errors`: recomputing the 27
+# low-noise rankings takes about as long as computing them did, less the new-drive calibration
+# and the signatures).
 
 # %%
 from drift.lab.bootstrap import claim_bound

@@ -257,3 +257,38 @@ def test_error_ratios_resample_the_same_blocks_as_the_lab_bootstrap():
     t2 = error_ratios(holed, episodes, block=20, rng=np.random.default_rng(0), n_boot=500)
     assert t2.ratio[0] == table.ratio[0]
     assert t2.ratio[1] == pytest.approx(np.sqrt(np.nanmean(holed["nominal"]) / np.mean(sq["adopted"])))
+
+
+def test_per_row_errors_are_stored_once_and_read_back(tmp_path, monkeypatch):
+    """``stored_case_errors`` keeps a case's per-row errors in the results store, keyed as the
+    case: the second call reads the arrays back, bit for bit, without recomputing them."""
+    from drift.lab import confusion
+
+    monkeypatch.setenv("DRIFT_RESULTS", str(tmp_path / "cache"))
+    rng = np.random.default_rng(0)
+    sq = {m: rng.random((6, 4)) for m in ("adopted", "oracle", "nominal")}
+    sq["nominal"][2, 1] = np.nan                                # a term the ranking does not score
+    calls = []
+
+    def fake(effects, seed, noise, size):
+        calls.append((effects, seed, noise))
+        return {"hidden": effects[0], "seed": seed, "noise": noise, "sq": sq,
+                "episodes": np.array([0, 0, 0, 1, 1, 1]), "error_adopted": 0.5,
+                "error_oracle": 0.4, "error_nominal": 2.0}
+
+    monkeypatch.setattr(confusion, "case_errors", fake)
+    first = confusion.stored_case_errors(("servo_lag",), 0, "low", TINY)
+    files = list((tmp_path / "cache").glob("lab_confusion_errors-*.json"))
+    assert len(files) == 1 and files[0].with_suffix(".npz").is_file()
+    again = confusion.stored_case_errors(("servo_lag",), 0, "low", TINY)
+    assert calls == [(("servo_lag",), 0, "low")]
+    for m in sq:
+        np.testing.assert_array_equal(again["sq"][m], sq[m])
+    np.testing.assert_array_equal(again["episodes"], first["episodes"])
+    assert again["error_nominal"] == 2.0
+    # keyed as the case: the same parameters give the same key in both studies
+    params = {"effects": ["servo_lag"], "seed": 0, "noise": "low",
+              "size": confusion.check_size(TINY),
+              "hidden": {"servo_lag": confusion.HIDDEN["servo_lag"]}}
+    assert files[0].name == f"lab_confusion_errors-{confusion.ERRORS.key(params)}.json"
+    assert confusion.ERRORS.key(params) != confusion.CASE.key(params)

@@ -400,8 +400,36 @@ def error_ratios(sq: Mapping[str, np.ndarray], episodes, *, block: int,
     return pd.DataFrame(rows)
 
 
+def errors_to_data(e: dict) -> dict:
+    """:func:`case_errors`'s dict as a data tree (its arrays stored as they are)."""
+    return {**e, "sq": dict(e["sq"]), "episodes": np.asarray(e["episodes"])}
+
+
+def errors_from_data(tree: dict) -> dict:
+    """Inverse of :func:`errors_to_data`."""
+    return {**tree, "sq": {k: np.asarray(v, float) for k, v in tree["sq"].items()},
+            "episodes": np.asarray(tree["episodes"])}
+
+
+def _errors_from_params(p: dict) -> dict:
+    if p["hidden"] != {e: HIDDEN[e] for e in p["effects"]}:
+        raise ValueError(f"the stored strengths {p['hidden']} are not today's {HIDDEN}")
+    return case_errors(tuple(p["effects"]), int(p["seed"]), p["noise"], p["size"])
+
+
+def stored_case_errors(effects: tuple, seed: int, noise: str, size: Mapping) -> dict:
+    """:func:`case_errors`, stored (study ``lab_confusion_errors``, keyed as a case is): a
+    re-run reads the per-row errors back instead of making the ranking again."""
+    effects = check_effects(effects)
+    noise = check_noise(noise)
+    size = check_size(size)
+    params = {"effects": list(effects), "seed": int(seed), "noise": noise, "size": size,
+              "hidden": {e: HIDDEN[e] for e in effects}}
+    return ERRORS.get(params, lambda: case_errors(effects, int(seed), noise, size))
+
+
 def _errors_item(item) -> dict:
-    return case_errors(*item)
+    return stored_case_errors(*item)
 
 
 def error_intervals(rows, size: Mapping, *, jobs: int = 1, n_boot: int = 2000,
@@ -410,8 +438,9 @@ def error_intervals(rows, size: Mapping, *, jobs: int = 1, n_boot: int = 2000,
     """The acceptance check's two error ratios of every row that adopted a model, with their
     intervals: ``(table, recomputed)``.
 
-    For each such row (a :func:`run_case` row at ``size``), :func:`case_errors` recomputes the
-    per-row errors (``jobs`` processes) and :func:`error_ratios` bootstraps them in blocks of
+    For each such row (a :func:`run_case` row at ``size``), :func:`stored_case_errors` reads (or
+    recomputes and stores) the per-row errors (``jobs`` processes) and :func:`error_ratios`
+    bootstraps them in blocks of
     :func:`~drift.lab.bootstrap.block_rows` ``(horizon)`` rows, ``n_boot`` replicates, generator
     ``numpy.random.default_rng(seed)`` of the case's seed. ``table``: one row per case and ratio,
     :func:`error_ratios`'s columns with ``hidden``, ``seed``, ``noise`` and ``state`` (``"<hidden>
@@ -695,6 +724,11 @@ CASE = Study("lab_confusion_case", NUMERICS, row_to_data, row_from_data,
                                  "fit_params": ["tire_d_rear"]},
                         "hidden": {"servo_lag": HIDDEN["servo_lag"]}},),
              volatile=("seconds",))
+#: the per-row held-out errors of a stored case (:func:`case_errors`), for the error claims'
+#: intervals; keyed as the case; the canary is the case's canary.
+ERRORS = Study("lab_confusion_errors", NUMERICS, errors_to_data, errors_from_data,
+               compute=_errors_from_params, store="results", depends=DEPENDS,
+               canaries=CASE.canaries)
 
 
 def _run_item(item) -> dict:
