@@ -83,6 +83,7 @@ STUDIES = {
     "car_learning_run": "drift.studies.car_sim:LEARNING_RUN",
     "car_update_diagnosis": "drift.studies.car_sim:UPDATE_DIAGNOSIS",
     "car_particle_diagnosis": "drift.studies.car_particles:PARTICLE_DIAGNOSIS",
+    "car_gp_error_diagnosis": "drift.studies.car_gp_errors:GP_ERROR_DIAGNOSIS",
     "car_alg1": "drift.studies.car_rw:ALG1_RUN",
     "car_forward_only": "drift.studies.car_rw:FORWARD_ONLY_RUN",
     "car_replan_diagnosis": "drift.studies.car_replan:REPLAN_DIAGNOSIS",

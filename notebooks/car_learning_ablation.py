@@ -33,7 +33,11 @@
 # `ABLATION_EVAL` times with common random numbers. Judged on the whole curve, at its end, not at
 # a chosen update: the rise from each run's best update to its last (paired over the common
 # executions, in standard errors), the last policy against the prior (paired over runs), and how
-# often the executed states fall inside the predicted ±2 std. `docs/sigma-c.md` reads the tables.
+# often the executed states fall inside the predicted ±2 std. Then, for the chosen learner's runs
+# (recomputed bit for bit, stored): what each update's model predicts for the policies before it,
+# by moment matching and by particles, and where its GP errs along the best policy so far and the
+# new one (one-step errors; the predicted cost's error split into mean and spread).
+# `docs/sigma-c.md` reads the tables.
 
 # %% tags=["parameters"]
 figures_dir = "../figures"
@@ -423,6 +427,149 @@ if len(pt):
     save_snippet(text, figures_dir, "car_ablation_particles")
     print(text)
 pt
+
+# %% [markdown]
+# ## Where the GP's mean errs: one-step errors along the executions, and when the cost error builds up
+# For the same arms the runs are recomputed once more (`drift.studies.car_gp_errors`, stored) and
+# each update's dynamics GP is set against every transition of the best policy's and the new
+# policy's 20 executions (none of them its training data): its one-step error per state, in the
+# GP's own predicted spread (latent variance plus learned noise; mean near 0 and mean square
+# near 1 where it is honest), on the best policy's own training episode too (in-sample), with the
+# share of that episode the GP kept among its `max_points`; and the moment-matched prediction's
+# per-step cost against the executions' per-step mean, in three thirds of the horizon. A GP
+# biased along one policy's states shows in the one-step errors; a prediction that is right step
+# by step but errs over the horizon shows only in the per-step cost error. That error is then
+# split (`car_gp_errors.split_cost_error`, summed over the steps) into the part of the predicted
+# mean (the predicted mean with the executions' covariance), the part of the predicted spread
+# (the executions' mean with the predicted covariance) and their interaction, each against the
+# Gaussian of the executions (their mean and covariance step by step; its cost differs from the
+# executions' mean cost by the shape of their distribution, reported too).
+
+# %%
+from drift.studies import car_gp_errors
+
+STATES = ("vx", "vy", "r", "vw")
+PARTS = ("mean", "spread", "rest")
+thirds = np.array_split(np.arange(configs[particle_arms[0]].H if particle_arms else 0), 3)
+ge_rows, profiles = [], {"best": [], "new": []}
+for arm, r, gd, C, k, b, gap, se in diagnosed_updates(particle_arms, car_gp_errors.gp_error_diagnosis):
+    row = {"arm": arm, "run": r.seed, "update": k, "best before": b,
+           "new worse (> 2 SE)": bool(se > 0 and gap > 2 * se),
+           "best kept in data": gd.in_data[k - 1, b]}
+    spreads = {}
+    for who, j in (("best", b), ("new", k)):
+        executed = np.mean([e.cost for e in r.evaluations[j]], axis=0)      # per step, t = 1..H
+        err = gd.pred_cost[k - 1, j] - executed
+        for i, idx in enumerate(thirds):
+            row[f"cost error {who}, steps {idx[0] + 1}-{idx[-1] + 1}"] = err[idx].sum()
+        for d, name in enumerate(STATES):
+            row[f"z bias {who}, {name}"] = gd.bias[k - 1, j, d]
+        row[f"z rms {who}"] = float(np.sqrt(gd.z2[k - 1, j].mean()))
+        eM, eS = car_gp_errors.executed_moments(r.evaluations[j])
+        split = car_gp_errors.split_cost_error(car_sim.sigma_c_world(configs[arm]).cost,
+                                               gd.pred_M[k - 1, j], gd.pred_S[k - 1, j], eM, eS)
+        row[f"cost error {who}"] = err.sum()
+        for part in ("total",) + PARTS:
+            row[f"split {who}, {part}"] = split[part].sum()
+        row[f"Gaussian of executions - executed, {who}"] = split["exec"].sum() - executed.sum()
+        later = np.arange(thirds[1][0], len(executed)) + 1              # steps 21-60 (states)
+        for d, name in enumerate(STATES):
+            ratio = np.sqrt(gd.pred_S[k - 1, j, later, d, d] / eS[later, d, d])
+            row[f"std ratio {who}, {name}"] = float(np.median(ratio))
+        spreads[who] = {"executed": np.sqrt(np.diagonal(eS[later], axis1=1, axis2=2)),
+                        "predicted": np.sqrt(np.diagonal(gd.pred_S[k - 1, j, later], axis1=1, axis2=2))}
+        if k > 2:
+            profiles[who].append(err)
+    for how in ("executed", "predicted"):         # best's spread over new's, step by step
+        ratio = np.median(spreads["best"][how] / spreads["new"][how], axis=0)
+        for d, name in enumerate(STATES):
+            row[f"{how} std best/new, {name}"] = float(ratio[d])
+    for d, name in enumerate(STATES):
+        row[f"z bias best in-sample, {name}"] = gd.train_bias[k - 1, b, d]
+    row["z rms best in-sample"] = float(np.sqrt(gd.train_z2[k - 1, b].mean()))
+    ge_rows.append(row)
+ge_t = pd.DataFrame(ge_rows)
+if len(ge_t):
+    save_table(ge_t, figures_dir, "table_ablation_gp_errors", floatfmt=".3g")
+    late = ge_t[ge_t["update"] > 2]
+    med = late.median(numeric_only=True)
+    span = [f"{idx[0] + 1}-{idx[-1] + 1}" for idx in thirds]
+    bias = lambda who: ", ".join(f"{n} {med[f'z bias {who}, {n}']:+.2f}" for n in STATES)
+    text = (f"{', '.join(particle_arms)} ({late['run'].nunique()} runs, updates 3-{int(ge_t['update'].max())}, "
+            f"medians): the one-step errors of each update's GP on the executions of the best "
+            f"policy so far have a standardized bias of {bias('best')} and an RMS of "
+            f"{med['z rms best']:.2f} predicted spreads; on the new policy's, {bias('new')} and "
+            f"{med['z rms new']:.2f}. On the best policy's own training episode: {bias('best in-sample')}, "
+            f"RMS {med['z rms best in-sample']:.2f}; the GP keeps {med['best kept in data']:.0%} of that "
+            f"episode among its training points. The predicted cost's error (predicted − executed) "
+            f"on the best policy over steps {span[0]}, {span[1]}, {span[2]}: "
+            + ", ".join(f"{med[f'cost error best, steps {s_}']:+.2f}" for s_ in span)
+            + "; on the new policy: "
+            + ", ".join(f"{med[f'cost error new, steps {s_}']:+.2f}" for s_ in span) + ". "
+            + " ".join(
+                f"Against the executions' Gaussian ({med[f'Gaussian of executions - executed, {who}']:+.2f} "
+                f"from their mean cost) the {who} policy's prediction errs by "
+                f"{med[f'split {who}, total']:+.2f}: {med[f'split {who}, mean']:+.2f} from the "
+                f"predicted mean, {med[f'split {who}, spread']:+.2f} from the predicted spread, "
+                f"{med[f'split {who}, rest']:+.2f} from both together."
+                for who in ("best", "new"))
+            + f" The predicted standard deviation over the executions' (steps {thirds[1][0] + 1}-{len(thirds[0]) + len(thirds[1]) + len(thirds[2])}, "
+            f"median per update), best policy: "
+            + ", ".join(f"{n} {med[f'std ratio best, {n}']:.2f}" for n in STATES)
+            + "; new policy: " + ", ".join(f"{n} {med[f'std ratio new, {n}']:.2f}" for n in STATES) + "."
+            + " The best policy's spread over the new policy's, executed: "
+            + ", ".join(f"{n} {med[f'executed std best/new, {n}']:.2f}" for n in STATES)
+            + "; predicted: " + ", ".join(f"{n} {med[f'predicted std best/new, {n}']:.2f}" for n in STATES) + ".")
+    save_snippet(text, figures_dir, "car_ablation_gp_errors")
+    print(text)
+    if not overrides:      # docs/sigma-c.md reads these numbers in words: a change that falsifies
+        # its reading fails here (one-step errors nearly unbiased; the spread, not the mean, most of
+        # the error on the best policy; the best's spread over-predicted; the ranking of spreads)
+        assert all(abs(med[f"z bias {w}, {n}"]) < 0.1 for w in ("best", "new") for n in STATES)
+        assert med["split best, spread"] > abs(med["split best, mean"]) > 0
+        assert min(med[f"std ratio best, {n}"] for n in STATES) > 1.2
+        assert all(med[f"executed std best/new, {n}"] < 1 < med[f"predicted std best/new, {n}"]
+                   for n in STATES)
+
+    fig, (ax0, ax1, ax2) = plt.subplots(1, 3, figsize=(15, 4.2))
+    t_axis = (np.arange(len(profiles["best"][0])) + 1) * DT
+    for who, colour in (("best", "C0"), ("new", "C3")):
+        P = np.array(profiles[who])
+        q25, q50, q75 = np.percentile(P, [25, 50, 75], axis=0)
+        ax0.plot(t_axis, q50, color=colour, label=f"{who} policy: median")
+        ax0.fill_between(t_axis, q25, q75, color=colour, alpha=0.2, lw=0,
+                         label=f"{who} policy: quartiles")
+    ax0.axhline(0.0, color="k", lw=0.8)
+    ax0.set_xlabel("time (s)")
+    ax0.set_ylabel("predicted − executed cost per step")
+    ax0.set_title(f"(a) per-step cost error, updates 3-{int(ge_t['update'].max())}, "
+                  f"{late['run'].nunique()} runs")
+    ax0.legend(fontsize=8)
+    x = np.arange(len(STATES))
+    for i, (who, colour, label) in enumerate((("best", "C0", "best policy (executions)"),
+                                             ("best in-sample", "C2", "best policy (its training episode)"),
+                                             ("new", "C3", "new policy (executions)"))):
+        ax1.bar(x + (i - 1) * 0.27, [med[f"z bias {who}, {n}"] for n in STATES], 0.27,
+                color=colour, label=label)
+    ax1.axhline(0.0, color="k", lw=0.8)
+    ax1.set_xticks(x, ["$v_x$", "$v_y$", "$r$", "$v_w$"])
+    ax1.set_ylabel("one-step error / predicted spread (median)")
+    ax1.set_title("(b) the GP's one-step bias per state")
+    ax1.legend(fontsize=8)
+    x = np.arange(len(PARTS) + 1)
+    for i, (who, colour) in enumerate((("best", "C0"), ("new", "C3"))):
+        ax2.bar(x + (i - 0.5) * 0.38, [med[f"split {who}, {p_}"] for p_ in ("total",) + PARTS],
+                0.38, color=colour, label=f"{who} policy")
+    ax2.axhline(0.0, color="k", lw=0.8)
+    ax2.set_xticks(x, ["total", "predicted\nmean", "predicted\nspread", "both"])
+    ax2.set_ylabel("predicted − executions' Gaussian cost (median)")
+    ax2.set_title("(c) the cost error split")
+    ax2.legend(fontsize=8)
+    fig.suptitle(f"Each update's dynamics GP on the best policy so far and on its new policy "
+                 f"(Σc, simulation; arm {', '.join(particle_arms)})", fontsize=10)
+    fig.tight_layout()
+    save_figure(fig, figures_dir, "fig_ablation_gp_errors")
+ge_t
 
 # %% [markdown]
 # ## Which learner keeps learning

@@ -9,6 +9,7 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Polygon
+from matplotlib.ticker import MaxNLocator
 
 LIGHT = "#9ecae1"      # the initial policy (the paper's light lines)
 DARK = "#08519c"       # the improved policy (dark lines)
@@ -296,6 +297,7 @@ def draw_turning(prior_runs, random_runs, final_prior, final_random, solved_cost
     axes[3].set_xlabel(f"final-window cost: mean eq-7 cost over the last {final_window_s:g} s,\n"
                        "averaged over the run's executions", fontsize=8)
     axes[3].set_ylabel("learning runs")
+    axes[3].yaxis.set_major_locator(MaxNLocator(integer=True))      # counts: whole runs
     axes[3].set_title("(d)", loc="left", fontsize=9)
     axes[3].legend(fontsize=7.5)
     fig.tight_layout()
