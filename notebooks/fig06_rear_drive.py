@@ -81,6 +81,28 @@ save_table(prior_before, figures_dir, "table_fig06_rear_prior", floatfmt=".3g")
 prior_before
 
 # %% [markdown]
+# ## Which link breaks: the solution, its tracking law, or the network fitted to it
+# The prior's network is fitted to the solution's commands and to the feedback of the
+# time-varying LQR that tracks it (`car_sim.prior_fit_samples`). Executed as it is
+# (`car_sim.tracking_table`, the same draws as the prior's rows), that tracking law shows whether
+# the solution can be held in Σs and Σc by feedback at all; executed without its feedback on the
+# front wheels' steering angle δ (the servo's state), it shows what a controller of PILCO's state
+# (the paper's vx, vy, r, ω, which lacks δ) loses. Then the prior once more with δ added to the
+# PILCO state (`CarStudyConfig.observe_steering`, a variant): does seeing δ let the network hold
+# the drift?
+
+# %%
+from dataclasses import replace
+
+tracking = car_sim.tracking_table(cfg, prior_episodes)
+save_table(tracking, figures_dir, "table_fig06_rear_tracking", floatfmt=".3g")
+prior_steering = car_sim.prior_table(replace(cfg, observe_steering=True), prior_episodes,
+                                     worlds={k: car_sim.PRIOR_WORLDS[k] for k in
+                                             ("Σs", "Σc (process noise: the figures' Σc)")})
+save_table(prior_steering, figures_dir, "table_fig06_rear_prior_steering", floatfmt=".3g")
+tracking
+
+# %% [markdown]
 # ## Learning curves, and the runs' policies
 
 # %%
@@ -169,3 +191,29 @@ text = (f"On the rear-driven car (drift target at R = {target.radius:.2f} m, thr
         f"(`table_fig06_rear_phases.md`, `table_fig06_rear_counter_steer.md`).")
 save_snippet(text, figures_dir, "fig06_rear_drive")
 print(text)
+
+# %%
+law = lambda name, world: tracking[(tracking.law == name) & (tracking.world == world)].iloc[0]
+SC = "Σc (process noise: the figures' Σc)"
+full_s, full_c = law("tracking law", "Σs"), law("tracking law", SC)
+no_d_s, no_d_c = (law("tracking law without the steering angle", w) for w in ("Σs", SC))
+prior_c = prior_before[prior_before.world == SC].iloc[0]
+steer_s, steer_c = (prior_steering[prior_steering.world == w].iloc[0] for w in ("Σs", SC))
+if check_claims:    # the words below read these numbers: a change that falsifies them fails here
+    assert min(full_s["solved"], full_c["solved"]) >= 0.9 * prior_episodes
+    assert no_d_c["solved"] <= 0.1 * prior_episodes and steer_c["solved"] <= 0.1 * prior_episodes
+link = (f"The solution's tracking law holds the rear-drive drift: {full_s['cost mean']:.1f} in Σs and "
+        f"{full_c['cost mean']:.1f} in Σc ({int(full_s['solved'])} and {int(full_c['solved'])} of "
+        f"{prior_episodes} episodes solved), against the solution's own {ocp_row['cost mean']:.1f}. Without "
+        f"its feedback on the front wheels' steering angle δ (the servo's state) it does not: "
+        f"{no_d_s['cost mean']:.1f} and {no_d_c['cost mean']:.1f} ({int(no_d_s['solved'])} and "
+        f"{int(no_d_c['solved'])} solved). The RBF prior, a function of PILCO's state (the paper's vx, "
+        f"vy, r, ω, without δ), costs {sigma_s_row['cost mean']:.1f} and {prior_c['cost mean']:.1f}; with "
+        f"δ added to the PILCO state it still costs {steer_s['cost mean']:.1f} and "
+        f"{steer_c['cost mean']:.1f} ({int(steer_s['solved'])} and {int(steer_c['solved'])} solved). So "
+        f"this drift is held through feedback on the servo's state, which the paper's PILCO state "
+        f"lacks, and the network fitted to the tracking law's feedback does not reproduce that "
+        f"feedback even where it sees δ (`table_fig06_rear_tracking.md`, "
+        f"`table_fig06_rear_prior_steering.md`).")
+save_snippet(link, figures_dir, "fig06_rear_link")
+print(link)

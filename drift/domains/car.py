@@ -89,27 +89,34 @@ class DriftTask:
     """Eq 7: reach and hold ``target`` from rest; steering learned, throttle held at the target's.
 
     PILCO state ``(vx, vy, r, vw)``; cost width ``sigma`` on ``(vx, vy, r)``; ``x0_std`` the
-    std of the measured initial state (the car at rest)."""
+    std of the measured initial state (the car at rest). ``observe_steering``: the PILCO state
+    has the front wheels' steering angle ``delta`` (rad, the simulator's servo state) as a fifth
+    entry, not weighted in the cost (a variant: the paper's state is the first four)."""
 
     target: DriftTarget
     sigma: float = 1.0
     x0_std: float = 0.01
+    observe_steering: bool = False
 
-    state_names = STATE_NAMES
     action_names = ("steering",)
 
     @property
+    def state_names(self) -> tuple[str, ...]:
+        return STATE_NAMES + (("delta",) if self.observe_steering else ())
+
+    @property
     def cost(self) -> SaturatingCost:
-        W = np.diag([1.0, 1.0, 1.0, 0.0]) / self.sigma ** 2
-        return SaturatingCost(W=W, z=self.target.z)
+        extra = len(self.state_names) - 4
+        W = np.diag([1.0, 1.0, 1.0, 0.0] + [0.0] * extra) / self.sigma ** 2
+        return SaturatingCost(W=W, z=np.concatenate([self.target.z, np.zeros(extra)]))
 
     @property
     def m0(self) -> np.ndarray:
-        return np.zeros(4)
+        return np.zeros(len(self.state_names))
 
     @property
     def S0(self) -> np.ndarray:
-        return self.x0_std ** 2 * np.eye(4)
+        return self.x0_std ** 2 * np.eye(len(self.state_names))
 
     def stage_cost(self, x: np.ndarray) -> np.ndarray:
         """Eq 7 at PILCO states ``x (..., 4)``."""
@@ -119,7 +126,10 @@ class DriftTask:
     def initial_state(self, rng: np.random.Generator, wheel_radius: float) -> dict:
         """At rest plus ``x0_std`` noise (the wheel rolling at the matching speed)."""
         n = self.x0_std * rng.standard_normal(4)
-        return {"vx": n[0], "vy": n[1], "r": n[2], "omega": (n[0] + n[3]) / wheel_radius}
+        x0 = {"vx": n[0], "vy": n[1], "r": n[2], "omega": (n[0] + n[3]) / wheel_radius}
+        if self.observe_steering:            # the draw of the paper's four states unchanged
+            x0["delta"] = self.x0_std * rng.standard_normal()
+        return x0
 
     def commands(self, a: np.ndarray) -> tuple[float, float]:
         return float(a[0]), self.target.throttle
@@ -221,6 +231,9 @@ class CarWorld:
     def observe(self, names, states: np.ndarray) -> np.ndarray:
         """PILCO states of the task from simulator state rows (columns ``names``)."""
         x = pilco_state(names, states, self.wheel_radius)
+        if "delta" in self.task.state_names:
+            x = np.concatenate([x, np.asarray(states)[..., [names.index("delta")]].astype(float)],
+                               axis=-1)
         if "vX" in self.task.state_names:
             s = np.asarray(states)
             vx, vy, psi = (s[..., names.index(n)] for n in ("vx", "vy", "psi"))
@@ -232,13 +245,21 @@ class CarWorld:
     def rollout(self, policy, H: int, rng: np.random.Generator) -> Episode:
         """One episode of ``H`` steps: a model drawn from the world, the task's initial state,
         ``policy (D,) -> action (U,)`` at every control step, the world's process noise."""
+        return self.rollout_controller(lambda k, names, s: policy(self.observe(names, s)), H, rng)
+
+    def rollout_controller(self, action_of, H: int, rng: np.random.Generator) -> Episode:
+        """:meth:`rollout` with a controller that sees more than the PILCO state:
+        ``action_of(k, names, s) -> action (U,)`` at control step ``k`` from the simulator's
+        whole state ``s`` (columns ``names``: the model's states and the pose), e.g. a
+        time-varying tracking law."""
         model = self.world.sample(rng)
         x0 = self.task.initial_state(rng, self.wheel_radius)
         names = model.state_names + ("x", "y", "psi")
 
         def control(t, state: State):
-            xs = self.observe(names, state.to_array(names))
-            a = np.clip(np.asarray(policy(xs), dtype=float).ravel(), -1.0, 1.0)
+            s = state.to_array(names)
+            a = np.clip(np.asarray(action_of(int(round(t / DT)), names, s), dtype=float).ravel(),
+                        -1.0, 1.0)
             return self.task.commands(a)
 
         traj = simulate(model, x0, control, DT, rng=rng, process_noise=self.world.process_noise,

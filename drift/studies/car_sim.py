@@ -54,7 +54,8 @@ class CarStudyConfig:
     ``episodes_per_update``: executions of each updated policy added to the data (1, as the
     paper; :attr:`drift.pilco.PilcoConfig.episodes_per_update`). ``expl``: the reference
     PILCO's exploration parameter b (:attr:`drift.pilco.PilcoConfig.expl`; 0, the expected cost
-    alone)."""
+    alone). ``observe_steering``: the drift task's PILCO state has the steering angle as a fifth
+    entry (:class:`drift.domains.car.DriftTask`; a variant, off: the paper's state)."""
 
     task: str = "drift"
     H: int = 60
@@ -74,10 +75,13 @@ class CarStudyConfig:
     drive: str = "4wd"
     episodes_per_update: int = 1
     expl: float = 0.0
+    observe_steering: bool = False
 
     def __post_init__(self):
         if self.drive not in DRIVES:
             raise ValueError(f"drive must be one of {DRIVES}, got {self.drive!r}")
+        if self.observe_steering and self.task != "drift":
+            raise ValueError("observe_steering is an option of the drift task only")
 
     def pilco_config(self) -> PilcoConfig:
         return PilcoConfig(H=self.H, n_iter=self.n_iter, opt_iter=self.opt_iter,
@@ -107,7 +111,7 @@ def drift_target(cfg: CarStudyConfig) -> DriftTarget:
 
 def make_task(cfg: CarStudyConfig):
     if cfg.task == "drift":
-        return DriftTask(drift_target(cfg), sigma=cfg.sigma)
+        return DriftTask(drift_target(cfg), sigma=cfg.sigma, observe_steering=cfg.observe_steering)
     if cfg.task == "turn":
         return TurnTask()
     raise ValueError(f"task must be 'drift' or 'turn', got {cfg.task!r}")
@@ -140,8 +144,9 @@ def sigma_s_world(cfg: CarStudyConfig) -> CarWorld:
     return CarWorld(sigma_c_of(cfg).deterministic(), make_task(cfg), name="sigma_s")
 
 
-#: typical spread of each PILCO state entry, for random policies (m/s, m/s, rad/s, m/s, m/s, m/s).
-STATE_SCALE = {"vx": 1.5, "vy": 0.7, "r": 2.5, "vw": 1.5, "vX": 2.0, "vY": 2.0}
+#: typical spread of each PILCO state entry, for random policies (m/s, m/s, rad/s, m/s, m/s, m/s,
+#: rad).
+STATE_SCALE = {"vx": 1.5, "vy": 0.7, "r": 2.5, "vw": 1.5, "vX": 2.0, "vY": 2.0, "delta": 0.3}
 
 
 def random_rbf_policy(task, n_basis: int, rng: np.random.Generator) -> RBFPolicy:
@@ -225,15 +230,16 @@ PRIOR_TRACKING = {"vx": 0.1, "vy": 0.1, "r": 0.3, "omega": 0.1, "delta": 0.05, "
 PRIOR_COMMAND_WEIGHT = 3.0
 PRIOR_SPREAD = {"vx": 0.05, "vy": 0.05, "r": 0.1, "omega": 0.05, "psi": 0.03}
 PRIOR_NEIGHBOURS = 3
+#: the neighbours' spread in the steering angle (rad), where the policy observes it
+#: (:attr:`CarStudyConfig.observe_steering`; the tracking law's scale for it)
+PRIOR_SPREAD_STEERING = 0.05
 PRIOR_OPTIMAL_WEIGHT = 10.0
 
 
-def prior_fit_samples(solution, cfg: CarStudyConfig, rng: np.random.Generator):
-    """``(X, U, weights)`` the prior's network is fitted to: the solution's PILCO states every
-    ``DT`` with the commands it holds from them (weight :data:`PRIOR_OPTIMAL_WEIGHT`), and
-    :data:`PRIOR_NEIGHBOURS` states per step spread around them (:data:`PRIOR_SPREAD`)
-    labelled with the time-varying LQR that tracks the solution (:data:`PRIOR_TRACKING`,
-    :data:`PRIOR_COMMAND_WEIGHT`; :func:`drift.ocp.feedback.tracking_gains`), weight 1."""
+def _tracking(solution, cfg: CarStudyConfig):
+    """``(names, xs, us, gains)``: the solution's simulator states every ``DT`` (columns
+    ``names``) with both commands, and the time-varying LQR that tracks it
+    (:data:`PRIOR_TRACKING`, :data:`PRIOR_COMMAND_WEIGHT`)."""
     from drift.ocp import feedback
 
     _, names, xs, us = _episode_states(solution, cfg, DT, actions_only=False)
@@ -245,8 +251,49 @@ def prior_fit_samples(solution, cfg: CarStudyConfig, rng: np.random.Generator):
                       for n in names])
     gains = feedback.tracking_gains(model, xs, us, scale, tracked, dt=DT,
                                     r_weight=PRIOR_COMMAND_WEIGHT)
+    return names, xs, us, gains
+
+
+def tracking_law(solution, cfg: CarStudyConfig, *, without=()):
+    """The time-varying LQR that tracks ``solution`` (:func:`_tracking`) as a controller for
+    :meth:`drift.domains.car.CarWorld.rollout_controller`: at step ``k``, ``u_k - K_k (s -
+    x_k)`` from the whole simulator state, clipped to the commands' bounds, the task's actions
+    (past the solution's end, its last gain and command). ``without``: state names whose
+    deviation the law does not feed back (e.g. ``("delta",)``, the steering angle, which
+    PILCO's state of the paper lacks)."""
+    names, xs, us, gains = _tracking(solution, cfg)
+    problem = solution.problem
+    unknown = [n for n in without if n not in names]
+    if unknown:
+        raise KeyError(f"without names {unknown} are not states {list(names)}")
+    mask = np.array([0.0 if n in without else 1.0 for n in names])
+    cols = [problem.control_names.index(a) for a in make_task(cfg).action_names]
+    lo, hi = np.asarray(problem.u_lower, float), np.asarray(problem.u_upper, float)
+
+    def action_of(k, world_names, s):
+        k = min(int(k), len(us) - 1)
+        x = np.array([s[world_names.index(n)] for n in names])
+        u = np.clip(us[k] - gains[k] @ ((x - xs[k]) * mask), lo, hi)
+        return u[cols]
+
+    return action_of
+
+
+def prior_fit_samples(solution, cfg: CarStudyConfig, rng: np.random.Generator):
+    """``(X, U, weights)`` the prior's network is fitted to: the solution's PILCO states every
+    ``DT`` with the commands it holds from them (weight :data:`PRIOR_OPTIMAL_WEIGHT`), and
+    :data:`PRIOR_NEIGHBOURS` states per step spread around them (:data:`PRIOR_SPREAD`)
+    labelled with the time-varying LQR that tracks the solution (:data:`PRIOR_TRACKING`,
+    :data:`PRIOR_COMMAND_WEIGHT`; :func:`drift.ocp.feedback.tracking_gains`), weight 1."""
+    from drift.ocp import feedback
+
+    names, xs, us, gains = _tracking(solution, cfg)
+    problem = solution.problem
+    per_rad = problem.info["model"].params.wheel_radius
     spread = {n: s / (per_rad if n == "omega" else 1.0) for n, s in PRIOR_SPREAD.items()
               if n in problem.state_names}
+    if cfg.observe_steering:             # the policy sees the steering angle: label its feedback
+        spread["delta"] = PRIOR_SPREAD_STEERING
     Xn, Un = feedback.neighbour_samples(xs, us, gains, names, spread, PRIOR_NEIGHBOURS, rng,
                                         problem.u_lower, problem.u_upper)
     world = sigma_s_world(cfg)
@@ -303,26 +350,64 @@ def prior_table(cfg: CarStudyConfig, n_episodes: int = 10, *, seed: int = 0,
         raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
     solution = ocp_solution(cfg) if solution is None else solution
     policy = ocp_policy(cfg, np.random.default_rng(policy_seed), solution)
-    k = int(round(final_window_s / DT))
     own = ocp_episode(solution, cfg)
-
-    def row(label, episodes):
-        total = np.array([e.total_cost for e in episodes])
-        final = np.array([e.cost[-k:].mean() for e in episodes])
-        return {"task": cfg.task, "world": label, "episodes": len(episodes),
-                "cost mean": total.mean(), "cost std": total.std(),
-                "final-window cost": final.mean(), "solved": int(np.sum(final < solved_cost)),
-                "cost / OCP": total.mean() / own.total_cost}
-
+    row = lambda label, episodes: _outcome_row(cfg, label, episodes, own.total_cost,
+                                               final_window_s, solved_cost)
     rows = [row("optimal control (Σs, collocated)", [own])]
     for label, scales in worlds.items():
-        if scales is None:
-            world = sigma_s_world(cfg)
-        else:
-            world = sigma_c_world(replace(cfg, perturbation_scale=scales[0]),
-                                  process_noise_scale=scales[1])
+        world = _prior_world(cfg, scales)
         rows.append(row(label, [world.rollout(policy, cfg.H, np.random.default_rng([seed, i]))
                                 for i in range(n_episodes)]))
+    return pd.DataFrame(rows)
+
+
+def _prior_world(cfg: CarStudyConfig, scales):
+    """Σs (``scales`` None) or Σc with the given (perturbation, process-noise) scales."""
+    if scales is None:
+        return sigma_s_world(cfg)
+    return sigma_c_world(replace(cfg, perturbation_scale=scales[0]), process_noise_scale=scales[1])
+
+
+def _outcome_row(cfg, label, episodes, own_cost, final_window_s, solved_cost) -> dict:
+    """A row of :func:`prior_table` (its columns) for ``episodes``."""
+    k = int(round(final_window_s / DT))
+    total = np.array([e.total_cost for e in episodes])
+    final = np.array([e.cost[-k:].mean() for e in episodes])
+    return {"task": cfg.task, "world": label, "episodes": len(episodes),
+            "cost mean": total.mean(), "cost std": total.std(),
+            "final-window cost": final.mean(), "solved": int(np.sum(final < solved_cost)),
+            "cost / OCP": total.mean() / own_cost}
+
+
+#: the feedback variants of :func:`tracking_table`: label -> states not fed back
+TRACKING_VARIANTS = {"tracking law": (), "tracking law without the steering angle": ("delta",)}
+
+
+def tracking_table(cfg: CarStudyConfig, n_episodes: int = 10, *, seed: int = 0,
+                   final_window_s: float = 0.5, solved_cost: float = 0.118,
+                   worlds=None, solution=None):
+    """The optimal-control solution's tracking law (:func:`tracking_law`, the feedback the
+    prior's network is fitted to) executed as it is, with and without feedback on the steering
+    angle (:data:`TRACKING_VARIANTS`), ``n_episodes`` times in each of ``worlds`` (default Σs and
+    the figures' Σc): a check of the link between the solution and its RBF prior. Columns as
+    :func:`prior_table`'s, with ``law``; episode ``i`` draws from ``default_rng([seed, i])``
+    (the prior table's draws)."""
+    import pandas as pd
+
+    if not (isinstance(n_episodes, (int, np.integer)) and n_episodes >= 1):
+        raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
+    worlds = {"Σs": None, "Σc (process noise: the figures' Σc)": (0.0, 1.0)} if worlds is None else worlds
+    solution = ocp_solution(cfg) if solution is None else solution
+    own = ocp_episode(solution, cfg)
+    rows = []
+    for law, without in TRACKING_VARIANTS.items():
+        action_of = tracking_law(solution, cfg, without=without)
+        for label, scales in worlds.items():
+            world = _prior_world(cfg, scales)
+            eps = [world.rollout_controller(action_of, cfg.H, np.random.default_rng([seed, i]))
+                   for i in range(n_episodes)]
+            rows.append({"law": law, **_outcome_row(cfg, label, eps, own.total_cost,
+                                                    final_window_s, solved_cost)})
     return pd.DataFrame(rows)
 
 
@@ -432,7 +517,7 @@ def _learning_run_from_params(p: dict) -> LearningRun:
 #: options added after results were stored, with their defaults: at its default such an option is
 #: left out of the store's key, so those results stay theirs.
 _LATER_OPTIONS = {"propagate_noise": False, "curb_snr": 1000.0, "curb_ls": 100.0, "drive": "4wd",
-                  "episodes_per_update": 1, "expl": 0.0}
+                  "episodes_per_update": 1, "expl": 0.0, "observe_steering": False}
 
 
 def _cfg_key(cfg: CarStudyConfig) -> dict:
