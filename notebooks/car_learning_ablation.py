@@ -451,6 +451,8 @@ from drift.studies import car_gp_errors
 STATES = ("vx", "vy", "r", "vw")
 PARTS = ("mean", "spread", "rest")
 thirds = np.array_split(np.arange(configs[particle_arms[0]].H if particle_arms else 0), 3)
+# the updates summarised: from 3 on, as the update predictions above (all in a run shorter than 3)
+first_late = 3 if particle_arms and configs[particle_arms[0]].n_iter >= 3 else 1
 ge_rows, profiles = [], {"best": [], "new": []}
 for arm, r, gd, C, k, b, gap, se in diagnosed_updates(particle_arms, car_gp_errors.gp_error_diagnosis):
     row = {"arm": arm, "run": r.seed, "update": k, "best before": b,
@@ -478,7 +480,7 @@ for arm, r, gd, C, k, b, gap, se in diagnosed_updates(particle_arms, car_gp_erro
             row[f"std ratio {who}, {name}"] = float(np.median(ratio))
         spreads[who] = {"executed": np.sqrt(np.diagonal(eS[later], axis1=1, axis2=2)),
                         "predicted": np.sqrt(np.diagonal(gd.pred_S[k - 1, j, later], axis1=1, axis2=2))}
-        if k > 2:
+        if k >= first_late:
             profiles[who].append(err)
     for how in ("executed", "predicted"):         # best's spread over new's, step by step
         ratio = np.median(spreads["best"][how] / spreads["new"][how], axis=0)
@@ -491,11 +493,11 @@ for arm, r, gd, C, k, b, gap, se in diagnosed_updates(particle_arms, car_gp_erro
 ge_t = pd.DataFrame(ge_rows)
 if len(ge_t):
     save_table(ge_t, figures_dir, "table_ablation_gp_errors", floatfmt=".3g")
-    late = ge_t[ge_t["update"] > 2]
+    late = ge_t[ge_t["update"] >= first_late]
     med = late.median(numeric_only=True)
     span = [f"{idx[0] + 1}-{idx[-1] + 1}" for idx in thirds]
     bias = lambda who: ", ".join(f"{n} {med[f'z bias {who}, {n}']:+.2f}" for n in STATES)
-    text = (f"{', '.join(particle_arms)} ({late['run'].nunique()} runs, updates 3-{int(ge_t['update'].max())}, "
+    text = (f"{', '.join(particle_arms)} ({late['run'].nunique()} runs, updates {first_late}-{int(ge_t['update'].max())}, "
             f"medians): the one-step errors of each update's GP on the executions of the best "
             f"policy so far have a standardized bias of {bias('best')} and an RMS of "
             f"{med['z rms best']:.2f} predicted spreads; on the new policy's, {bias('new')} and "
@@ -542,7 +544,7 @@ if len(ge_t):
     ax0.axhline(0.0, color="k", lw=0.8)
     ax0.set_xlabel("time (s)")
     ax0.set_ylabel("predicted − executed cost per step")
-    ax0.set_title(f"(a) per-step cost error, updates 3-{int(ge_t['update'].max())}, "
+    ax0.set_title(f"(a) per-step cost error, updates {first_late}-{int(ge_t['update'].max())}, "
                   f"{late['run'].nunique()} runs")
     ax0.legend(fontsize=8)
     x = np.arange(len(STATES))
