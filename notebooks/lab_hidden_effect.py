@@ -315,16 +315,16 @@ boot = paired_block_bootstrap(row_error, held["episode"].to_numpy(), rng=np.rand
                               n_boot=2000, block=block_rows(horizon), states=("normalized",))
 vs_oracle, vs_nominal = boot.ratio("adopted", "truth (oracle)"), boot.ratio("nominal", "adopted")
 print(pd.concat([vs_oracle, vs_nominal]).round(4).to_string(index=False))
-bound, note = claim_bound(vs_oracle, "<")
-ledger.claim("lab_hidden.error_vs_oracle", item, words, bound, "<=", 1.10,
-             kind="lab", what=f"upper end of the 95 % interval of the held-out {horizon}-step error "
-                              "ratio adopted model / truth (paired block bootstrap)",
-             note=note.split("; ")[0] + f"; held-out errors on the ranking's scale {summary['adopted_error']:.4f} "
-                  f"(adopted), {summary['oracle_error']:.4f} (truth)", figure=fig)
-bound, note = claim_bound(vs_nominal, ">")
-ledger.claim("lab_hidden.error_vs_nominal", item, words, bound, ">=", 3.0,
-             kind="lab", what=f"lower end of the 95 % interval of the held-out {horizon}-step error "
-                              "ratio nominal model / adopted model (paired block bootstrap)",
-             note=note.split("; ")[0] + f"; held-out errors on the ranking's scale {summary['nominal_error']:.4f} "
-                  f"(nominal), {summary['adopted_error']:.4f} (adopted)", figure=fig)
+ratio_name = {"adopted": "adopted model", "oracle": "truth", "nominal": "nominal model"}
+note_name = {"adopted": "adopted", "oracle": "truth", "nominal": "nominal"}
+for claim_id, ratio, op, threshold, end, (a, b) in (
+        ("lab_hidden.error_vs_oracle", vs_oracle, "<=", 1.10, "upper", ("adopted", "oracle")),
+        ("lab_hidden.error_vs_nominal", vs_nominal, ">=", 3.0, "lower", ("nominal", "adopted"))):
+    bound, note = claim_bound(ratio, op[0])
+    ledger.claim(claim_id, item, words, bound, op, threshold,
+                 kind="lab", what=f"{end} end of the 95 % interval of the held-out {horizon}-step error "
+                                  f"ratio {ratio_name[a]} / {ratio_name[b]} (paired block bootstrap)",
+                 note=note.split("; ")[0] + f"; held-out errors on the ranking's scale "
+                      f"{summary[f'{a}_error']:.4f} ({note_name[a]}), {summary[f'{b}_error']:.4f} "
+                      f"({note_name[b]})", figure=fig)
 ledger.table()
