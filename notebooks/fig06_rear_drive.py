@@ -94,7 +94,11 @@ prior_before
 # %%
 from dataclasses import replace
 
-tracking = car_sim.tracking_table(cfg, prior_episodes)
+four_wd = replace(cfg, drive="4wd", radius=car_sim.CarStudyConfig().radius,
+                  throttle=car_sim.CarStudyConfig().throttle)          # the figures' car and target
+tracking = pd.concat([car_sim.tracking_table(cfg, prior_episodes).assign(car="rear-drive"),
+                      car_sim.tracking_table(four_wd, prior_episodes).assign(car="4WD (the figures')")],
+                     ignore_index=True)
 save_table(tracking, figures_dir, "table_fig06_rear_tracking", floatfmt=".3g")
 prior_steering = car_sim.prior_table(replace(cfg, observe_steering=True), prior_episodes,
                                      worlds={k: car_sim.PRIOR_WORLDS[k] for k in
@@ -193,21 +197,26 @@ save_snippet(text, figures_dir, "fig06_rear_drive")
 print(text)
 
 # %%
-law = lambda name, world: tracking[(tracking.law == name) & (tracking.world == world)].iloc[0]
+law = lambda name, world, car="rear-drive": tracking[(tracking.law == name) & (tracking.world == world)
+                                                     & (tracking.car == car)].iloc[0]
 SC = "Σc (process noise: the figures' Σc)"
 full_s, full_c = law("tracking law", "Σs"), law("tracking law", SC)
 no_d_s, no_d_c = (law("tracking law without the steering angle", w) for w in ("Σs", SC))
 prior_c = prior_before[prior_before.world == SC].iloc[0]
 steer_s, steer_c = (prior_steering[prior_steering.world == w].iloc[0] for w in ("Σs", SC))
+wd_s, wd_c = (law("tracking law without the steering angle", w, "4WD (the figures')") for w in ("Σs", SC))
 if check_claims:    # the words below read these numbers: a change that falsifies them fails here
     assert min(full_s["solved"], full_c["solved"]) >= 0.9 * prior_episodes
     assert no_d_c["solved"] <= 0.1 * prior_episodes and steer_c["solved"] <= 0.1 * prior_episodes
+    assert min(wd_s["solved"], wd_c["solved"]) >= 0.9 * prior_episodes
 link = (f"The solution's tracking law holds the rear-drive drift: {full_s['cost mean']:.1f} in Σs and "
         f"{full_c['cost mean']:.1f} in Σc ({int(full_s['solved'])} and {int(full_c['solved'])} of "
         f"{prior_episodes} episodes solved), against the solution's own {ocp_row['cost mean']:.1f}. Without "
         f"its feedback on the front wheels' steering angle δ (the servo's state) it does not: "
         f"{no_d_s['cost mean']:.1f} and {no_d_c['cost mean']:.1f} ({int(no_d_s['solved'])} and "
-        f"{int(no_d_c['solved'])} solved). The RBF prior, a function of PILCO's state (the paper's vx, "
+        f"{int(no_d_c['solved'])} solved); on the 4WD car (the figures' drift, open-loop stable) the "
+        f"law without that feedback still holds it: {wd_s['cost mean']:.1f} and {wd_c['cost mean']:.1f} "
+        f"({int(wd_s['solved'])} and {int(wd_c['solved'])} solved). The RBF prior, a function of PILCO's state (the paper's vx, "
         f"vy, r, ω, without δ), costs {sigma_s_row['cost mean']:.1f} and {prior_c['cost mean']:.1f}; with "
         f"δ added to the PILCO state it still costs {steer_s['cost mean']:.1f} and "
         f"{steer_c['cost mean']:.1f} ({int(steer_s['solved'])} and {int(steer_c['solved'])} solved). So "
