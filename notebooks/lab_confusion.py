@@ -375,24 +375,21 @@ if "low" in noises:
     vs_oracle = ratios[ratios["reference"] == "oracle"].reset_index(drop=True)
     vs_nominal = ratios[ratios["model"] == "nominal"].reset_index(drop=True)
     unscored = int(eff["adopted"].isna().sum())
-    bound, note = claim_bound(vs_oracle, "<")
-    ledger.claim("lab_confusion.error_vs_oracle", item, words, bound, "<=", 1.10, kind="lab",
-                 what="largest upper end of the 95 % intervals of the held-out error ratio adopted "
-                      "model / oracle (low noise, paired block bootstrap per case)",
-                 note=note.split("; ")[0] + f"; {int((vs_oracle['hi'] <= 1.10).sum())} of "
-                      f"{len(vs_oracle)} upper ends <= 1.10; largest point ratio of the stored rows "
-                      f"{float(eff['ratio_to_oracle'].max()):.3f}"
-                      + (f"; {unscored} case(s) adopted nothing" if unscored else ""),
-                 figure=ratios_file)
-    bound, note = claim_bound(vs_nominal, ">")
-    ledger.claim("lab_confusion.error_vs_nominal", item, words, bound, ">=", 3.0, kind="lab",
-                 what="smallest lower end of the 95 % intervals of the held-out error ratio nominal "
-                      "model / adopted model (low noise, paired block bootstrap per case)",
-                 note=note.split("; ")[0] + f"; {int((vs_nominal['lo'] >= 3.0).sum())} of "
-                      f"{len(vs_nominal)} lower ends >= 3; smallest point ratio of the stored rows "
-                      f"{float(eff['nominal_over_adopted'].min()):.3f}"
-                      + (f"; {unscored} case(s) adopted nothing" if unscored else ""),
-                 figure=ratios_file)
+    for claim_id, table, op, (threshold, said), end, col, extreme, pair in (
+            ("lab_confusion.error_vs_oracle", vs_oracle, "<=", (1.10, "1.10"), ("largest", "upper", "hi"),
+             "ratio_to_oracle", ("largest", "max"), "adopted model / oracle"),
+            ("lab_confusion.error_vs_nominal", vs_nominal, ">=", (3.0, "3"), ("smallest", "lower", "lo"),
+             "nominal_over_adopted", ("smallest", "min"), "nominal model / adopted model")):
+        bound, note = claim_bound(table, op[0])
+        inside = table[end[2]] <= threshold if op == "<=" else table[end[2]] >= threshold
+        ledger.claim(claim_id, item, words, bound, op, threshold, kind="lab",
+                     what=f"{end[0]} {end[1]} end of the 95 % intervals of the held-out error ratio "
+                          f"{pair} (low noise, paired block bootstrap per case)",
+                     note=note.split("; ")[0] + f"; {int(inside.sum())} of {len(table)} {end[1]} ends "
+                          f"{op} {said}; {extreme[0]} point ratio of the stored rows "
+                          f"{float(getattr(eff[col], extreme[1])()):.3f}"
+                          + (f"; {unscored} case(s) adopted nothing" if unscored else ""),
+                     figure=ratios_file)
     ledger.claim("lab_confusion.null_adopts_nothing", item, "with nothing hidden, nothing is adopted",
                  int(null_low["adopted"].isna().sum()), "==", len(null_low),
                  kind="lab", what="null cases (low noise) in which nothing is adopted", figure=fig)
