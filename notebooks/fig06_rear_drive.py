@@ -44,6 +44,7 @@ n_basis = 30
 radius = 0.8
 throttle = 0.6
 prior_episodes = 10
+prior_fit = "refined"
 jobs = 2
 check_claims = True
 
@@ -62,7 +63,7 @@ use_style()
 ledger = Ledger("fig06_rear_drive", figures_dir, full=check_claims)
 cfg = car_sim.CarStudyConfig(task="drift", H=H, n_iter=n_iter, opt_iter=opt_iter,
                              max_points=max_points, n_basis=n_basis, n_eval=n_eval,
-                             radius=radius, throttle=throttle, drive="rear")
+                             radius=radius, throttle=throttle, drive="rear", prior_fit=prior_fit)
 target = car_sim.drift_target(cfg)
 print(f"rear-drive Σs drift at R = {target.radius:.2f} m, throttle {target.throttle}: "
       f"vx = {target.vx:.3f} m/s, vy = {target.vy:.3f} m/s, r = {target.r:.3f} rad/s, "
@@ -73,7 +74,12 @@ computed = car_sim.learning_runs(range(n_runs), cfg, "ocp", jobs=jobs, progress=
 # %% [markdown]
 # ## The prior before any learning
 # The optimal-control solution's own cost, then the RBF prior executed in Σs, in Σc without its
-# noise and in Σc: does the prior do what the solution does?
+# noise and in Σc: does the prior do what the solution does? This study's prior is the refined
+# fit (`prior_fit`, `CarStudyConfig.prior_fit`): the paper's recipe (k-means centres, evidence
+# length scales, least-squares targets), then every parameter of the network fitted by least
+# squares to the solution's stationary tracking law along noisy roll-outs in Σs
+# (`car_sim.prior_refine_samples`), because the paper's recipe alone does not reproduce the
+# solution on this open-loop unstable drift (the next section's check).
 
 # %%
 prior_before = car_sim.prior_table(cfg, prior_episodes)
@@ -87,9 +93,12 @@ prior_before
 # (`car_sim.tracking_table`, the same draws as the prior's rows), that tracking law shows whether
 # the solution can be held in Σs and Σc by feedback at all; executed without its feedback on the
 # front wheels' steering angle δ (the servo's state), it shows what a controller of PILCO's state
-# (the paper's vx, vy, r, ω, which lacks δ) loses. Then the prior once more with δ added to the
-# PILCO state (`CarStudyConfig.observe_steering`, a variant): does seeing δ let the network hold
-# the drift?
+# (the paper's vx, vy, r, ω, which lacks δ) loses; executed stationary (the command and gain of
+# the solution's step nearest to the car's state, whatever the time), it shows whether a policy
+# of the state alone can hold the drift. Then the prior fitted by the paper's recipe alone
+# (`prior_fit="paper"`), and the refined prior once more with δ added to the PILCO state
+# (`CarStudyConfig.observe_steering`, a variant): does seeing δ let the network hold the drift
+# in Σc?
 
 # %%
 from dataclasses import replace
@@ -100,9 +109,11 @@ tracking = pd.concat([car_sim.tracking_table(cfg, prior_episodes).assign(car="re
                       car_sim.tracking_table(four_wd, prior_episodes).assign(car="4WD (the figures')")],
                      ignore_index=True)
 save_table(tracking, figures_dir, "table_fig06_rear_tracking", floatfmt=".3g")
+LINK_WORLDS = {k: car_sim.PRIOR_WORLDS[k] for k in ("Σs", "Σc (process noise: the figures' Σc)")}
+prior_paper = car_sim.prior_table(replace(cfg, prior_fit="paper"), prior_episodes, worlds=LINK_WORLDS)
+save_table(prior_paper, figures_dir, "table_fig06_rear_prior_paper_fit", floatfmt=".3g")
 prior_steering = car_sim.prior_table(replace(cfg, observe_steering=True), prior_episodes,
-                                     worlds={k: car_sim.PRIOR_WORLDS[k] for k in
-                                             ("Σs", "Σc (process noise: the figures' Σc)")})
+                                     worlds=LINK_WORLDS)
 save_table(prior_steering, figures_dir, "table_fig06_rear_prior_steering", floatfmt=".3g")
 tracking
 
@@ -200,29 +211,39 @@ print(text)
 law = lambda name, world, car="rear-drive": tracking[(tracking.law == name) & (tracking.world == world)
                                                      & (tracking.car == car)].iloc[0]
 SC = "Σc (process noise: the figures' Σc)"
+row = lambda table, world: table[table.world == world].iloc[0]
 full_s, full_c = law("tracking law", "Σs"), law("tracking law", SC)
 no_d_s, no_d_c = (law("tracking law without the steering angle", w) for w in ("Σs", SC))
-prior_c = prior_before[prior_before.world == SC].iloc[0]
-steer_s, steer_c = (prior_steering[prior_steering.world == w].iloc[0] for w in ("Σs", SC))
+st_s, st_c = (law("stationary tracking law", w) for w in ("Σs", SC))
 wd_s, wd_c = (law("tracking law without the steering angle", w, "4WD (the figures')") for w in ("Σs", SC))
+prior_c = row(prior_before, SC)
+paper_s, paper_c = row(prior_paper, "Σs"), row(prior_paper, SC)
+steer_s, steer_c = row(prior_steering, "Σs"), row(prior_steering, SC)
+held = lambda r: r["solved"] >= 0.9 * prior_episodes
 if check_claims:    # the words below read these numbers: a change that falsifies them fails here
-    assert min(full_s["solved"], full_c["solved"]) >= 0.9 * prior_episodes
-    assert no_d_c["solved"] <= 0.1 * prior_episodes and steer_c["solved"] <= 0.1 * prior_episodes
-    assert min(wd_s["solved"], wd_c["solved"]) >= 0.9 * prior_episodes
+    assert all(held(r) for r in (full_s, full_c, st_s, st_c, wd_s, wd_c, sigma_s_row))
+    assert no_d_c["solved"] <= 0.1 * prior_episodes and paper_s["solved"] <= 0.1 * prior_episodes
+    assert prior_c["solved"] <= 0.5 * prior_episodes
+solved = lambda a, b: f"{int(a['solved'])} and {int(b['solved'])} of {prior_episodes} episodes solved"
 link = (f"The solution's tracking law holds the rear-drive drift: {full_s['cost mean']:.1f} in Σs and "
-        f"{full_c['cost mean']:.1f} in Σc ({int(full_s['solved'])} and {int(full_c['solved'])} of "
-        f"{prior_episodes} episodes solved), against the solution's own {ocp_row['cost mean']:.1f}. Without "
-        f"its feedback on the front wheels' steering angle δ (the servo's state) it does not: "
-        f"{no_d_s['cost mean']:.1f} and {no_d_c['cost mean']:.1f} ({int(no_d_s['solved'])} and "
-        f"{int(no_d_c['solved'])} solved); on the 4WD car (the figures' drift, open-loop stable) the "
-        f"law without that feedback still holds it: {wd_s['cost mean']:.1f} and {wd_c['cost mean']:.1f} "
-        f"({int(wd_s['solved'])} and {int(wd_c['solved'])} solved). The RBF prior, a function of PILCO's state (the paper's vx, "
-        f"vy, r, ω, without δ), costs {sigma_s_row['cost mean']:.1f} and {prior_c['cost mean']:.1f}; with "
-        f"δ added to the PILCO state it still costs {steer_s['cost mean']:.1f} and "
-        f"{steer_c['cost mean']:.1f} ({int(steer_s['solved'])} and {int(steer_c['solved'])} solved). So "
-        f"this drift is held through feedback on the servo's state, which the paper's PILCO state "
-        f"lacks, and the network fitted to the tracking law's feedback does not reproduce that "
-        f"feedback even where it sees δ (`table_fig06_rear_tracking.md`, "
-        f"`table_fig06_rear_prior_steering.md`).")
+        f"{full_c['cost mean']:.1f} in Σc ({solved(full_s, full_c)}), against the solution's own "
+        f"{ocp_row['cost mean']:.1f}. Without its feedback on the front wheels' steering angle δ (the "
+        f"servo's state) it does not: {no_d_s['cost mean']:.1f} and {no_d_c['cost mean']:.1f} "
+        f"({solved(no_d_s, no_d_c)}); on the 4WD car (the figures' drift, open-loop stable) the law "
+        f"without that feedback still holds it: {wd_s['cost mean']:.1f} and {wd_c['cost mean']:.1f} "
+        f"({solved(wd_s, wd_c)}). Made stationary (the command and gain of the solution's step nearest "
+        f"to the car's state, whatever the time: what a policy of the state alone can be) the law still "
+        f"holds it: {st_s['cost mean']:.1f} and {st_c['cost mean']:.1f} ({solved(st_s, st_c)}). The RBF "
+        f"prior fitted by the paper's recipe alone (k-means centres, evidence length scales, "
+        f"least-squares targets) costs {paper_s['cost mean']:.1f} in Σs and {paper_c['cost mean']:.1f} "
+        f"in Σc ({solved(paper_s, paper_c)}): that fit, not the solution or its feedback, was the broken "
+        f"link. With every parameter of the network then fitted by least squares to the stationary law "
+        f"along noisy roll-outs in Σs (`CarStudyConfig.prior_fit = \"refined\"`, this study's prior) it "
+        f"costs {sigma_s_row['cost mean']:.1f} in Σs, the solution's own, and {prior_c['cost mean']:.1f} "
+        f"in Σc ({solved(sigma_s_row, prior_c)}): a function of PILCO's state without δ reproduces the "
+        f"solution, but cannot give the feedback on δ that Σc's noise calls for; with δ added to the "
+        f"PILCO state the refined prior costs {steer_s['cost mean']:.1f} and {steer_c['cost mean']:.1f} "
+        f"({solved(steer_s, steer_c)}; `table_fig06_rear_tracking.md`, "
+        f"`table_fig06_rear_prior_paper_fit.md`, `table_fig06_rear_prior_steering.md`).")
 save_snippet(link, figures_dir, "fig06_rear_link")
 print(link)

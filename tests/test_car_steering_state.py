@@ -87,3 +87,36 @@ def test_the_tracking_table_holds_the_solution_in_sigma_s():
     assert full["cost / OCP"] == pytest.approx(1.0, abs=0.05)
     with pytest.raises(ValueError, match="positive integer"):
         car_sim.tracking_table(REAR, 0)
+    stationary = t[t["law"] == "stationary tracking law"].iloc[0]
+    assert stationary["cost / OCP"] == pytest.approx(1.0, abs=0.05)
+
+
+def test_the_stationary_law_takes_the_nearest_step_whatever_the_time():
+    sol = car_sim.ocp_solution(REAR)
+    names, xs, us, gains = car_sim._tracking(sol, REAR)
+    law = car_sim.tracking_law(sol, REAR, stationary=True)
+    col = sol.problem.control_names.index("steering")
+    # on the solution's state of step 9, asked at any time, the law gives step 9's command
+    for k in (0, 9, 40):
+        np.testing.assert_allclose(law(k, names, xs[9]), us[9, [col]], rtol=0, atol=1e-12)
+    timed = car_sim.tracking_law(sol, REAR)
+    assert not np.allclose(timed(0, names, xs[9]), us[9, [col]])
+
+
+def test_the_prior_fit_option_is_checked_and_keeps_the_paper_fit_out_of_keys():
+    with pytest.raises(ValueError, match="prior_fit"):
+        car_sim.CarStudyConfig(prior_fit="best")
+    assert "prior_fit" not in car_sim._cfg_key(REAR)
+    assert car_sim._cfg_key(replace(REAR, prior_fit="refined"))["prior_fit"] == "refined"
+
+
+def test_the_refined_prior_reproduces_the_rear_drive_solution_in_sigma_s():
+    """The paper's recipe alone does not hold the open-loop unstable rear-drive drift in Σs; the
+    refined fit (every parameter of the network fitted to the stationary tracking law) does."""
+    sol = car_sim.ocp_solution(REAR)
+    worlds = {"Σs": None}
+    paper = car_sim.prior_table(REAR, 3, worlds=worlds, solution=sol).iloc[1]
+    refined = car_sim.prior_table(replace(REAR, prior_fit="refined"), 3, worlds=worlds,
+                                  solution=sol).iloc[1]
+    assert refined["cost / OCP"] < 1.05
+    assert refined["cost / OCP"] < paper["cost / OCP"]

@@ -15,7 +15,7 @@ from drift.ocp.rbf_init import (
                              as_controller,
                              discretize,
                              policy_actions,
-                             rbf_from_samples, rbf_from_solution,
+                             rbf_from_samples, rbf_from_solution, refine_network,
 )
 from drift.ocp.solve import ACCEPTED, OCPSolution, OCPSolveError, solve
 from drift.ocp.tasks import (
@@ -34,5 +34,5 @@ from drift.ocp.transcription import LGR, Trapezoid, lagrange_basis, radau_nodes
 __all__ = ["ACCEPTED", "LGR", "OCPDefinitionError", "OCPSolution", "OCPSolveError", "OCProblem",
            "Replay", "Trapezoid", "as_controller", "discretize", "drift_target", "drift_task",
            "episode", "equilibrium_family", "lagrange_basis", "policy_actions", "radau_nodes",
-           "rbf_from_samples", "rbf_from_solution", "replay", "sigma_s_model", "solve",
-           "solve_min_time_held", "turning_task"]
+           "rbf_from_samples", "rbf_from_solution", "refine_network", "replay", "sigma_s_model",
+           "solve", "solve_min_time_held", "turning_task"]

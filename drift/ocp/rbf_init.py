@@ -241,3 +241,86 @@ def as_controller(policy: RBFPolicy, state_names: Sequence[str], action_names: S
                          for w, c in zip(where, command_names)])
 
     return controller
+
+
+def refine_network(policy: RBFPolicy, X, U, *, weights=None, clip: float = 1e-3,
+                   max_nfev: int = 300) -> RBFPolicy:
+    """Step 6, a refinement beyond the paper's recipe: every parameter of ``policy`` (its
+    centres, length scales and weights) fitted by least squares to commands ``U (k, a)`` at
+    states ``X (k, d)``, from ``policy`` as the start (``scipy.optimize.least_squares``, the
+    Jacobian exact). The residual is the squashed command's error, ``max_u sin(mu(x)) - u``,
+    weighted by ``sqrt(weights)``; commands are clipped as in step 2. Steps 3–5 fix the centres
+    by k-means and the length scales by the evidence of a GP that ignores the network's own
+    basis, so the fitted network can miss a feedback law that it can represent; this fits it
+    to the law. Raises ``ValueError`` on bad samples and on a fit that does not finish with
+    finite parameters."""
+    from scipy.optimize import least_squares
+
+    C0 = np.asarray(policy.inputs, dtype=float)
+    nb, d = C0.shape
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    U = np.asarray(U, dtype=float)
+    if U.ndim == 1:
+        U = U[:, None]
+    a = policy.targets.shape[1]
+    if X.shape[1:] != (d,) or U.shape != (len(X), a):
+        raise ValueError(f"refine_network needs X (k, {d}) and U (k, {a}), got {X.shape}, "
+                         f"{U.shape}")
+    if len(X) < nb:
+        raise ValueError(f"refine_network needs at least as many samples as centres ({nb}), "
+                         f"got {len(X)}")
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
+        raise ValueError("samples X, U are not finite")
+    w = np.ones(len(X)) if weights is None else np.asarray(weights, dtype=float).ravel()
+    if w.shape != (len(X),) or not np.all(np.isfinite(w) & (w >= 0)):
+        raise ValueError(f"weights must be {len(X)} finite numbers >= 0")
+    if not (isinstance(max_nfev, (int, np.integer)) and max_nfev >= 1):
+        raise ValueError(f"max_nfev must be a positive integer, got {max_nfev!r}")
+    max_u = np.asarray(policy.max_u, dtype=float)
+    Y = np.clip(U, -max_u * (1.0 - clip), max_u * (1.0 - clip))
+    sw = np.sqrt(w)
+    sn2 = np.exp(2.0 * RBF_LOG_SN)
+    beta0 = np.asarray(policy.posterior[2], dtype=float).reshape(nb, a)
+    theta0 = np.concatenate([C0.ravel(), policy.hyp[:d].ravel(), beta0.ravel()])
+
+    parts = lambda t: _refine_residuals(t, X, Y, sw, max_u, nb, d, a)
+    fitted = least_squares(lambda t: parts(t)[0], theta0, jac=lambda t: parts(t)[1],
+                           max_nfev=max_nfev, x_scale="jac")
+    if not np.all(np.isfinite(fitted.x)):
+        raise ValueError(f"refine_network: the least-squares fit ended with non-finite "
+                         f"parameters ({fitted.message})")
+    C, log_l, beta = _unpack(fitted.x, nb, d, a)
+    hyp = np.array(policy.hyp, dtype=float, copy=True)
+    hyp[:d] = log_l
+    targets = np.empty((nb, a))
+    for j in range(a):
+        targets[:, j] = (se_gram(C, log_l[:, j], 0.0) + sn2 * np.eye(nb)) @ beta[:, j]
+    return RBFPolicy(inputs=C, targets=targets, hyp=hyp, max_u=max_u, squash=policy.squash)
+
+
+def _unpack(theta, nb, d, a):
+    """Centres ``(nb, d)``, log length scales ``(d, a)`` and weights ``(nb, a)`` of a flat
+    parameter vector of :func:`refine_network`."""
+    C = theta[:nb * d].reshape(nb, d)
+    log_l = theta[nb * d:nb * d + d * a].reshape(d, a)
+    beta = theta[nb * d + d * a:].reshape(nb, a)
+    return C, log_l, beta
+
+
+def _refine_residuals(theta, X, Y, sw, max_u, nb, d, a):
+    """The residuals ``(a k,)`` of :func:`refine_network` and their Jacobian ``(a k, p)``."""
+    C, log_l, beta = _unpack(theta, nb, d, a)
+    r = np.empty((a, len(X)))
+    J = np.zeros((a, len(X), theta.size))
+    for j in range(a):
+        ell = np.exp(log_l[:, j])
+        dif = (X[:, None, :] - C[None]) / ell                 # (k, nb, d)
+        K = np.exp(-0.5 * np.sum(dif ** 2, axis=2))            # (k, nb)
+        v = K @ beta[:, j]
+        r[j] = sw * (max_u[j] * np.sin(v) - Y[:, j])
+        g = (sw * max_u[j] * np.cos(v))[:, None]
+        Kb = K * beta[:, j]
+        J[j, :, :nb * d] = g * (Kb[:, :, None] * dif / ell).reshape(len(X), -1)
+        J[j, :, nb * d + j:nb * d + d * a:a] = g * np.einsum("kn,knd->kd", Kb, dif ** 2)
+        J[j, :, nb * d + d * a + j::a] = g * K
+    return r.ravel(), J.reshape(a * len(X), -1)

@@ -55,7 +55,12 @@ class CarStudyConfig:
     paper; :attr:`drift.pilco.PilcoConfig.episodes_per_update`). ``expl``: the reference
     PILCO's exploration parameter b (:attr:`drift.pilco.PilcoConfig.expl`; 0, the expected cost
     alone). ``observe_steering``: the drift task's PILCO state has the steering angle as a fifth
-    entry (:class:`drift.domains.car.DriftTask`; a variant, off: the paper's state)."""
+    entry (:class:`drift.domains.car.DriftTask`; a variant, off: the paper's state).
+    ``prior_fit``: how the optimal-control prior's network is fitted (:func:`ocp_policy`):
+    ``"paper"`` (k-means centres, evidence length scales, least-squares targets: the paper's
+    recipe, with the tracking law's feedback samples) or ``"refined"`` (that network, then
+    every parameter fitted by least squares to the tracking law along noisy roll-outs in Σs:
+    :func:`prior_refine_samples`, :func:`drift.ocp.refine_network`)."""
 
     task: str = "drift"
     H: int = 60
@@ -76,12 +81,15 @@ class CarStudyConfig:
     episodes_per_update: int = 1
     expl: float = 0.0
     observe_steering: bool = False
+    prior_fit: str = "paper"
 
     def __post_init__(self):
         if self.drive not in DRIVES:
             raise ValueError(f"drive must be one of {DRIVES}, got {self.drive!r}")
         if self.observe_steering and self.task != "drift":
             raise ValueError("observe_steering is an option of the drift task only")
+        if self.prior_fit not in PRIOR_FITS:
+            raise ValueError(f"prior_fit must be one of {PRIOR_FITS}, got {self.prior_fit!r}")
 
     def pilco_config(self) -> PilcoConfig:
         return PilcoConfig(H=self.H, n_iter=self.n_iter, opt_iter=self.opt_iter,
@@ -90,6 +98,9 @@ class CarStudyConfig:
                            propagate_noise=self.propagate_noise,
                            episodes_per_update=self.episodes_per_update, expl=self.expl)
 
+
+#: the ways the prior's network can be fitted (:attr:`CarStudyConfig.prior_fit`).
+PRIOR_FITS = ("paper", "refined")
 
 #: the drive trains a car study can have (:attr:`CarStudyConfig.drive`).
 DRIVES = ("4wd", "rear")
@@ -254,13 +265,15 @@ def _tracking(solution, cfg: CarStudyConfig):
     return names, xs, us, gains
 
 
-def tracking_law(solution, cfg: CarStudyConfig, *, without=()):
+def tracking_law(solution, cfg: CarStudyConfig, *, without=(), stationary: bool = False):
     """The time-varying LQR that tracks ``solution`` (:func:`_tracking`) as a controller for
     :meth:`drift.domains.car.CarWorld.rollout_controller`: at step ``k``, ``u_k - K_k (s -
     x_k)`` from the whole simulator state, clipped to the commands' bounds, the task's actions
     (past the solution's end, its last gain and command). ``without``: state names whose
     deviation the law does not feed back (e.g. ``("delta",)``, the steering angle, which
-    PILCO's state of the paper lacks)."""
+    PILCO's state of the paper lacks). ``stationary``: the law a policy of the state alone can
+    be, ``u_j - K_j (s - x_j)`` with ``j`` the solution's step whose PILCO state is nearest to
+    the car's (each entry divided by its spread along the solution), whatever the time."""
     names, xs, us, gains = _tracking(solution, cfg)
     problem = solution.problem
     unknown = [n for n in without if n not in names]
@@ -269,14 +282,48 @@ def tracking_law(solution, cfg: CarStudyConfig, *, without=()):
     mask = np.array([0.0 if n in without else 1.0 for n in names])
     cols = [problem.control_names.index(a) for a in make_task(cfg).action_names]
     lo, hi = np.asarray(problem.u_lower, float), np.asarray(problem.u_upper, float)
+    world = sigma_s_world(cfg)
+    seen = world.observe(names, xs[:-1])                 # the PILCO states along the solution
+    spread = np.where(seen.std(axis=0) > 0, seen.std(axis=0), 1.0)
 
     def action_of(k, world_names, s):
-        k = min(int(k), len(us) - 1)
         x = np.array([s[world_names.index(n)] for n in names])
+        if stationary:
+            z = (world.observe(world_names, np.asarray(s, float)[None])[0] - seen) / spread
+            k = int(np.argmin(np.sum(z ** 2, axis=1)))
+        k = min(int(k), len(us) - 1)
         u = np.clip(us[k] - gains[k] @ ((x - xs[k]) * mask), lo, hi)
         return u[cols]
 
     return action_of
+
+
+#: :attr:`CarStudyConfig.prior_fit` ``"refined"``: the roll-outs in Σs whose states the refined
+#: network is fitted to (:func:`prior_refine_samples`), the std of the Gaussian noise added to
+#: every command of theirs (the task's action units, bounds ±1) so that they visit the states
+#: around the solution, and the least-squares budget (:func:`drift.ocp.refine_network`).
+PRIOR_REFINE_EPISODES = 10
+PRIOR_REFINE_COMMAND_NOISE = 0.3
+PRIOR_REFINE_NFEV = 300
+
+
+def prior_refine_samples(solution, cfg: CarStudyConfig, rng: np.random.Generator):
+    """``(X, U)`` the refined prior is fitted to: :data:`PRIOR_REFINE_EPISODES` roll-outs in Σs
+    (deterministic, the task's random initial state) of the stationary tracking law
+    (:func:`tracking_law`, ``stationary=True``) with its commands perturbed by Gaussian noise
+    (:data:`PRIOR_REFINE_COMMAND_NOISE`), every PILCO state they visit labelled with the law's
+    unperturbed command there. Only the simple model is used: the prior knows nothing of Σc."""
+    law = tracking_law(solution, cfg, stationary=True)
+    world = sigma_s_world(cfg)
+    X, U = [], []
+    for _ in range(PRIOR_REFINE_EPISODES):
+        def act(k, names, s):
+            u = np.asarray(law(k, names, s), dtype=float)
+            X.append(world.observe(names, np.asarray(s, float)[None])[0])
+            U.append(u)
+            return u + PRIOR_REFINE_COMMAND_NOISE * rng.standard_normal(u.shape)
+        world.rollout_controller(act, cfg.H, rng)
+    return np.array(X), np.array(U)
 
 
 def prior_fit_samples(solution, cfg: CarStudyConfig, rng: np.random.Generator):
@@ -309,13 +356,20 @@ def ocp_policy(cfg: CarStudyConfig, rng: np.random.Generator, solution=None) -> 
     of :func:`ocp_solution`), then an RBF network with ``cfg.n_basis`` centres placed by
     k-means on the solution discretized every ``DT / 2`` (:func:`ocp_samples`), its length
     scales (evidence maximization) and targets fitted to the solution's 20 Hz commands and the
-    feedback around them (:func:`prior_fit_samples`; :func:`drift.ocp.rbf_from_samples`)."""
+    feedback around them (:func:`prior_fit_samples`; :func:`drift.ocp.rbf_from_samples`).
+    With ``cfg.prior_fit == "refined"`` that network is the start of a least-squares fit of all
+    its parameters to the tracking law along noisy roll-outs in Σs
+    (:func:`prior_refine_samples`, :func:`drift.ocp.refine_network`)."""
     from drift import ocp
 
     solution = ocp_solution(cfg) if solution is None else solution
     X, U = ocp_samples(solution, cfg, DT / 2)
     fit = prior_fit_samples(solution, cfg, rng)
-    return ocp.rbf_from_samples(X, U, np.ones(U.shape[1]), cfg.n_basis, rng, fit=fit)
+    policy = ocp.rbf_from_samples(X, U, np.ones(U.shape[1]), cfg.n_basis, rng, fit=fit)
+    if cfg.prior_fit == "refined":
+        Xr, Ur = prior_refine_samples(solution, cfg, rng)
+        policy = ocp.refine_network(policy, Xr, Ur, max_nfev=PRIOR_REFINE_NFEV)
+    return policy
 
 
 #: the worlds of :func:`prior_table`: label -> (per-episode perturbation scale, process-noise
@@ -379,16 +433,19 @@ def _outcome_row(cfg, label, episodes, own_cost, final_window_s, solved_cost) ->
             "cost / OCP": total.mean() / own_cost}
 
 
-#: the feedback variants of :func:`tracking_table`: label -> states not fed back
-TRACKING_VARIANTS = {"tracking law": (), "tracking law without the steering angle": ("delta",)}
+#: the variants of :func:`tracking_table`: label -> (states not fed back, stationary), the
+#: keywords of :func:`tracking_law`; the stationary law is what a policy of the state alone can be
+TRACKING_VARIANTS = {"tracking law": ((), False),
+                     "tracking law without the steering angle": (("delta",), False),
+                     "stationary tracking law": ((), True)}
 
 
 def tracking_table(cfg: CarStudyConfig, n_episodes: int = 10, *, seed: int = 0,
                    final_window_s: float = 0.5, solved_cost: float = 0.118,
                    worlds=None, solution=None):
     """The optimal-control solution's tracking law (:func:`tracking_law`, the feedback the
-    prior's network is fitted to) executed as it is, with and without feedback on the steering
-    angle (:data:`TRACKING_VARIANTS`), ``n_episodes`` times in each of ``worlds`` (default Σs and
+    prior's network is fitted to) executed as it is, without feedback on the steering angle, and
+    stationary (:data:`TRACKING_VARIANTS`), ``n_episodes`` times in each of ``worlds`` (default Σs and
     the figures' Σc): a check of the link between the solution and its RBF prior. Columns as
     :func:`prior_table`'s, with ``law``; episode ``i`` draws from ``default_rng([seed, i])``
     (the prior table's draws)."""
@@ -400,8 +457,8 @@ def tracking_table(cfg: CarStudyConfig, n_episodes: int = 10, *, seed: int = 0,
     solution = ocp_solution(cfg) if solution is None else solution
     own = ocp_episode(solution, cfg)
     rows = []
-    for law, without in TRACKING_VARIANTS.items():
-        action_of = tracking_law(solution, cfg, without=without)
+    for law, (without, stationary) in TRACKING_VARIANTS.items():
+        action_of = tracking_law(solution, cfg, without=without, stationary=stationary)
         for label, scales in worlds.items():
             world = _prior_world(cfg, scales)
             eps = [world.rollout_controller(action_of, cfg.H, np.random.default_rng([seed, i]))
@@ -517,7 +574,8 @@ def _learning_run_from_params(p: dict) -> LearningRun:
 #: options added after results were stored, with their defaults: at its default such an option is
 #: left out of the store's key, so those results stay theirs.
 _LATER_OPTIONS = {"propagate_noise": False, "curb_snr": 1000.0, "curb_ls": 100.0, "drive": "4wd",
-                  "episodes_per_update": 1, "expl": 0.0, "observe_steering": False}
+                  "episodes_per_update": 1, "expl": 0.0, "observe_steering": False,
+                  "prior_fit": "paper"}
 
 
 def _cfg_key(cfg: CarStudyConfig) -> dict:
