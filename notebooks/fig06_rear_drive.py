@@ -112,6 +112,17 @@ save_table(tracking, figures_dir, "table_fig06_rear_tracking", floatfmt=".3g")
 LINK_WORLDS = {k: car_sim.PRIOR_WORLDS[k] for k in ("Σs", "Σc (process noise: the figures' Σc)")}
 prior_paper = car_sim.prior_table(replace(cfg, prior_fit="paper"), prior_episodes, worlds=LINK_WORLDS)
 save_table(prior_paper, figures_dir, "table_fig06_rear_prior_paper_fit", floatfmt=".3g")
+# the refined prior's command noise, chosen on Σs alone: the largest whose prior reproduces the
+# solution there (9 of 10 episodes solved, Fig 7's test)
+refine_noise = pd.concat([car_sim.prior_table(cfg, prior_episodes, worlds={"Σs": None}, refine_noise=noise)
+                          .iloc[1:].assign(command_noise=noise)
+                          for noise in car_sim.PRIOR_REFINE_NOISE_CHOICES], ignore_index=True)
+save_table(refine_noise, figures_dir, "table_fig06_rear_refine_noise", floatfmt=".3g")
+chosen = max([n for n, s in zip(refine_noise.command_noise, refine_noise.solved)
+              if s >= 0.9 * prior_episodes], default=None)
+print(f"command noise by the rule: {chosen}; the study's: {car_sim.PRIOR_REFINE_COMMAND_NOISE}")
+if check_claims:
+    assert chosen == car_sim.PRIOR_REFINE_COMMAND_NOISE, "the refined prior's noise no longer follows its rule"
 prior_steering = car_sim.prior_table(replace(cfg, observe_steering=True), prior_episodes,
                                      worlds=LINK_WORLDS)
 save_table(prior_steering, figures_dir, "table_fig06_rear_prior_steering", floatfmt=".3g")

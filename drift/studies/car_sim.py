@@ -305,14 +305,22 @@ def tracking_law(solution, cfg: CarStudyConfig, *, without=(), stationary: bool 
 PRIOR_REFINE_EPISODES = 10
 PRIOR_REFINE_COMMAND_NOISE = 0.3
 PRIOR_REFINE_NFEV = 300
+#: the command noises the choice of :data:`PRIOR_REFINE_COMMAND_NOISE` was made among, on Σs
+#: alone: the largest whose refined prior still reproduces the solution in Σs
+#: (``notebooks/fig06_rear_drive.py``, ``table_fig06_rear_refine_noise``)
+PRIOR_REFINE_NOISE_CHOICES = (0.1, 0.3, 0.6)
 
 
-def prior_refine_samples(solution, cfg: CarStudyConfig, rng: np.random.Generator):
+def prior_refine_samples(solution, cfg: CarStudyConfig, rng: np.random.Generator,
+                         command_noise: float = PRIOR_REFINE_COMMAND_NOISE):
     """``(X, U)`` the refined prior is fitted to: :data:`PRIOR_REFINE_EPISODES` roll-outs in Σs
     (deterministic, the task's random initial state) of the stationary tracking law
     (:func:`tracking_law`, ``stationary=True``) with its commands perturbed by Gaussian noise
-    (:data:`PRIOR_REFINE_COMMAND_NOISE`), every PILCO state they visit labelled with the law's
-    unperturbed command there. Only the simple model is used: the prior knows nothing of Σc."""
+    (``command_noise``, default :data:`PRIOR_REFINE_COMMAND_NOISE`), every PILCO state they
+    visit labelled with the law's unperturbed command there. Only the simple model is used: the
+    prior knows nothing of Σc."""
+    if not (np.isfinite(command_noise) and command_noise >= 0):
+        raise ValueError(f"command_noise must be a finite number >= 0, got {command_noise!r}")
     law = tracking_law(solution, cfg, stationary=True)
     world = sigma_s_world(cfg)
     X, U = [], []
@@ -321,7 +329,7 @@ def prior_refine_samples(solution, cfg: CarStudyConfig, rng: np.random.Generator
             u = np.asarray(law(k, names, s), dtype=float)
             X.append(world.observe(names, np.asarray(s, float)[None])[0])
             U.append(u)
-            return u + PRIOR_REFINE_COMMAND_NOISE * rng.standard_normal(u.shape)
+            return u + command_noise * rng.standard_normal(u.shape)
         world.rollout_controller(act, cfg.H, rng)
     return np.array(X), np.array(U)
 
@@ -351,7 +359,8 @@ def prior_fit_samples(solution, cfg: CarStudyConfig, rng: np.random.Generator):
     return X, U, weights
 
 
-def ocp_policy(cfg: CarStudyConfig, rng: np.random.Generator, solution=None) -> RBFPolicy:
+def ocp_policy(cfg: CarStudyConfig, rng: np.random.Generator, solution=None, *,
+               refine_noise: float = PRIOR_REFINE_COMMAND_NOISE) -> RBFPolicy:
     """The optimal-control prior (paper §III): the task solved on Σs (or the given ``solution``
     of :func:`ocp_solution`), then an RBF network with ``cfg.n_basis`` centres placed by
     k-means on the solution discretized every ``DT / 2`` (:func:`ocp_samples`), its length
@@ -359,7 +368,7 @@ def ocp_policy(cfg: CarStudyConfig, rng: np.random.Generator, solution=None) -> 
     feedback around them (:func:`prior_fit_samples`; :func:`drift.ocp.rbf_from_samples`).
     With ``cfg.prior_fit == "refined"`` that network is the start of a least-squares fit of all
     its parameters to the tracking law along noisy roll-outs in Σs
-    (:func:`prior_refine_samples`, :func:`drift.ocp.refine_network`)."""
+    (:func:`prior_refine_samples` with ``refine_noise``, :func:`drift.ocp.refine_network`)."""
     from drift import ocp
 
     solution = ocp_solution(cfg) if solution is None else solution
@@ -367,7 +376,7 @@ def ocp_policy(cfg: CarStudyConfig, rng: np.random.Generator, solution=None) -> 
     fit = prior_fit_samples(solution, cfg, rng)
     policy = ocp.rbf_from_samples(X, U, np.ones(U.shape[1]), cfg.n_basis, rng, fit=fit)
     if cfg.prior_fit == "refined":
-        Xr, Ur = prior_refine_samples(solution, cfg, rng)
+        Xr, Ur = prior_refine_samples(solution, cfg, rng, refine_noise)
         policy = ocp.refine_network(policy, Xr, Ur, max_nfev=PRIOR_REFINE_NFEV)
     return policy
 
@@ -383,12 +392,14 @@ PRIOR_WORLDS = {"Σs": None, "Σc without noise": (0.0, 0.0),
 
 def prior_table(cfg: CarStudyConfig, n_episodes: int = 10, *, seed: int = 0,
                 final_window_s: float = 0.5, solved_cost: float = 0.118,
-                worlds=PRIOR_WORLDS, policy_seed: int = 0, solution=None):
+                worlds=PRIOR_WORLDS, policy_seed: int = 0, solution=None,
+                refine_noise: float = PRIOR_REFINE_COMMAND_NOISE):
     """The prior's results before learning: the optimal-control solution's own cost, then the
     RBF prior (:func:`ocp_policy`, ``default_rng(policy_seed)`` as in a learning run) executed
     ``n_episodes`` times in each of ``worlds`` (label -> Σc's (perturbation, process-noise)
     scales, or None for Σs; ``cfg.perturbation_scale`` is not used here);
-    ``solution`` a solution of :func:`ocp_solution` (default: solved here).
+    ``solution`` a solution of :func:`ocp_solution` (default: solved here); ``refine_noise``
+    the refined prior's command noise (:func:`ocp_policy`).
 
     Episode ``i`` of every world draws from ``default_rng([seed, i])`` (common random
     numbers: Σs and Σc without noise see the same initial states). Columns: ``world``,
@@ -403,7 +414,8 @@ def prior_table(cfg: CarStudyConfig, n_episodes: int = 10, *, seed: int = 0,
     if not (isinstance(n_episodes, (int, np.integer)) and n_episodes >= 1):
         raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
     solution = ocp_solution(cfg) if solution is None else solution
-    policy = ocp_policy(cfg, np.random.default_rng(policy_seed), solution)
+    policy = ocp_policy(cfg, np.random.default_rng(policy_seed), solution,
+                        refine_noise=refine_noise)
     own = ocp_episode(solution, cfg)
     row = lambda label, episodes: _outcome_row(cfg, label, episodes, own.total_cost,
                                                final_window_s, solved_cost)
