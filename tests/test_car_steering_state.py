@@ -101,6 +101,10 @@ def test_the_stationary_law_takes_the_nearest_step_whatever_the_time():
         np.testing.assert_allclose(law(k, names, xs[9]), us[9, [col]], rtol=0, atol=1e-12)
     timed = car_sim.tracking_law(sol, REAR)
     assert not np.allclose(timed(0, names, xs[9]), us[9, [col]])
+    with pytest.raises(ValueError, match="command_noise"):
+        car_sim.prior_refine_samples(sol, REAR, np.random.default_rng(0), -0.1)
+    X, U = car_sim.prior_refine_samples(sol, REAR, np.random.default_rng(0), 0.0)
+    assert X.shape == (car_sim.PRIOR_REFINE_EPISODES * REAR.H, 4) and U.shape == (len(X), 1)
 
 
 def test_the_prior_fit_option_is_checked_and_keeps_the_paper_fit_out_of_keys():
