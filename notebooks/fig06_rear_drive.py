@@ -155,11 +155,15 @@ curve.groupby("update")[["executed mean", "predicted"]].mean()
 # %% [markdown]
 # ## The three phases, counter-steering, and the steering once the drift holds
 # Fig 6's definitions (`drift.studies.car_metrics`), and the share of the last second's steps
-# steering against the turn (beyond 5 % of full lock).
+# steering against the turn (beyond 5 % of full lock); first for the optimal-control solution
+# itself, which the prior is fitted to.
 
 # %%
 turn_sign = np.sign(target.r)
-groups = {"optimal-control policy": initial_eps, "learned policy": learned_eps}
+# the solution itself first (collocated in Σs): the phases the prior is fitted to show
+solution_ep = car_sim.ocp_episode(car_sim.ocp_solution(cfg), cfg)
+groups = {"optimal-control solution (Σs)": [solution_ep], "optimal-control policy": initial_eps,
+          "learned policy": learned_eps}
 phases = drift_phase_table(groups, turn_sign)
 phase_summary = phases.groupby("group", sort=False)[["turn_in", "counter_steer", "constant", "all"]].mean()
 save_table(phase_summary.reset_index(), figures_dir, "table_fig06_rear_phases", floatfmt=".2f")
@@ -170,6 +174,35 @@ late_counter = {g: float(np.mean([np.mean(-turn_sign * np.asarray(e.u)[-k_last:,
                 for g, eps in groups.items()}
 print("share of the last second's steps counter-steering:", {g: round(v, 3) for g, v in late_counter.items()})
 phase_summary
+
+# %% [markdown]
+# ## A variant: the steering angle in PILCO's state
+# The same runs with δ as a fifth PILCO state (`CarStudyConfig.observe_steering`), whose refined
+# prior gives the feedback on δ that Σc's noise calls for (`table_fig06_rear_prior_steering`):
+# does PILCO learn the counter-steered drift from a prior that nearly holds it? A variant of the
+# paper's state, reported beside the claims, not in them.
+
+# %%
+steer_cfg = replace(cfg, observe_steering=True)
+computed_steer = car_sim.learning_runs(range(n_runs), steer_cfg, "ocp", jobs=jobs,
+                                       progress="rear-drive learning runs, δ observed")
+curve_steer = learning_curve_table(computed_steer)
+save_table(curve_steer, figures_dir, "table_fig06_rear_steering_learning_curve", floatfmt=".3g")
+oc_steer = np.array([r.initial_costs.mean() for r in computed_steer])
+learned_steer = np.array([r.learned_costs.mean() for r in computed_steer])
+best_steer = np.array([r.curve.mean(axis=1).min() for r in computed_steer])
+steer_eps = {"optimal-control policy, δ observed": [e for r in computed_steer for e in r.initial],
+             "learned policy, δ observed": [e for r in computed_steer for e in r.learned]}
+steer_phases = drift_phase_table(steer_eps, turn_sign)
+steer_summary = steer_phases.groupby("group", sort=False)[["turn_in", "counter_steer", "constant", "all"]].mean()
+steer_solved = {g: float(np.mean([e.cost[-10:].mean() < 0.118 for e in eps])) for g, eps in steer_eps.items()}
+steer_summary["solved (final 0.5 s)"] = [steer_solved[g] for g in steer_summary.index]
+save_table(steer_summary.reset_index(), figures_dir, "table_fig06_rear_steering_phases", floatfmt=".2f")
+if len(computed_steer) > 1:
+    gain_steer, gain_steer_se = paired_difference(oc_steer, learned_steer)
+else:
+    gain_steer, gain_steer_se = float(oc_steer.mean() - learned_steer.mean()), float("nan")
+steer_summary
 
 # %% [markdown]
 # ## The claims, numerically
@@ -192,6 +225,7 @@ print(ledger.claim("fig06_rear.learned_below_prior", "Fig 6 (rear-driven Σc)",
 print(convergence_claim(ledger, "fig06_rear.converged", "Fig 6 (rear-driven Σc)", computed,
                         figure="fig06_rear_learning_curves.png"))
 lp = phases[phases.group == "learned policy"]
+sp = phases[phases.group == "optimal-control solution (Σs)"]
 print(ledger.claim("fig06_rear.three_phases", "Fig 6 (rear-driven Σc)", "turning into the drift, briefly "
                    "counter steering, and then settling on a near constant steering angle",
                    float(lp["all"].mean()), ">=", 0.8, kind="paper",
@@ -199,7 +233,9 @@ print(ledger.claim("fig06_rear.three_phases", "Fig 6 (rear-driven Σc)", "turnin
                    figure="table_fig06_rear_phases.md",
                    note="per phase: " + ", ".join(f"{p} {lp[p].mean():.0%}" for p in
                                                   ("turn_in", "counter_steer", "constant"))
-                        + f"; last second counter-steering {late_counter['learned policy']:.0%} of the steps"))
+                        + f"; last second counter-steering {late_counter['learned policy']:.0%} of the steps"
+                        + "; the optimal-control solution itself: " + ", ".join(
+                            f"{p} {'yes' if sp[p].iloc[0] else 'no'}" for p in ("turn_in", "counter_steer", "constant"))))
 
 sigma_s_row = prior_before[prior_before.world == "Σs"].iloc[0]
 ocp_row = prior_before[prior_before.world.str.startswith("optimal control")].iloc[0]
@@ -214,7 +250,14 @@ text = (f"On the rear-driven car (drift target at R = {target.radius:.2f} m, thr
         f"executions (turn-in {lp.turn_in.mean():.0%}, brief counter-steer {lp.counter_steer.mean():.0%}, "
         f"constant steering {lp.constant.mean():.0%}); in the last second "
         f"{late_counter['learned policy']:.0%} of the learned policy's steps counter-steer "
-        f"(`table_fig06_rear_phases.md`, `table_fig06_rear_counter_steer.md`).")
+        f"(`table_fig06_rear_phases.md`, `table_fig06_rear_counter_steer.md`). With δ in the PILCO "
+        f"state (a variant): prior {oc_steer.mean():.1f}, learned {learned_steer.mean():.1f} (difference "
+        f"{gain_steer:.1f} ± {gain_steer_se:.1f} SE; each run's best update {best_steer.mean():.1f} on "
+        f"average), the final 0.5 s solved in "
+        f"{steer_solved['optimal-control policy, δ observed']:.0%} of the prior's executions and "
+        f"{steer_solved['learned policy, δ observed']:.0%} of the learned policy's; the three phases in "
+        f"{steer_summary.loc['learned policy, δ observed', 'all']:.0%} of the learned executions "
+        f"(`table_fig06_rear_steering_learning_curve.md`, `table_fig06_rear_steering_phases.md`).")
 save_snippet(text, figures_dir, "fig06_rear_drive")
 print(text)
 

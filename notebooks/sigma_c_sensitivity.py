@@ -143,7 +143,7 @@ from drift import cache
 
 store = cache.cache_dir("results")
 car_studies = ("car_learning_run", "car_update_diagnosis", "car_particle_diagnosis", "car_alg1",
-               "car_forward_only", "car_scratch", "car_replan_diagnosis")
+               "car_forward_only", "car_scratch", "car_replan_diagnosis", "car_gp_error_diagnosis")
 spent = {}
 for entry in cache.scan(store) if store is not None else []:
     if entry.status == "ok" and entry.name in car_studies:
