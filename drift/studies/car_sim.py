@@ -282,9 +282,10 @@ def tracking_law(solution, cfg: CarStudyConfig, *, without=(), stationary: bool 
     mask = np.array([0.0 if n in without else 1.0 for n in names])
     cols = [problem.control_names.index(a) for a in make_task(cfg).action_names]
     lo, hi = np.asarray(problem.u_lower, float), np.asarray(problem.u_upper, float)
-    world = sigma_s_world(cfg)
-    seen = world.observe(names, xs[:-1])                 # the PILCO states along the solution
-    spread = np.where(seen.std(axis=0) > 0, seen.std(axis=0), 1.0)
+    if stationary:
+        world = sigma_s_world(cfg)
+        seen = world.observe(names, xs[:-1])             # the PILCO states along the solution
+        spread = np.where(seen.std(axis=0) > 0, seen.std(axis=0), 1.0)
 
     def action_of(k, world_names, s):
         x = np.array([s[world_names.index(n)] for n in names])
